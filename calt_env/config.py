@@ -1,0 +1,273 @@
+"""Frozen, validated configuration of a cooperative-transport task.
+
+One flat dataclass holds every parameter so that a keyword override such as
+`n_agents=4` or `payload_mass=(0.2, 2.0)` maps onto exactly one field. Per-agent
+parameters accept a scalar (broadcast to every agent) or one value per agent; they are
+stored as tuples so the config stays hashable. Every field is checked on construction and
+a bad value raises ValueError naming the field and the allowed range.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from calt_env.physics.contact import CONTACT_MODELS
+from calt_env.schedules import VelocitySchedule
+
+ACTION_MODES = ("velocity", "force")
+GRAVITY = 9.81  # m/s^2, as in the authors' code (M_c g = 4.905 N for 0.5 kg)
+
+# Sec. 5 geometry: joint 1 about body x; joint 2 about +y (agent 1) / -y (agent 2);
+# link 1 p12 = (0, 0, -0.2) m; link 2 p2T = (0, +/-0.2, 0) m, pointing at the payload.
+PAPER_JOINT_AXES = (((1.0, 0.0, 0.0), (0.0, 1.0, 0.0)), ((1.0, 0.0, 0.0), (0.0, -1.0, 0.0)))
+PAPER_LINKS = (((0.0, 0.0, -0.2), (0.0, 0.2, 0.0)), ((0.0, 0.0, -0.2), (0.0, -0.2, 0.0)))
+# Sec. 5 initial configurations q = (x, y, z, psi, theta, phi, eta1, eta2).
+PAPER_Q0 = (
+    (0.1, -0.35, 0.7, 0.0, 0.0, -0.1, 0.0, -math.pi / 2),
+    (0.0, 0.35, 0.68, 0.0, 0.0, 0.1, 0.0, math.pi / 2),
+)
+
+
+def _per_agent(name: str, value: Any, n: int, tail: tuple[int, ...]) -> tuple:
+    """Broadcast `value` to shape (n, *tail) and return it as nested tuples of floats."""
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{name}: expected numbers, got {value!r}") from exc
+    if arr.shape == tail:
+        arr = np.broadcast_to(arr, (n, *tail))
+    if arr.shape != (n, *tail):
+        raise ValueError(
+            f"{name}: expected shape {tail or 'scalar'} or {(n, *tail)} for n_agents={n}, "
+            f"got {arr.shape}"
+        )
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name}: values must be finite, got {value!r}")
+    return _to_tuple(np.ascontiguousarray(arr))
+
+
+def _to_tuple(arr: np.ndarray) -> tuple:
+    if arr.ndim == 1:
+        return tuple(float(v) for v in arr)
+    return tuple(_to_tuple(a) for a in arr)
+
+
+def _range(name: str, value: Any, *, positive: bool = True) -> tuple[float, float]:
+    """A scalar or (low, high) pair as a (low, high) tuple, checked finite (and > 0)."""
+    arr = np.asarray(value, dtype=float).ravel()
+    if arr.size == 1:
+        arr = np.repeat(arr, 2)
+    if arr.size != 2 or not np.all(np.isfinite(arr)) or arr[0] > arr[1]:
+        raise ValueError(f"{name}: expected a number or a (low, high) pair, got {value!r}")
+    if positive and arr[0] <= 0.0:
+        raise ValueError(f"{name}: must be > 0, got {value!r}")
+    return float(arr[0]), float(arr[1])
+
+
+@dataclass(frozen=True)
+class TransportConfig:
+    """Every parameter of one cooperative-transport task (SI units throughout).
+
+    Shapes below use N = n_agents. Per-agent fields accept a scalar or a length-N sequence.
+    """
+
+    # --- agents and payload -------------------------------------------------------------
+    n_agents: int = 2
+    payload_mass: float | tuple[float, float] = 0.5  # kg; a (low, high) pair is drawn per episode
+    payload_radius: float = 0.15  # m, used for rendering only
+    payload_initial_position: tuple[float, float, float] | None = None  # m; None: EE centroid
+    gravity: float = GRAVITY  # m/s^2
+    agent_mass: Any = 6.0  # kg, per agent: quadrotor 5 kg + two 0.5 kg links (force mode (8))
+    # --- contact (4)-(6) ------------------------------------------------------------------
+    contact_model: str = "linear"  # "linear": f = k z; "stiffening": f = b |z|^2 z
+    stiffness: Any = 100.0  # per agent: k in N/m (linear) or b in N/m^3 (stiffening)
+    stiffness_scale_range: tuple[float, float] = (1.0, 1.0)  # per-episode factor on stiffness
+    # --- arm geometry (41), per agent ----------------------------------------------------
+    joint_axes: Any = PAPER_JOINT_AXES  # (N, 2, 3): joint-1 axis (body), joint-2 axis (link 1)
+    link_vectors: Any = PAPER_LINKS  # (N, 2, 3): p12 and p2T in m
+    initial_q: Any = PAPER_Q0  # (N, 8): (x, y, z, psi, theta, phi, eta1, eta2), m and rad
+    # --- task ----------------------------------------------------------------------------
+    squeeze_setpoints: Any = ((0.0, 2.0), (0.0, -2.0))  # (N, 2): f_ix^d, f_iy^d in N
+    desired_velocity: VelocitySchedule = field(default_factory=VelocitySchedule)
+    # --- actions and integration ---------------------------------------------------------
+    action_mode: str = "velocity"
+    v_max: float = 1.0  # m/s per component at |action| = 1 (velocity mode)
+    f_max: float = 20.0  # N per component at |action| = 1 (force mode)
+    inverse_coordinates: tuple[int, int, int] = (0, 1, 5)  # x, y, roll: eqs (55)-(56)
+    singular_threshold: float = 0.02  # sigma_min of J_s below which damping starts
+    max_damping: float = 0.02  # damped-least-squares lambda reached at sigma_min = 0
+    dt: float = 0.01  # s, control step
+    substeps: int | None = None  # physics sub-steps per control step; None: derived
+    max_steps: int = 200  # control steps before truncation
+    # --- randomization --------------------------------------------------------------------
+    initial_position_noise: float = 0.0  # m, std of each quadrotor-position coordinate
+    initial_angle_noise: float = 0.0  # rad, std of each attitude and joint angle
+    initial_deformation_noise: float = 0.0  # m, std of the payload offset from the centroid
+    force_noise: float = 0.0  # N, std of the contact-force sensor noise (observation only)
+    # --- reward weights -------------------------------------------------------------------
+    w_payload_velocity: float = 1.0  # per (m/s)^2 of |x_c' - v_d|^2
+    w_agent_velocity: float = 0.5  # per (m/s)^2 of |x_i' - v_d|^2
+    w_squeeze: float = 0.1  # per N^2 of |f_i,xy - f_i,xy^d|^2
+    w_action: float = 0.01  # per unit^2 of the normalized action
+    # --- episode end ----------------------------------------------------------------------
+    max_deformation: float = 0.25  # m: beyond it the payload is torn loose
+    min_separation: float = 0.2  # m between quadrotor centres
+    max_roll: float = math.pi / 3  # rad
+    # --- optional observation fields ------------------------------------------------------
+    observe_configuration: bool = False  # append q_i (8)
+    observe_time: bool = False  # append t (1)
+
+    def __post_init__(self) -> None:
+        n = self.n_agents
+        if not isinstance(n, (int, np.integer)) or isinstance(n, bool) or n < 1:
+            raise ValueError(f"n_agents: must be an integer >= 1, got {n!r}")
+        set_ = object.__setattr__
+        set_(self, "n_agents", int(n))
+        pm = _range("payload_mass", self.payload_mass)
+        set_(self, "payload_mass", pm[0] if pm[0] == pm[1] else pm)
+        _positive("payload_radius", self.payload_radius)
+        _positive("gravity", self.gravity, allow_zero=True)
+        if self.payload_initial_position is not None:
+            set_(
+                self,
+                "payload_initial_position",
+                _per_agent("payload_initial_position", self.payload_initial_position, 1, (3,))[0],
+            )
+        set_(self, "agent_mass", _per_agent("agent_mass", self.agent_mass, n, ()))
+        _all_positive("agent_mass", self.agent_mass)
+        if self.contact_model not in CONTACT_MODELS:
+            raise ValueError(
+                f"contact_model: unknown model {self.contact_model!r}; "
+                f"allowed: {tuple(CONTACT_MODELS)}"
+            )
+        set_(self, "stiffness", _per_agent("stiffness", self.stiffness, n, ()))
+        _all_positive("stiffness", self.stiffness)
+        set_(self, "stiffness_scale_range", _range("stiffness_scale_range", self.stiffness_scale_range))
+        set_(self, "joint_axes", _per_agent("joint_axes", self.joint_axes, n, (2, 3)))
+        axes_norm = np.linalg.norm(np.asarray(self.joint_axes), axis=-1)
+        if np.any(axes_norm < 1e-9):
+            raise ValueError("joint_axes: every joint axis must be a non-zero vector")
+        set_(self, "link_vectors", _per_agent("link_vectors", self.link_vectors, n, (2, 3)))
+        set_(self, "initial_q", _per_agent("initial_q", self.initial_q, n, (8,)))
+        set_(self, "squeeze_setpoints", _per_agent("squeeze_setpoints", self.squeeze_setpoints, n, (2,)))
+        sums = np.asarray(self.squeeze_setpoints).sum(axis=0)
+        scale = max(1.0, float(np.abs(np.asarray(self.squeeze_setpoints)).max()))
+        for axis, total in zip("xy", sums):
+            if abs(total) > 1e-9 * scale * n:
+                raise ValueError(
+                    f"squeeze_setpoints: the {axis} components must sum to zero (eq. 16), "
+                    f"they sum to {total:.6g} N"
+                )
+        set_(self, "desired_velocity", as_schedule(self.desired_velocity))
+        if self.action_mode not in ACTION_MODES:
+            raise ValueError(
+                f"action_mode: unknown mode {self.action_mode!r}; allowed: {ACTION_MODES}"
+            )
+        _positive("v_max", self.v_max)
+        _positive("f_max", self.f_max)
+        coords = tuple(int(c) for c in self.inverse_coordinates)
+        if len(coords) != 3 or len(set(coords)) != 3 or not all(0 <= c < 8 for c in coords):
+            raise ValueError(
+                "inverse_coordinates: expected 3 distinct indices in 0..7 of "
+                f"q = (x, y, z, psi, theta, phi, eta1, eta2), got {self.inverse_coordinates!r}"
+            )
+        set_(self, "inverse_coordinates", coords)
+        _positive("singular_threshold", self.singular_threshold)
+        _positive("max_damping", self.max_damping)
+        _positive("dt", self.dt)
+        if self.substeps is not None and (
+            not isinstance(self.substeps, (int, np.integer)) or self.substeps < 1
+        ):
+            raise ValueError(f"substeps: must be None or an integer >= 1, got {self.substeps!r}")
+        if not isinstance(self.max_steps, (int, np.integer)) or self.max_steps < 1:
+            raise ValueError(f"max_steps: must be an integer >= 1, got {self.max_steps!r}")
+        for name in (
+            "initial_position_noise",
+            "initial_angle_noise",
+            "initial_deformation_noise",
+            "force_noise",
+            "w_payload_velocity",
+            "w_agent_velocity",
+            "w_squeeze",
+            "w_action",
+        ):
+            _positive(name, getattr(self, name), allow_zero=True)
+        _positive("max_deformation", self.max_deformation)
+        _positive("min_separation", self.min_separation, allow_zero=True)
+        _positive("max_roll", self.max_roll)
+        # Validates `substeps` against the resolution bound (raises ValueError if too few).
+        from calt_env.physics.integration import resolve_substeps
+
+        resolve_substeps(self)
+
+    # --- derived views ------------------------------------------------------------------
+    @property
+    def payload_mass_range(self) -> tuple[float, float]:
+        """(low, high) payload mass in kg; equal for a fixed mass."""
+        return _range("payload_mass", self.payload_mass)
+
+    @property
+    def action_scale(self) -> float:
+        """Physical units per unit of normalized action: v_max (m/s) or f_max (N)."""
+        return self.v_max if self.action_mode == "velocity" else self.f_max
+
+    @property
+    def n_substeps(self) -> int:
+        """Physics sub-steps per control step, derived or validated (see integration)."""
+        from calt_env.physics.integration import resolve_substeps
+
+        return resolve_substeps(self)
+
+    def replace(self, **overrides: Any) -> TransportConfig:
+        """A copy with `overrides` applied; an unknown keyword raises ValueError."""
+        check_known_fields(overrides)
+        return dataclasses.replace(self, **overrides)
+
+
+def check_known_fields(overrides: dict[str, Any]) -> None:
+    """Raise ValueError naming any keyword that is not a TransportConfig field."""
+    known = {f.name for f in dataclasses.fields(TransportConfig)}
+    unknown = sorted(set(overrides) - known)
+    if unknown:
+        raise ValueError(
+            f"unknown configuration keyword(s) {unknown}; known: {sorted(known)}"
+        )
+
+
+def as_schedule(value: Any) -> VelocitySchedule:
+    """A VelocitySchedule from a schedule, a kind name, a dict of its fields or a 3-vector."""
+    if isinstance(value, VelocitySchedule):
+        return value
+    if isinstance(value, str):
+        return VelocitySchedule(kind=value)
+    if isinstance(value, dict):
+        known = {f.name for f in dataclasses.fields(VelocitySchedule)}
+        unknown = sorted(set(value) - known)
+        if unknown:
+            raise ValueError(f"desired_velocity: unknown field(s) {unknown}; known: {sorted(known)}")
+        return VelocitySchedule(**value)
+    try:
+        return VelocitySchedule(kind="constant", velocity=tuple(np.asarray(value, dtype=float)))
+    except (TypeError, ValueError) as exc:
+        raise ValueError(
+            "desired_velocity: expected a VelocitySchedule, a kind name, a dict or a "
+            f"constant 3-vector (m/s), got {value!r}"
+        ) from exc
+
+
+def _positive(name: str, value: Any, *, allow_zero: bool = False) -> None:
+    ok = isinstance(value, (int, float, np.number)) and not isinstance(value, bool)
+    ok = ok and math.isfinite(value) and (value >= 0.0 if allow_zero else value > 0.0)
+    if not ok:
+        bound = ">= 0" if allow_zero else "> 0"
+        raise ValueError(f"{name}: must be a finite number {bound}, got {value!r}")
+
+
+def _all_positive(name: str, values: tuple) -> None:
+    if any(v <= 0.0 for v in values):
+        raise ValueError(f"{name}: every value must be > 0, got {values!r}")

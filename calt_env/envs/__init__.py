@@ -1,0 +1,1 @@
+"""API adapters over the batched simulation."""

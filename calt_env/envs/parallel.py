@@ -1,0 +1,222 @@
+"""PettingZoo ParallelEnv over the batched simulation with B = 1."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+from pettingzoo import ParallelEnv
+
+from calt_env import scenarios
+from calt_env.config import TransportConfig
+from calt_env.sim import TransportSim
+from calt_env.task import REASONS, TaskSpec, TransportTask
+
+INFO_KEYS = (
+    "end_effector_position",
+    "payload_velocity",
+    "contact_force",
+    "deformation",
+    "jacobian_condition",
+    "termination_reason",
+)
+
+
+def agent_names(n_agents: int) -> list[str]:
+    """Agent ids "am_0" ... "am_{N-1}"."""
+    return [f"am_{i}" for i in range(n_agents)]
+
+
+def validate_actions(actions: Any, agents: list[str]) -> np.ndarray:
+    """Stack a dict of per-agent actions into (N, 3) float64, or raise ValueError.
+
+    Missing or unknown agent keys, a wrong shape, or a NaN / inf value each raise a
+    ValueError that names the agent. Values are not clipped here.
+    """
+    if not isinstance(actions, dict):
+        raise ValueError(f"actions: expected a dict keyed by agent id, got {type(actions).__name__}")
+    missing = [a for a in agents if a not in actions]
+    unknown = [a for a in actions if a not in agents]
+    if missing or unknown:
+        raise ValueError(f"actions: missing agent(s) {missing}, unknown agent(s) {unknown}")
+    out = np.empty((len(agents), 3))
+    for i, agent in enumerate(agents):
+        try:
+            a = np.asarray(actions[agent], dtype=float)
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"actions[{agent!r}]: not a numeric array: {actions[agent]!r}") from exc
+        if a.shape != (3,):
+            raise ValueError(f"actions[{agent!r}]: expected shape (3,), got {a.shape}")
+        if not np.all(np.isfinite(a)):
+            raise ValueError(f"actions[{agent!r}]: contains NaN or inf: {a}")
+        out[i] = a
+    return out
+
+
+class TransportParallelEnv(ParallelEnv):
+    """N aerial manipulators carrying one flexible payload of unknown mass.
+
+    ## Description
+    Thapa, Bai & Acosta (IFAC 2018): each agent is a quadrotor with a 2-DOF arm whose
+    end-effector holds the payload through a spring-like contact. The team must move the
+    payload at the desired velocity v_d(t) while each agent regulates its squeeze force,
+    without knowing the payload's mass or the contact stiffness.
+
+    ## Observation
+    Per agent, float32, local only: end-effector velocity (3, m/s), contact force on the
+    payload (3, N, with optional sensor noise), v_d(t) (3, m/s), the agent's squeeze setpoint
+    (f_x^d, f_y^d) (2, N); optionally q_i (8) and t (1). `obs_layout` names the slices.
+
+    ## Action
+    Box(-1, 1, (3,), float32), clipped, scaled by v_max to an end-effector velocity command
+    (action_mode "velocity") or by f_max to an applied force F_i (action_mode "force").
+
+    ## Rewards
+    Per agent: -(w_payload_velocity |x_c' - v_d|^2 + w_agent_velocity |x_i' - v_d|^2 +
+    w_squeeze |f_i,xy - f_i^d|^2 + w_action |a_i|^2).
+
+    ## Episode end
+    All agents together. Terminated when a deformation exceeds max_deformation, two
+    quadrotors come closer than min_separation, a roll exceeds max_roll, or the state stops
+    being finite; truncated after max_steps. infos[agent]["termination_reason"] names it.
+
+    ## Arguments
+    scenario: a name from calt_env.scenarios.names() or a TransportConfig; render_mode:
+    None, "rgb_array" or "human"; any TransportConfig field as a keyword override.
+
+    ## Version history
+    v0: first release.
+    """
+
+    metadata = {
+        "render_modes": ["rgb_array", "human"],
+        "name": "calt_env_transport_v0",
+        "is_parallelizable": True,
+        "render_fps": 25,
+    }
+
+    def __init__(
+        self,
+        scenario: str | TransportConfig = "paper-5.1",
+        render_mode: str | None = None,
+        **overrides: Any,
+    ) -> None:
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(
+                f"render_mode: {render_mode!r} is not one of {self.metadata['render_modes']}"
+            )
+        self.config = scenarios.make(scenario, **overrides)
+        self.render_mode = render_mode
+        self.sim = TransportSim(self.config, n_envs=1)
+        self.task = TransportTask(self.config)
+        self.task_spec: TaskSpec = self.task.spec
+        self.obs_layout: dict[str, slice] = self.task_spec.obs_layout
+        self.possible_agents = agent_names(self.config.n_agents)
+        self.agents: list[str] = []
+        dim = self.task_spec.obs_dim
+        self._observation_spaces = {
+            a: spaces.Box(-np.inf, np.inf, (dim,), np.float32) for a in self.possible_agents
+        }
+        self._action_spaces = {
+            a: spaces.Box(-1.0, 1.0, (3,), np.float32) for a in self.possible_agents
+        }
+        self.state_space = spaces.Box(-np.inf, np.inf, (self._state_dim(),), np.float32)
+        self._rng = np.random.default_rng()
+        self._ended = True
+        self._renderer = None
+
+    # --- spaces -------------------------------------------------------------------------
+    def observation_space(self, agent: str) -> spaces.Box:
+        return self._observation_spaces[agent]
+
+    def action_space(self, agent: str) -> spaces.Box:
+        return self._action_spaces[agent]
+
+    # --- episode ------------------------------------------------------------------------
+    def reset(
+        self, seed: int | None = None, options: dict | None = None
+    ) -> tuple[dict[str, np.ndarray], dict[str, dict]]:
+        if seed is not None:
+            self._rng = np.random.default_rng(seed)
+        self.sim.reset(self._rng)
+        self.agents = list(self.possible_agents)
+        self._ended = False
+        obs = self.task.observe(self.sim, self._rng)[0]
+        return self._per_agent(obs), self._infos(None)
+
+    def step(self, actions: dict[str, Any]) -> tuple[dict, dict, dict, dict, dict]:
+        if self._ended:
+            raise RuntimeError("step() called with no episode running; call reset() first")
+        action = np.clip(validate_actions(actions, self.possible_agents), -1.0, 1.0)
+        self.sim.step(action[None] * self.config.action_scale)
+        obs = self.task.observe(self.sim, self._rng)[0]
+        reward = self.task.reward(self.sim, action[None])[0]
+        terminated, truncated, reason = self.task.termination(self.sim)
+        term, trunc = bool(terminated[0]), bool(truncated[0])
+        agents = self.agents
+        rewards = {a: float(r) for a, r in zip(agents, reward)}
+        terminations = dict.fromkeys(agents, term)
+        truncations = dict.fromkeys(agents, trunc)
+        infos = self._infos(REASONS[int(reason[0])])
+        observations = self._per_agent(obs)
+        if term or trunc:
+            self._ended = True
+            self.agents = []
+        if self.render_mode == "human":
+            self.render()
+        return observations, rewards, terminations, truncations, infos
+
+    # --- centralized critic -------------------------------------------------------------
+    def _state_dim(self) -> int:
+        return 3 + 3 + 3 + 1 + self.config.n_agents * (8 + 3 + 3 + 3)
+
+    def state(self) -> np.ndarray:
+        """Global state (float32) for a centralized critic: payload position and velocity,
+        v_d, t, then every agent's q (8), end-effector position, velocity and contact force."""
+        s = self.sim
+        parts = [
+            s.payload_position[0],
+            s.payload_velocity[0],
+            s.desired_velocity()[0],
+            s.time[:1],
+            s.q[0].ravel(),
+            s.ee_position[0].ravel(),
+            s.ee_velocity[0].ravel(),
+            s.contact_force[0].ravel(),
+        ]
+        state = np.concatenate(parts).astype(np.float32)
+        return np.nan_to_num(state, nan=0.0, posinf=0.0, neginf=0.0)
+
+    # --- rendering ----------------------------------------------------------------------
+    def render(self) -> np.ndarray | None:
+        if self.render_mode is None:
+            return None
+        if self._renderer is None:
+            from calt_env.render import TransportRenderer
+
+            self._renderer = TransportRenderer(self.config, self.render_mode)
+        return self._renderer.draw(self.sim, env_index=0)
+
+    def close(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+
+    # --- helpers ------------------------------------------------------------------------
+    def _per_agent(self, rows: np.ndarray) -> dict[str, np.ndarray]:
+        return {a: rows[i] for i, a in enumerate(self.possible_agents)}
+
+    def _infos(self, reason: str | None) -> dict[str, dict]:
+        s = self.sim
+        return {
+            a: {
+                "end_effector_position": s.ee_position[0, i].copy(),
+                "payload_velocity": s.payload_velocity[0].copy(),
+                "contact_force": s.contact_force[0, i].copy(),
+                "deformation": s.deformation[0, i].copy(),
+                "jacobian_condition": float(s.condition[0, i]),
+                "termination_reason": reason,
+            }
+            for i, a in enumerate(self.possible_agents)
+        }

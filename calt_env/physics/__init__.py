@@ -1,0 +1,1 @@
+"""Batch-first physics: every function works on arrays shaped (B, N, ...)."""

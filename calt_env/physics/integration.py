@@ -1,0 +1,72 @@
+"""Sub-stepping: how many physics steps resolve the fastest mode, and the RK4 step itself."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from calt_env.physics.contact import CONTACT_MODELS
+
+if TYPE_CHECKING:
+    from calt_env.config import TransportConfig
+
+# Largest h * omega_max allowed per sub-step. RK4 loses (h w)^6 / 144 of an oscillation's
+# amplitude per step: 1.7e-6 at 0.25, so a resolved mode keeps its energy over long runs.
+MAX_H_OMEGA = 0.25
+
+
+def fastest_mode(config: TransportConfig) -> float:
+    """Upper bound on the highest natural frequency (rad/s) over every randomized episode.
+
+    The payload (lightest allowed mass) hangs on N springs. With kinematic agents (velocity
+    mode) its squared frequency is at most sum_i k_i / M_c. With force-level agents of mass
+    m_i, Gershgorin's theorem on M^-1 K bounds it by max(2 sum_i k_i / M_c, 2 k_i / m_i).
+    For the stiffening spring the stiffness is its Hessian bound at |z| = max_deformation.
+    """
+    model = CONTACT_MODELS[config.contact_model]
+    scale = config.stiffness_scale_range[1]
+    k = [model.max_stiffness(s * scale, config.max_deformation) for s in config.stiffness]
+    m_payload = config.payload_mass_range[0]
+    if config.action_mode == "velocity":
+        omega2 = sum(k) / m_payload
+    else:
+        omega2 = max(
+            2.0 * sum(k) / m_payload, max(2.0 * ki / mi for ki, mi in zip(k, config.agent_mass))
+        )
+    return math.sqrt(omega2)
+
+
+def resolve_substeps(config: TransportConfig) -> int:
+    """Sub-steps per control step: derived when `substeps` is None, else validated.
+
+    Raises ValueError when an explicit `substeps` leaves h * omega_max above MAX_H_OMEGA.
+    """
+    omega = fastest_mode(config)
+    needed = max(1, math.ceil(config.dt * omega / MAX_H_OMEGA - 1e-12))
+    if config.substeps is None:
+        return needed
+    if config.substeps < needed:
+        h = config.dt / config.substeps
+        raise ValueError(
+            f"substeps: {config.substeps} sub-steps of {h:.3g} s give h*omega_max = "
+            f"{h * omega:.3g} > {MAX_H_OMEGA} for omega_max = {omega:.4g} rad/s "
+            f"(stiffness vs. payload mass); need at least {needed}"
+        )
+    return int(config.substeps)
+
+
+State = tuple[np.ndarray, ...]
+
+
+def rk4_step(deriv: Callable[[State], State], state: State, h: float) -> State:
+    """One classical Runge-Kutta step of y' = deriv(y) over h seconds, y a tuple of arrays."""
+    k1 = deriv(state)
+    k2 = deriv(tuple(y + 0.5 * h * d for y, d in zip(state, k1)))
+    k3 = deriv(tuple(y + 0.5 * h * d for y, d in zip(state, k2)))
+    k4 = deriv(tuple(y + h * d for y, d in zip(state, k3)))
+    return tuple(
+        y + (h / 6.0) * (a + 2.0 * b + 2.0 * c + d) for y, a, b, c, d in zip(state, k1, k2, k3, k4)
+    )

@@ -1,0 +1,186 @@
+"""The batched transport simulation: B environments of N agents, advanced together.
+
+`TransportSim` owns the state arrays and the per-episode parameters. It knows nothing about
+rewards or APIs: it resets (all or some environments) from a caller's Generator and advances
+by one control step under a held command in physical units.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from calt_env.config import TransportConfig
+from calt_env.physics.contact import CONTACT_MODELS
+from calt_env.physics.dynamics import DynamicsParams, contact_state, derivatives
+from calt_env.physics.integration import rk4_step
+from calt_env.physics.manipulator import ArmGeometry, kinematics, partial_inverse
+
+
+class TransportSim:
+    """B environments of the cooperative-transport physics.
+
+    State (after `reset` and every `step`):
+      q (B, N, 8); payload_position, payload_velocity (B, 3) m, m/s;
+      ee_position, ee_velocity (B, N, 3): end-effector position and realized velocity;
+      deformation (B, N, 3) m; contact_force (B, N, 3) N, the force on the payload now;
+      condition (B, N): condition number of J_s; time (B,) s; steps (B,) control steps.
+    Per-episode parameters: payload_mass (B,) kg, stiffness (B, N), offsets (B, N, 3) m,
+    schedule_params (B, S, 3) for the desired-velocity schedule.
+    """
+
+    def __init__(self, config: TransportConfig, n_envs: int = 1) -> None:
+        if n_envs < 1:
+            raise ValueError(f"n_envs: must be >= 1, got {n_envs}")
+        self.config = config
+        self.n_envs = B = int(n_envs)
+        N = config.n_agents
+        self.n_substeps = config.n_substeps
+        self.h = config.dt / self.n_substeps
+        self.arm = ArmGeometry.from_config(config.joint_axes, config.link_vectors)
+        self._q0 = np.asarray(config.initial_q, dtype=float)  # (N, 8)
+        self.q = np.zeros((B, N, 8))
+        self.payload_position = np.zeros((B, 3))
+        self.payload_velocity = np.zeros((B, 3))
+        self._v_ee = np.zeros((B, N, 3))  # integrated end-effector velocity (force mode)
+        self.ee_position = np.zeros((B, N, 3))
+        self.ee_velocity = np.zeros((B, N, 3))
+        self.elbow_position = np.zeros((B, N, 3))
+        self.deformation = np.zeros((B, N, 3))
+        self.contact_force = np.zeros((B, N, 3))
+        self.condition = np.ones((B, N))
+        self.time = np.zeros(B)
+        self.steps = np.zeros(B, dtype=np.int64)
+        self.params = DynamicsParams(
+            contact=CONTACT_MODELS[config.contact_model],
+            arm=self.arm,
+            payload_mass=np.full(B, config.payload_mass_range[0]),
+            stiffness=np.tile(np.asarray(config.stiffness), (B, 1)),
+            agent_mass=np.asarray(config.agent_mass, dtype=float),
+            offsets=np.zeros((B, N, 3)),
+            gravity=config.gravity,
+            force_level=config.action_mode == "force",
+            coordinates=config.inverse_coordinates,
+            singular_threshold=config.singular_threshold,
+            max_damping=config.max_damping,
+        )
+        horizon = config.max_steps * config.dt
+        self.schedule_params = config.desired_velocity.draw(np.random.default_rng(0), B, horizon)
+
+    # ------------------------------------------------------------------------------------
+    def reset(self, rng: np.random.Generator, mask: np.ndarray | None = None) -> None:
+        """Start new episodes in the environments where `mask` (B,) is True (all if None).
+
+        Draws the payload mass, stiffness factors, initial perturbations and the schedule's
+        random parameters from `rng`. The load starts undeformed (PAPER.md Sec. 1): r_i =
+        x_i(0) - x_c(0), then the payload is offset by the deformation noise, if any.
+        """
+        cfg, N = self.config, self.config.n_agents
+        idx = np.arange(self.n_envs) if mask is None else np.flatnonzero(mask)
+        n = idx.size
+        if n == 0:
+            return
+        lo, hi = cfg.payload_mass_range
+        self.params.payload_mass[idx] = rng.uniform(lo, hi, size=n) if hi > lo else lo
+        s_lo, s_hi = cfg.stiffness_scale_range
+        scale = rng.uniform(s_lo, s_hi, size=(n, N)) if s_hi > s_lo else s_lo
+        self.params.stiffness[idx] = np.asarray(cfg.stiffness) * scale
+        q = np.broadcast_to(self._q0, (n, N, 8)).copy()
+        if cfg.initial_position_noise > 0.0:
+            q[..., 0:3] += rng.normal(0.0, cfg.initial_position_noise, size=(n, N, 3))
+        if cfg.initial_angle_noise > 0.0:
+            q[..., 3:8] += rng.normal(0.0, cfg.initial_angle_noise, size=(n, N, 5))
+        x = kinematics(q, self.arm).x  # (n, N, 3)
+        if cfg.payload_initial_position is None:
+            x_c = x.mean(axis=1)
+        else:
+            x_c = np.broadcast_to(np.asarray(cfg.payload_initial_position), (n, 3)).copy()
+        self.params.offsets[idx] = x - x_c[:, None, :]
+        if cfg.initial_deformation_noise > 0.0:
+            x_c = x_c + rng.normal(0.0, cfg.initial_deformation_noise, size=(n, 3))
+        self.q[idx] = q
+        self.payload_position[idx] = x_c
+        self.payload_velocity[idx] = 0.0
+        self._v_ee[idx] = 0.0
+        self.time[idx] = 0.0
+        self.steps[idx] = 0
+        horizon = cfg.max_steps * cfg.dt
+        if self.schedule_params.shape[1] > 0:
+            self.schedule_params[idx] = cfg.desired_velocity.draw(rng, n, horizon)
+        self._observe(idx, np.zeros((n, N, 3)))
+
+    def desired_velocity(self) -> np.ndarray:
+        """v_d at the current time of each environment, (B, 3) m/s."""
+        return self.config.desired_velocity.evaluate(self.time, self.schedule_params)
+
+    def step(self, command: np.ndarray) -> None:
+        """Advance every environment by one control step dt under `command` (B, N, 3).
+
+        The command (end-effector velocity in m/s, or applied force in N) is held over dt;
+        the coupled ODE is integrated with n_substeps RK4 steps, so the contact force seen
+        after the step is the force acting on the payload at that instant.
+        """
+        command = np.asarray(command, dtype=float)
+        if command.shape != self.q.shape[:2] + (3,):
+            raise ValueError(
+                f"command: expected shape {self.q.shape[:2] + (3,)}, got {command.shape}"
+            )
+        if not np.all(np.isfinite(command)):
+            raise ValueError("command: contains NaN or inf")
+
+        def deriv(y: tuple) -> tuple:
+            return derivatives(y, command, self.params)
+
+        state = (self.q, self.payload_position, self.payload_velocity, self._v_ee)
+        with np.errstate(all="ignore"):  # a blow-up is detected and reported, not warned
+            for _ in range(self.n_substeps):
+                state = rk4_step(deriv, state, self.h)
+        self.q, self.payload_position, self.payload_velocity, self._v_ee = state
+        self.time = self.time + self.config.dt
+        self.steps = self.steps + 1
+        idx = np.arange(self.n_envs)
+        self._observe(idx, command)
+
+    def _observe(self, idx: np.ndarray, command: np.ndarray) -> None:
+        """Recompute the derived quantities of environments `idx` from the state."""
+        p = self.params
+        with np.errstate(all="ignore"):
+            kin, z, f = contact_state(
+                self.q[idx],
+                self.payload_position[idx],
+                p.offsets[idx],
+                p.stiffness[idx],
+                p.arm,
+                p.contact,
+            )
+            ee_velocity = self._v_ee[idx] if p.force_level else command
+            inv = partial_inverse(
+                kin.J_t, ee_velocity, p.coordinates, p.singular_threshold, p.max_damping
+            )
+        self.ee_position[idx] = kin.x
+        self.elbow_position[idx] = kin.elbow
+        self.ee_velocity[idx] = inv.velocity
+        self.deformation[idx] = z
+        self.contact_force[idx] = f
+        self.condition[idx] = inv.condition
+
+    def is_finite(self) -> np.ndarray:
+        """(B,) True where every state variable is finite."""
+        return (
+            np.isfinite(self.q).all(axis=(1, 2))
+            & np.isfinite(self.payload_position).all(axis=1)
+            & np.isfinite(self.payload_velocity).all(axis=1)
+            & np.isfinite(self._v_ee).all(axis=(1, 2))
+            & np.isfinite(self.contact_force).all(axis=(1, 2))
+        )
+
+    def energy(self) -> np.ndarray:
+        """Mechanical energy (B,) J: payload kinetic + gravitational + contact potentials,
+        plus the end-effector kinetic energy in force mode (agents' weight is compensated)."""
+        p = self.params
+        e = 0.5 * p.payload_mass * np.einsum("bi,bi->b", self.payload_velocity, self.payload_velocity)
+        e = e + p.payload_mass * p.gravity * self.payload_position[:, 2]
+        e = e + p.contact.energy(self.deformation, p.stiffness).sum(axis=1)
+        if p.force_level:
+            e = e + 0.5 * np.einsum("n,bni,bni->b", p.agent_mass, self._v_ee, self._v_ee)
+        return e
+
