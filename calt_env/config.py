@@ -147,14 +147,22 @@ class TransportConfig:
             )
         set_(self, "stiffness", _per_agent("stiffness", self.stiffness, n, ()))
         _all_positive("stiffness", self.stiffness)
-        set_(self, "stiffness_scale_range", _range("stiffness_scale_range", self.stiffness_scale_range))
+        set_(
+            self,
+            "stiffness_scale_range",
+            _range("stiffness_scale_range", self.stiffness_scale_range),
+        )
         set_(self, "joint_axes", _per_agent("joint_axes", self.joint_axes, n, (2, 3)))
         axes_norm = np.linalg.norm(np.asarray(self.joint_axes), axis=-1)
         if np.any(axes_norm < 1e-9):
             raise ValueError("joint_axes: every joint axis must be a non-zero vector")
         set_(self, "link_vectors", _per_agent("link_vectors", self.link_vectors, n, (2, 3)))
         set_(self, "initial_q", _per_agent("initial_q", self.initial_q, n, (8,)))
-        set_(self, "squeeze_setpoints", _per_agent("squeeze_setpoints", self.squeeze_setpoints, n, (2,)))
+        set_(
+            self,
+            "squeeze_setpoints",
+            _per_agent("squeeze_setpoints", self.squeeze_setpoints, n, (2,)),
+        )
         sums = np.asarray(self.squeeze_setpoints).sum(axis=0)
         scale = max(1.0, float(np.abs(np.asarray(self.squeeze_setpoints)).max()))
         for axis, total in zip("xy", sums):
@@ -234,9 +242,7 @@ def check_known_fields(overrides: dict[str, Any]) -> None:
     known = {f.name for f in dataclasses.fields(TransportConfig)}
     unknown = sorted(set(overrides) - known)
     if unknown:
-        raise ValueError(
-            f"unknown configuration keyword(s) {unknown}; known: {sorted(known)}"
-        )
+        raise ValueError(f"unknown configuration keyword(s) {unknown}; known: {sorted(known)}")
 
 
 def as_schedule(value: Any) -> VelocitySchedule:
@@ -249,7 +255,9 @@ def as_schedule(value: Any) -> VelocitySchedule:
         known = {f.name for f in dataclasses.fields(VelocitySchedule)}
         unknown = sorted(set(value) - known)
         if unknown:
-            raise ValueError(f"desired_velocity: unknown field(s) {unknown}; known: {sorted(known)}")
+            raise ValueError(
+                f"desired_velocity: unknown field(s) {unknown}; known: {sorted(known)}"
+            )
         return VelocitySchedule(**value)
     try:
         return VelocitySchedule(kind="constant", velocity=tuple(np.asarray(value, dtype=float)))

@@ -29,9 +29,11 @@ def main(argv: list[str] | None = None) -> None:
         f"{args.scenario}: {cfg.n_agents} agents, payload {cfg.payload_mass} kg, dt {cfg.dt} s, "
         f"{env.sim.n_substeps} sub-step(s); policy: x' = v_d + K (f^d - f), f^d_z = M g / N"
     )
-    print(f"{'t (s)':>6} {'payload velocity (m/s)':>26} " + " ".join(
-        f"{'f_' + a + ' (N)':>24}" for a in env.possible_agents
-    ) + f" {'sum f_z':>8}")
+    print(
+        f"{'t (s)':>6} {'payload velocity (m/s)':>26} "
+        + " ".join(f"{'f_' + a + ' (N)':>24}" for a in env.possible_agents)
+        + f" {'sum f_z':>8}"
+    )
     every = max(1, int(round(0.2 / cfg.dt)))
     step, reason, total = 0, None, 0.0
     while env.agents:

@@ -1,9 +1,9 @@
 """Named scenarios: complete TransportConfigs, each open to keyword overrides.
 
-    >>> from calt_env import scenarios
-    >>> scenarios.names()
-    ('paper-5.1', 'paper-5.2', 'ring', 'randomized')
-    >>> cfg = scenarios.make("ring", n_agents=6, payload_mass=(0.2, 2.0))
+>>> from calt_env import scenarios
+>>> scenarios.names()
+('paper-5.1', 'paper-5.2', 'ring', 'randomized')
+>>> cfg = scenarios.make("ring", n_agents=6, payload_mass=(0.2, 2.0))
 """
 
 from __future__ import annotations

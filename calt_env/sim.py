@@ -177,10 +177,13 @@ class TransportSim:
         """Mechanical energy (B,) J: payload kinetic + gravitational + contact potentials,
         plus the end-effector kinetic energy in force mode (agents' weight is compensated)."""
         p = self.params
-        e = 0.5 * p.payload_mass * np.einsum("bi,bi->b", self.payload_velocity, self.payload_velocity)
+        e = (
+            0.5
+            * p.payload_mass
+            * np.einsum("bi,bi->b", self.payload_velocity, self.payload_velocity)
+        )
         e = e + p.payload_mass * p.gravity * self.payload_position[:, 2]
         e = e + p.contact.energy(self.deformation, p.stiffness).sum(axis=1)
         if p.force_level:
             e = e + 0.5 * np.einsum("n,bni,bni->b", p.agent_mass, self._v_ee, self._v_ee)
         return e
-

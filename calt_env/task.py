@@ -28,7 +28,12 @@ REWARD_FLOOR = -1e6  # rewards are clipped here; only a non-finite state can rea
 
 def observation_layout(config: TransportConfig) -> dict[str, slice]:
     """Named slices of one agent's observation vector."""
-    fields = [("velocity", 3), ("contact_force", 3), ("desired_velocity", 3), ("squeeze_setpoint", 2)]
+    fields = [
+        ("velocity", 3),
+        ("contact_force", 3),
+        ("desired_velocity", 3),
+        ("squeeze_setpoint", 2),
+    ]
     if config.observe_configuration:
         fields.append(("configuration", 8))
     if config.observe_time:

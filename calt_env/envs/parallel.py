@@ -35,7 +35,9 @@ def validate_actions(actions: Any, agents: list[str]) -> np.ndarray:
     ValueError that names the agent. Values are not clipped here.
     """
     if not isinstance(actions, dict):
-        raise ValueError(f"actions: expected a dict keyed by agent id, got {type(actions).__name__}")
+        raise ValueError(
+            f"actions: expected a dict keyed by agent id, got {type(actions).__name__}"
+        )
     missing = [a for a in agents if a not in actions]
     unknown = [a for a in actions if a not in agents]
     if missing or unknown:
@@ -45,7 +47,9 @@ def validate_actions(actions: Any, agents: list[str]) -> np.ndarray:
         try:
             a = np.asarray(actions[agent], dtype=float)
         except (TypeError, ValueError) as exc:
-            raise ValueError(f"actions[{agent!r}]: not a numeric array: {actions[agent]!r}") from exc
+            raise ValueError(
+                f"actions[{agent!r}]: not a numeric array: {actions[agent]!r}"
+            ) from exc
         if a.shape != (3,):
             raise ValueError(f"actions[{agent!r}]: expected shape (3,), got {a.shape}")
         if not np.all(np.isfinite(a)):

@@ -59,9 +59,7 @@ def derivatives(state: tuple, command: np.ndarray, p: DynamicsParams) -> tuple:
     q, x_c, v_c, v_ee = state
     kin, _, f = contact_state(q, x_c, p.offsets, p.stiffness, p.arm, p.contact)
     ee_velocity = v_ee if p.force_level else command
-    inv = partial_inverse(
-        kin.J_t, ee_velocity, p.coordinates, p.singular_threshold, p.max_damping
-    )
+    inv = partial_inverse(kin.J_t, ee_velocity, p.coordinates, p.singular_threshold, p.max_damping)
     a_c = f.sum(axis=1) / p.payload_mass[:, None]  # (7): M_c x_c'' = sum f_i - M_c g e3
     a_c[:, 2] -= p.gravity
     if p.force_level:
