@@ -98,7 +98,10 @@ class TransportConfig:
     action_mode: str = "velocity"
     v_max: float = 1.0  # m/s per component at |action| = 1 (velocity mode)
     f_max: float = 20.0  # N per component at |action| = 1 (force mode)
-    inverse_coordinates: tuple[int, int, int] = (0, 1, 5)  # x, y, roll: eqs (55)-(56)
+    # Coordinates of q moved by the partial inverse (55)-(56). None: the paper's (x, y, roll)
+    # in velocity mode; (x, y, z) in force mode, where the quadrotor's thrust moves its body
+    # in every axis and rolling to move vertically would turn singular under a sagging load.
+    inverse_coordinates: tuple[int, int, int] | None = None
     singular_threshold: float = 0.02  # sigma_min of J_s below which damping starts
     max_damping: float = 0.02  # damped-least-squares lambda reached at sigma_min = 0
     dt: float = 0.01  # s, control step
@@ -178,13 +181,17 @@ class TransportConfig:
             )
         _positive("v_max", self.v_max)
         _positive("f_max", self.f_max)
-        coords = tuple(int(c) for c in self.inverse_coordinates)
-        if len(coords) != 3 or len(set(coords)) != 3 or not all(0 <= c < 8 for c in coords):
-            raise ValueError(
-                "inverse_coordinates: expected 3 distinct indices in 0..7 of "
-                f"q = (x, y, z, psi, theta, phi, eta1, eta2), got {self.inverse_coordinates!r}"
-            )
-        set_(self, "inverse_coordinates", coords)
+        if self.inverse_coordinates is not None:
+            try:
+                coords = tuple(int(c) for c in self.inverse_coordinates)
+            except (TypeError, ValueError):
+                coords = ()
+            if len(coords) != 3 or len(set(coords)) != 3 or not all(0 <= c < 8 for c in coords):
+                raise ValueError(
+                    "inverse_coordinates: expected None or 3 distinct indices in 0..7 of q = "
+                    f"(x, y, z, psi, theta, phi, eta1, eta2), got {self.inverse_coordinates!r}"
+                )
+            set_(self, "inverse_coordinates", coords)
         _positive("singular_threshold", self.singular_threshold)
         _positive("max_damping", self.max_damping)
         _positive("dt", self.dt)
@@ -218,6 +225,13 @@ class TransportConfig:
     def payload_mass_range(self) -> tuple[float, float]:
         """(low, high) payload mass in kg; equal for a fixed mass."""
         return _range("payload_mass", self.payload_mass)
+
+    @property
+    def coordinates(self) -> tuple[int, int, int]:
+        """The coordinates of q the partial inverse moves (inverse_coordinates resolved)."""
+        if self.inverse_coordinates is not None:
+            return self.inverse_coordinates
+        return (0, 1, 5) if self.action_mode == "velocity" else (0, 1, 2)
 
     @property
     def action_scale(self) -> float:

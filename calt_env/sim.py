@@ -59,7 +59,7 @@ class TransportSim:
             offsets=np.zeros((B, N, 3)),
             gravity=config.gravity,
             force_level=config.action_mode == "force",
-            coordinates=config.inverse_coordinates,
+            coordinates=config.coordinates,
             singular_threshold=config.singular_threshold,
             max_damping=config.max_damping,
         )

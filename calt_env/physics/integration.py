@@ -13,9 +13,11 @@ from calt_env.physics.contact import CONTACT_MODELS
 if TYPE_CHECKING:
     from calt_env.config import TransportConfig
 
-# Largest h * omega_max allowed per sub-step. RK4 loses (h w)^6 / 144 of an oscillation's
-# amplitude per step: 1.7e-6 at 0.25, so a resolved mode keeps its energy over long runs.
-MAX_H_OMEGA = 0.25
+# Largest h * omega_max allowed per sub-step. Per step, RK4 loses (h w)^6 / 72 of an
+# undamped oscillation's energy, i.e. 2 pi (h w)^5 / 72 = 8.7e-7 per period at h w = 0.1:
+# even the stiff payload of the authors' code (k = 2.5e5 N/m) keeps its energy to 1e-3
+# over hundreds of periods, and the phase error stays below 1e-5 rad per period.
+MAX_H_OMEGA = 0.1
 
 
 def fastest_mode(config: TransportConfig) -> float:

@@ -155,17 +155,21 @@ def partial_inverse(
 ) -> PartialInverse:
     """(x', y', phi') = J_s^-1 x_i' with J_s = J_t[:, coordinates], other rates zero (55)-(56).
 
-    Exact inverse while sigma_min(J_s) >= singular_threshold; below it, damped least squares
-    with lambda^2 = max_damping^2 (1 - (sigma_min / threshold)^2), which stays finite at a
-    singular J_s. J_t (..., N, 3, 8), velocity (..., N, 3) m/s.
+    Exact inverse while sigma_min(J_s) >= singular_threshold. Below it, damped least squares
+    per singular direction j: rate gain sigma_j / (sigma_j^2 + lambda_j^2) with lambda_j^2 =
+    max_damping^2 (1 - (sigma_j / threshold)^2), so the command's component along a vanishing
+    direction fades out smoothly instead of blowing up, and the other components stay exact.
+    J_t (..., N, 3, 8), velocity (..., N, 3) m/s.
     """
     cols = list(coordinates)
     J_s = J_t[..., :, cols]  # (..., N, 3, 3)
     U, sigma, Vt = np.linalg.svd(J_s)
     sigma_min = sigma[..., -1]
-    ratio = np.clip(sigma_min / singular_threshold, 0.0, 1.0)
-    lam2 = (max_damping**2) * (1.0 - ratio**2)  # (..., N); 0 when well conditioned
-    gain = sigma / (sigma**2 + lam2[..., None])  # (..., N, 3)
+    # Damping per singular direction: only the directions below the threshold are damped,
+    # so the well-conditioned part of the command is still realized exactly.
+    ratio = np.clip(sigma / singular_threshold, 0.0, 1.0)
+    lam2 = (max_damping**2) * (1.0 - ratio**2)  # (..., N, 3); 0 when well conditioned
+    gain = sigma / (sigma**2 + lam2)  # (..., N, 3); lam2 > 0 wherever sigma = 0
     u_t_v = np.einsum("...ji,...j->...i", U, velocity)
     rates = np.einsum("...ji,...j->...i", Vt, gain * u_t_v)  # V diag(gain) U^T v
     q_dot = np.zeros((*velocity.shape[:-1], 8))
