@@ -159,3 +159,13 @@ def test_damped_inverse_is_continuous_through_the_threshold():
     inv = partial_inverse(J_t, v, (0, 1, 5), 0.02, 0.02)
     assert np.all(np.isfinite(inv.q_dot))
     assert np.max(np.abs(np.diff(inv.q_dot[:, 0, 5]))) < 0.5
+
+
+def test_reported_condition_number_is_the_2_norm_condition_of_J_s():
+    rng = np.random.default_rng(7)
+    arm = random_arm(rng, 3)
+    q = random_q(rng, (40, 3))
+    J_t = kinematics(q, arm).J_t
+    inv = partial_inverse(J_t, rng.normal(size=(40, 3, 3)), (0, 1, 5), 0.02, 0.02)
+    expected = np.minimum(np.linalg.cond(J_t[..., :, [0, 1, 5]]), 1e16)
+    np.testing.assert_allclose(inv.condition, expected, rtol=1e-6)

@@ -146,6 +146,47 @@ class PartialInverse:
     condition: np.ndarray
 
 
+def _gram_eigenvalues(J: np.ndarray) -> np.ndarray:
+    """Eigenvalues (ascending) of J^T J for 3 x 3 matrices J (..., 3, 3), closed form.
+
+    The trigonometric solution of the symmetric 3 x 3 eigenproblem; their square roots are
+    the singular values of J.
+    """
+    A = np.einsum("...ki,...kj->...ij", J, J)
+    q = np.trace(A, axis1=-2, axis2=-1) / 3.0
+    off = A[..., 0, 1] ** 2 + A[..., 0, 2] ** 2 + A[..., 1, 2] ** 2
+    d0, d1, d2 = A[..., 0, 0] - q, A[..., 1, 1] - q, A[..., 2, 2] - q
+    p = np.sqrt((d0**2 + d1**2 + d2**2 + 2.0 * off) / 6.0)
+    safe_p = np.where(p > 0.0, p, 1.0)
+    det_b = (
+        d0 * (d1 * d2 - A[..., 1, 2] ** 2)
+        - A[..., 0, 1] * (A[..., 0, 1] * d2 - A[..., 1, 2] * A[..., 0, 2])
+        + A[..., 0, 2] * (A[..., 0, 1] * A[..., 1, 2] - d1 * A[..., 0, 2])
+    ) / safe_p**3
+    phi = np.arccos(np.clip(det_b / 2.0, -1.0, 1.0)) / 3.0
+    top = q + 2.0 * p * np.cos(phi)
+    low = q + 2.0 * p * np.cos(phi + 2.0 * np.pi / 3.0)
+    eig = np.stack([low, 3.0 * q - top - low, top], axis=-1)
+    return np.maximum(eig, 0.0)
+
+
+def _solve3(J: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """J^-1 v for invertible 3 x 3 matrices (..., 3, 3) by the adjugate (Cramer's rule)."""
+    c0, c1, c2 = J[..., :, 0], J[..., :, 1], J[..., :, 2]
+    det = np.einsum("...i,...i->...", c0, np.cross(c1, c2))
+    return (
+        np.stack(
+            [
+                np.einsum("...i,...i->...", v, np.cross(c1, c2)),
+                np.einsum("...i,...i->...", c0, np.cross(v, c2)),
+                np.einsum("...i,...i->...", c0, np.cross(c1, v)),
+            ],
+            axis=-1,
+        )
+        / det[..., None]
+    )
+
+
 def partial_inverse(
     J_t: np.ndarray,
     velocity: np.ndarray,
@@ -163,19 +204,35 @@ def partial_inverse(
     """
     cols = list(coordinates)
     J_s = J_t[..., :, cols]  # (..., N, 3, 3)
-    U, sigma, Vt = np.linalg.svd(J_s)
-    sigma_min = sigma[..., -1]
-    # Damping per singular direction: only the directions below the threshold are damped,
-    # so the well-conditioned part of the command is still realized exactly.
-    ratio = np.clip(sigma / singular_threshold, 0.0, 1.0)
-    lam2 = (max_damping**2) * (1.0 - ratio**2)  # (..., N, 3); 0 when well conditioned
-    gain = sigma / (sigma**2 + lam2)  # (..., N, 3); lam2 > 0 wherever sigma = 0
-    u_t_v = np.einsum("...ji,...j->...i", U, velocity)
-    rates = np.einsum("...ji,...j->...i", Vt, gain * u_t_v)  # V diag(gain) U^T v
+    sigma2 = _gram_eigenvalues(J_s)  # (..., N, 3) ascending
+    # Margin: the closed form loses accuracy in sigma_min near singularity; the SVD path
+    # below decides there, and is exact at the threshold, so the switch is continuous.
+    near = sigma2[..., 0] < (1.1 * singular_threshold) ** 2
+    rates = np.empty_like(velocity)
+    well = ~near
+    if well.any():
+        rates[well] = _solve3(J_s[well], velocity[well])
+    if near.any():
+        rates[near] = _damped_rates(J_s[near], velocity[near], singular_threshold, max_damping)
+        sigma2[near] = np.linalg.svd(J_s[near], compute_uv=False)[..., ::-1] ** 2
     q_dot = np.zeros((*velocity.shape[:-1], 8))
     q_dot[..., cols] = rates
     realized = np.einsum("...ij,...j->...i", J_s, rates)
-    with np.errstate(divide="ignore"):
-        condition = np.minimum(sigma[..., 0] / sigma_min, CONDITION_CAP)
-    condition = np.where(sigma_min > 0.0, condition, CONDITION_CAP)
-    return PartialInverse(q_dot=q_dot, velocity=realized, condition=condition)
+    sigma_min, sigma_max = np.sqrt(sigma2[..., 0]), np.sqrt(sigma2[..., 2])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        condition = np.where(sigma_min > 0.0, sigma_max / sigma_min, CONDITION_CAP)
+    return PartialInverse(
+        q_dot=q_dot, velocity=realized, condition=np.minimum(condition, CONDITION_CAP)
+    )
+
+
+def _damped_rates(
+    J_s: np.ndarray, velocity: np.ndarray, singular_threshold: float, max_damping: float
+) -> np.ndarray:
+    """Damped least-squares rates V diag(gain) U^T v for (M, 3, 3) matrices near singularity."""
+    U, sigma, Vt = np.linalg.svd(J_s)
+    ratio = np.clip(sigma / singular_threshold, 0.0, 1.0)
+    lam2 = (max_damping**2) * (1.0 - ratio**2)  # 0 for directions above the threshold
+    gain = sigma / (sigma**2 + lam2)  # lam2 > 0 wherever sigma = 0
+    u_t_v = np.einsum("...ji,...j->...i", U, velocity)
+    return np.einsum("...ji,...j->...i", Vt, gain * u_t_v)
