@@ -102,8 +102,11 @@ class TransportConfig:
     # in velocity mode; (x, y, z) in force mode, where the quadrotor's thrust moves its body
     # in every axis and rolling to move vertically would turn singular under a sagging load.
     inverse_coordinates: tuple[int, int, int] | None = None
-    singular_threshold: float = 0.02  # sigma_min of J_s below which damping starts
-    max_damping: float = 0.02  # damped-least-squares lambda reached at sigma_min = 0
+    # Damped least squares below sigma_j(J_s) = singular_threshold, reaching lambda =
+    # max_damping at sigma_j = 0. Equal values make the damped gain linear, sigma / lambda^2
+    # (see partial_inverse); the paper's arm has sigma_min = 0.175 at q(0), so it is exact.
+    singular_threshold: float = 0.1
+    max_damping: float = 0.1
     dt: float = 0.01  # s, control step
     substeps: int | None = None  # physics sub-steps per control step; None: derived
     max_steps: int = 200  # control steps before truncation
@@ -184,6 +187,8 @@ class TransportConfig:
         if self.inverse_coordinates is not None:
             try:
                 coords = tuple(int(c) for c in self.inverse_coordinates)
+                if any(c != raw for c, raw in zip(coords, self.inverse_coordinates)):
+                    coords = ()  # 5.5 is not an index
             except (TypeError, ValueError):
                 coords = ()
             if len(coords) != 3 or len(set(coords)) != 3 or not all(0 <= c < 8 for c in coords):

@@ -22,7 +22,7 @@ class VelocitySchedule:
       - "constant": v_d = `velocity` (paper Sec. 5.1 uses (0.2, 0, 0)).
       - "paper-turn": Sec. 5.2 exactly as printed, with s = `speed`: (s, 0, 0) for t <= t0,
         (s - s sin(t - t0), s sin(t - t0), 0) for t0 < t <= t0 + 2, (0, s, 0) afterwards.
-        It jumps at t0 + 2 s (from about (0.18 s, 0.91 s, 0)), as the paper does.
+        It jumps at t0 + 2 s (from about (0.09 s, 0.91 s, 0)), as the paper does.
       - "smooth-turn": the same curve, but the turn ends at t0 + pi/2 s where it meets
         (0, s, 0), so v_d is continuous.
       - "random-piecewise": constant segments of `segment_duration` s, each a horizontal

@@ -63,6 +63,12 @@ class TransportSim:
             singular_threshold=config.singular_threshold,
             max_damping=config.max_damping,
         )
+        # With J_s = I (quadrotor-position coordinates) every velocity is realizable.
+        self._project_velocity = self.params.force_level and not set(config.coordinates) <= {
+            0,
+            1,
+            2,
+        }
         horizon = config.max_steps * config.dt
         self.schedule_params = config.desired_velocity.draw(np.random.default_rng(0), B, horizon)
 
@@ -134,11 +140,26 @@ class TransportSim:
         with np.errstate(all="ignore"):  # a blow-up is detected and reported, not warned
             for _ in range(self.n_substeps):
                 state = rk4_step(deriv, state, self.h)
+                if self._project_velocity:
+                    state = state[:3] + (self._realizable(state[0], state[3]),)
         self.q, self.payload_position, self.payload_velocity, self._v_ee = state
         self.time = self.time + self.config.dt
         self.steps = self.steps + 1
         idx = np.arange(self.n_envs)
         self._observe(idx, command)
+
+    def _realizable(self, q: np.ndarray, v_ee: np.ndarray) -> np.ndarray:
+        """The part of v_ee (B, N, 3) the arm can realize at q: J_s J_s^+ v_ee.
+
+        Force mode with angular inverse coordinates only: where J_s turns singular, the
+        velocity along the lost direction is absorbed (as by a joint limit) instead of
+        accumulating in a velocity the end-effector does not have.
+        """
+        p = self.params
+        J_t = kinematics(q, self.arm).J_t
+        return partial_inverse(
+            J_t, v_ee, p.coordinates, p.singular_threshold, p.max_damping
+        ).velocity
 
     def _observe(self, idx: np.ndarray, command: np.ndarray) -> None:
         """Recompute the derived quantities of environments `idx` from the state."""

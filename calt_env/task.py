@@ -133,7 +133,11 @@ class TransportTask:
         return np.where(np.isfinite(reward), reward, REWARD_FLOOR)
 
     def termination(self, sim: TransportSim) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(terminated (B,), truncated (B,), reason codes (B,)); the first reason found wins."""
+        """(terminated (B,), truncated (B,), reason codes (B,)).
+
+        Where several limits are hit at once, deformation wins over collision, collision over
+        roll, and a non-finite state over them all.
+        """
         cfg = self.config
         finite = sim.is_finite()
         with np.errstate(invalid="ignore"):

@@ -193,3 +193,43 @@ def test_contact_force_is_the_force_on_the_payload_now():
     v0 = probe.payload_velocity.copy()
     probe.step(np.zeros((2, 2, 3)))
     np.testing.assert_allclose((probe.payload_velocity - v0) / 1e-6, expected_accel, rtol=1e-4)
+
+
+def test_vertical_command_into_the_singularity_settles_without_chatter():
+    """Commanding the end-effector down forever rolls the arm into its singular pose
+    (lever in the y-z plane vanishing, roll = -pi/4 for agent 0). The derived sub-steps keep
+    the damped inverse's kinematic mode stable, so the roll settles instead of chattering."""
+    cfg = scenarios.make("paper-5.1", max_roll=1.5)
+    sim = TransportSim(cfg, n_envs=1)
+    sim.reset(np.random.default_rng(0))
+    command = np.zeros((1, 2, 3))
+    command[..., 2] = -cfg.v_max
+    rolls = []
+    for _ in range(200):
+        sim.step(command)
+        rolls.append(sim.q[0, 0, 5])
+    assert np.all(np.isfinite(sim.q))
+    assert np.ptp(rolls[-50:]) < 1e-6, np.ptp(rolls[-50:])
+    assert abs(rolls[-1] + np.pi / 4) < 1e-3
+    assert sim.condition[0, 0] > 1e6
+
+
+def test_force_mode_velocity_cannot_outrun_a_singular_arm():
+    """Force mode over (x, y, roll): the integrated end-effector velocity stays what the arm
+    realizes, and the energy never grows (the lost direction is absorbed, not stored)."""
+    cfg = scenarios.make(
+        "paper-5.1",
+        action_mode="force",
+        inverse_coordinates=(0, 1, 5),
+        initial_deformation_noise=0.01,
+        max_steps=300,
+    )
+    sim = TransportSim(cfg, n_envs=2)
+    sim.reset(np.random.default_rng(1))
+    e0 = sim.energy()
+    for _ in range(300):
+        sim.step(np.zeros((2, 2, 3)))
+        assert np.all(sim.energy() <= e0 + 1e-6)
+    # Without the projection this gap grew to 2 m/s; with it, only the damping's own
+    # shrinkage J_s J_s^+ (below 1 inside the damped band) separates the two.
+    np.testing.assert_allclose(sim._v_ee, sim.ee_velocity, atol=1e-2)

@@ -45,8 +45,11 @@ def validate_actions(actions: Any, agents: list[str]) -> np.ndarray:
     out = np.empty((len(agents), 3))
     for i, agent in enumerate(agents):
         try:
-            a = np.asarray(actions[agent], dtype=float)
-        except (TypeError, ValueError) as exc:
+            a = np.asarray(actions[agent])
+            if a.dtype.kind not in "iufO":  # no bool, complex, string, bytes or dates
+                raise TypeError(f"dtype {a.dtype}")
+            a = a.astype(float)
+        except (TypeError, ValueError, OverflowError) as exc:
             raise ValueError(
                 f"actions[{agent!r}]: not a numeric array: {actions[agent]!r}"
             ) from exc

@@ -41,21 +41,47 @@ def fastest_mode(config: TransportConfig) -> float:
     return math.sqrt(omega2)
 
 
+# Largest h * rate allowed for the kinematic mode of the damped inverse (RK4 is stable up
+# to 2.78 on the negative real axis).
+MAX_H_RATE = 2.0
+
+
+def kinematic_rate(config: TransportConfig) -> float:
+    """Bound on how fast the rates q' = J_s^+(q) u change with q, 1/s, in velocity mode.
+
+    Near a singular J_s the damped gain has slope at most 1 / max_damping^2 in sigma, sigma
+    moves at most |x_b| per radian, and |u| <= sqrt(3) v_max, so the rates relax at most at
+    sqrt(3) v_max max_i(|p12_i| + |p2T_i|) / max_damping^2. Zero when J_s is constant
+    (only quadrotor-position coordinates) or at the force level (u is not a velocity).
+    """
+    if config.action_mode != "velocity" or set(config.coordinates) <= {0, 1, 2}:
+        return 0.0
+    reach = max(math.hypot(*a) + math.hypot(*b) for a, b in config.link_vectors)
+    return math.sqrt(3.0) * config.v_max * reach / config.max_damping**2
+
+
 def resolve_substeps(config: TransportConfig) -> int:
     """Sub-steps per control step: derived when `substeps` is None, else validated.
 
-    Raises ValueError when an explicit `substeps` leaves h * omega_max above MAX_H_OMEGA.
+    The sub-step h must resolve the fastest oscillation (h * omega_max <= MAX_H_OMEGA) and
+    keep the kinematic mode stable (h * kinematic_rate <= MAX_H_RATE). Raises ValueError when
+    an explicit `substeps` violates either.
     """
-    omega = fastest_mode(config)
-    needed = max(1, math.ceil(config.dt * omega / MAX_H_OMEGA - 1e-12))
+    omega, rate = fastest_mode(config), kinematic_rate(config)
+    needed = max(
+        1,
+        math.ceil(config.dt * omega / MAX_H_OMEGA - 1e-12),
+        math.ceil(config.dt * rate / MAX_H_RATE - 1e-12),
+    )
     if config.substeps is None:
         return needed
     if config.substeps < needed:
         h = config.dt / config.substeps
         raise ValueError(
-            f"substeps: {config.substeps} sub-steps of {h:.3g} s give h*omega_max = "
-            f"{h * omega:.3g} > {MAX_H_OMEGA} for omega_max = {omega:.4g} rad/s "
-            f"(stiffness vs. payload mass); need at least {needed}"
+            f"substeps: {config.substeps} sub-steps of {h:.3g} s are too few; need at least "
+            f"{needed}: h*omega_max = {h * omega:.3g} (limit {MAX_H_OMEGA}, omega_max = "
+            f"{omega:.4g} rad/s from stiffness vs. mass) and h*rate = {h * rate:.3g} (limit "
+            f"{MAX_H_RATE}, kinematic rate {rate:.4g} 1/s from v_max and max_damping)"
         )
     return int(config.substeps)
 

@@ -1,0 +1,18 @@
+"""Scripted controllers for calt_env, each a calt_env.policy.Policy.
+
+- `AdaptiveController`: the paper's adaptive decentralized law, sign corrected (PAPER.md Sec. 3).
+- `KnownMassController`: Bai & Wen (2010) with the true mass, an oracle.
+- `ZeroPolicy`, `RandomPolicy`: lower references.
+"""
+
+from baselines.adaptive import AdaptiveController, default_gamma
+from baselines.known_mass import KnownMassController
+from baselines.trivial import RandomPolicy, ZeroPolicy
+
+__all__ = [
+    "AdaptiveController",
+    "KnownMassController",
+    "RandomPolicy",
+    "ZeroPolicy",
+    "default_gamma",
+]

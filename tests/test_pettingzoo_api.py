@@ -1,0 +1,304 @@
+"""PettingZoo conformance and the env's own API contract (spaces, infos, layout, episode end)."""
+
+from __future__ import annotations
+
+import functools
+
+import numpy as np
+import pytest
+from pettingzoo.test import (
+    api_test,
+    max_cycles_test,
+    parallel_api_test,
+    render_test,
+    seed_test,
+)
+
+import calt_env
+from calt_env.task import observation_layout
+
+INFO_KEYS = {
+    "end_effector_position",
+    "payload_velocity",
+    "contact_force",
+    "deformation",
+    "jacobian_condition",
+    "termination_reason",
+}
+REASON_NAMES = {
+    "deformation_limit",
+    "quadrotor_collision",
+    "roll_limit",
+    "non_finite",
+    "max_steps",
+}
+NUM_CYCLES = 150
+
+# The PettingZoo suites run on a subset of the shared cases to keep the runtime small.
+PZ_CASES = [
+    ("paper-5.1", {}),
+    ("ring", {"n_agents": 4}),
+    ("randomized", {}),
+    ("paper-5.1", {"action_mode": "force"}),
+]
+PZ_IDS = ["paper-5.1", "ring-4", "randomized", "paper-5.1-force"]
+
+
+# --- pettingzoo.test -------------------------------------------------------------------------
+@pytest.mark.parametrize(("scenario", "kw"), PZ_CASES, ids=PZ_IDS)
+def test_parallel_api(scenario, kw):
+    parallel_api_test(calt_env.parallel_env(scenario, **kw), num_cycles=NUM_CYCLES)
+
+
+@pytest.mark.parametrize(("scenario", "kw"), PZ_CASES, ids=PZ_IDS)
+def test_aec_api(scenario, kw):
+    api_test(calt_env.env(scenario, **kw), num_cycles=NUM_CYCLES)
+
+
+@pytest.mark.parametrize(("scenario", "kw"), PZ_CASES, ids=PZ_IDS)
+def test_aec_seed(scenario, kw):
+    seed_test(functools.partial(calt_env.env, scenario, **kw), num_cycles=NUM_CYCLES)
+
+
+def test_max_cycles():
+    max_cycles_test(calt_env)
+
+
+@pytest.mark.parametrize(("scenario", "kw"), PZ_CASES[:2], ids=PZ_IDS[:2])
+def test_render(scenario, kw):
+    render_test(functools.partial(calt_env.env, scenario, **kw))
+
+
+# --- helpers ---------------------------------------------------------------------------------
+def _check_obs(env, observations):
+    assert set(observations) == set(env.possible_agents)
+    for agent, obs in observations.items():
+        space = env.observation_space(agent)
+        assert isinstance(obs, np.ndarray)
+        assert obs.dtype == space.dtype == np.float32
+        assert obs.shape == space.shape
+        assert np.all(np.isfinite(obs)), f"{agent}: non-finite observation {obs}"
+        assert space.contains(obs), f"{agent}: observation outside its space"
+
+
+def _check_state(env):
+    state = env.state()
+    assert isinstance(state, np.ndarray)
+    assert state.dtype == env.state_space.dtype == np.float32
+    assert np.all(np.isfinite(state))
+    assert env.state_space.contains(state)
+
+
+def _check_infos(env, infos, reason_expected_none):
+    assert set(infos) == set(env.possible_agents)
+    for agent, info in infos.items():
+        assert set(info) == INFO_KEYS, f"{agent}: info keys {sorted(info)}"
+        assert np.shape(info["end_effector_position"]) == (3,)
+        assert np.shape(info["payload_velocity"]) == (3,)
+        assert np.shape(info["contact_force"]) == (3,)
+        assert np.shape(info["deformation"]) == (3,)
+        assert isinstance(info["jacobian_condition"], float)
+        reason = info["termination_reason"]
+        if reason_expected_none:
+            assert reason is None, f"{agent}: reason {reason!r} while the episode goes on"
+        else:
+            assert reason in REASON_NAMES, f"{agent}: reason {reason!r}"
+
+
+def _random_episode(env, seed):
+    """Run one episode under uniform random actions, checking every step; return its length."""
+    rng = np.random.default_rng(seed)
+    observations, infos = env.reset(seed=seed)
+    _check_obs(env, observations)
+    _check_state(env)
+    _check_infos(env, infos, reason_expected_none=True)
+    steps = 0
+    while env.agents:
+        live = list(env.agents)
+        actions = {a: rng.uniform(-1.0, 1.0, 3).astype(np.float32) for a in live}
+        observations, rewards, terms, truncs, infos = env.step(actions)
+        steps += 1
+        _check_obs(env, observations)
+        _check_state(env)
+        assert set(rewards) == set(terms) == set(truncs) == set(live)
+        assert all(isinstance(r, float) and np.isfinite(r) for r in rewards.values())
+        # all agents end together
+        assert len(set(terms.values())) == 1, terms
+        assert len(set(truncs.values())) == 1, truncs
+        done = terms[live[0]] or truncs[live[0]]
+        _check_infos(env, infos, reason_expected_none=not done)
+        reasons = {info["termination_reason"] for info in infos.values()}
+        assert len(reasons) == 1
+        if done:
+            assert env.agents == []
+            if truncs[live[0]]:
+                assert not terms[live[0]]
+                assert reasons == {"max_steps"}
+                assert steps == env.config.max_steps
+            else:
+                assert "max_steps" not in reasons
+        else:
+            assert env.agents == live
+        assert steps <= env.config.max_steps
+    return steps
+
+
+# --- observation, state and info contract ---------------------------------------------------
+def test_random_episodes_obs_state_infos(case):
+    scenario, kw = case
+    env = calt_env.parallel_env(scenario, **kw)
+    for seed in (0, 1):
+        assert _random_episode(env, seed) >= 1
+
+
+def test_optional_fields_random_episode():
+    env = calt_env.parallel_env("randomized", observe_configuration=True, observe_time=True)
+    _random_episode(env, seed=3)
+
+
+def test_zero_action_truncates_at_max_steps(case):
+    scenario, kw = case
+    max_steps = 25
+    env = calt_env.parallel_env(scenario, max_steps=max_steps, **kw)
+    env.reset(seed=0)
+    zero = {a: np.zeros(3, np.float32) for a in env.possible_agents}
+    for k in range(1, max_steps + 1):
+        _, _, terms, truncs, infos = env.step(zero)
+        assert not any(terms.values()), f"terminated at step {k}: {infos}"
+        if k < max_steps:
+            assert not any(truncs.values()), f"truncated early at step {k}"
+            assert env.agents == env.possible_agents
+    assert all(truncs.values()) and set(truncs) == set(env.possible_agents)
+    assert all(info["termination_reason"] == "max_steps" for info in infos.values())
+    assert env.agents == []
+
+
+# --- obs_layout ------------------------------------------------------------------------------
+@pytest.mark.parametrize(
+    ("observe_configuration", "observe_time"),
+    [(False, False), (True, False), (False, True), (True, True)],
+)
+def test_obs_layout_covers_observation(observe_configuration, observe_time):
+    env = calt_env.parallel_env(
+        "paper-5.1", observe_configuration=observe_configuration, observe_time=observe_time
+    )
+    layout = env.obs_layout
+    expected = ["velocity", "contact_force", "desired_velocity", "squeeze_setpoint"]
+    if observe_configuration:
+        expected.append("configuration")
+    if observe_time:
+        expected.append("time")
+    assert set(layout) == set(expected)
+    sizes = {
+        "velocity": 3,
+        "contact_force": 3,
+        "desired_velocity": 3,
+        "squeeze_setpoint": 2,
+        "configuration": 8,
+        "time": 1,
+    }
+    dim = env.observation_space(env.possible_agents[0]).shape[0]
+    covered = np.zeros(dim, dtype=int)
+    for name, sl in layout.items():
+        idx = np.arange(dim)[sl]
+        assert idx.size == sizes[name], name
+        assert sl.stop <= dim
+        covered[idx] += 1
+    assert np.all(covered == 1), f"layout does not tile the observation exactly: {covered}"
+    assert env.task_spec.obs_dim == dim
+
+    # the slices carry what their names say
+    observations, infos = env.reset(seed=0)
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        observations, _, _, _, infos = env.step(
+            {a: rng.uniform(-1, 1, 3) for a in env.possible_agents}
+        )
+    sim = env.sim
+    for i, agent in enumerate(env.possible_agents):
+        obs = observations[agent]
+        f32 = functools.partial(np.asarray, dtype=np.float32)
+        np.testing.assert_array_equal(obs[layout["velocity"]], f32(sim.ee_velocity[0, i]))
+        np.testing.assert_array_equal(
+            obs[layout["contact_force"]], f32(infos[agent]["contact_force"])
+        )
+        np.testing.assert_array_equal(
+            obs[layout["desired_velocity"]], f32(sim.desired_velocity()[0])
+        )
+        np.testing.assert_array_equal(
+            obs[layout["squeeze_setpoint"]], f32(env.config.squeeze_setpoints[i])
+        )
+        if observe_configuration:
+            np.testing.assert_array_equal(obs[layout["configuration"]], f32(sim.q[0, i]))
+        if observe_time:
+            np.testing.assert_allclose(obs[layout["time"]], [5 * env.config.dt], rtol=1e-6)
+
+
+# --- task_spec -------------------------------------------------------------------------------
+@pytest.mark.parametrize(
+    ("scenario", "kw"),
+    [
+        ("paper-5.1", {"v_max": 2.5, "dt": 0.02}),
+        ("paper-5.1", {"action_mode": "force", "f_max": 33.0}),
+        ("ring", {"n_agents": 5, "observe_time": True}),
+        ("randomized", {"observe_configuration": True, "action_mode": "force"}),
+    ],
+)
+def test_task_spec_matches_config(scenario, kw):
+    env = calt_env.parallel_env(scenario, **kw)
+    spec, cfg = env.task_spec, env.config
+    for key, value in kw.items():
+        assert getattr(cfg, key) == value
+    assert spec.n_agents == cfg.n_agents == len(env.possible_agents)
+    assert spec.dt == cfg.dt
+    assert spec.action_mode == cfg.action_mode
+    scale = cfg.v_max if cfg.action_mode == "velocity" else cfg.f_max
+    assert spec.action_scale == scale
+    assert spec.obs_layout == observation_layout(cfg) == env.obs_layout
+    setpoints = np.asarray(spec.squeeze_setpoints)
+    assert setpoints.shape == (cfg.n_agents, 2)
+    np.testing.assert_array_equal(setpoints, np.asarray(cfg.squeeze_setpoints))
+    assert spec.max_steps == cfg.max_steps
+    assert spec.act_dim == env.action_space(env.possible_agents[0]).shape[0] == 3
+
+
+def test_action_scale_is_applied():
+    """A unit velocity action moves the end-effector at v_max (velocity mode)."""
+    env = calt_env.parallel_env("paper-5.1", v_max=0.5)
+    env.reset(seed=0)
+    env.step({a: np.array([1.0, 0.0, 0.0]) for a in env.possible_agents})
+    np.testing.assert_allclose(env.sim.ee_velocity[0, :, 0], 0.5, rtol=0.1)
+
+
+# --- rendering -------------------------------------------------------------------------------
+@pytest.mark.parametrize(("scenario", "kw"), [("paper-5.1", {}), ("ring", {"n_agents": 4})])
+def test_rgb_array_render(scenario, kw):
+    env = calt_env.parallel_env(scenario, render_mode="rgb_array", **kw)
+    env.reset(seed=0)
+    frame = env.render()
+    assert isinstance(frame, np.ndarray)
+    assert frame.ndim == 3 and frame.shape[2] == 3 and frame.shape[0] > 0 and frame.shape[1] > 0
+    assert frame.dtype == np.uint8
+    assert len(np.unique(frame.reshape(-1, 3), axis=0)) > 1, "blank frame"
+    for _ in range(10):
+        env.step({a: np.array([0.0, 0.0, 1.0]) for a in env.possible_agents})
+    later = env.render()
+    assert later.shape == frame.shape and later.dtype == np.uint8
+    assert not np.array_equal(later, frame), "frame did not change after 10 steps"
+    env.close()
+    env.close()  # idempotent
+    again = env.render()  # a closed env can render again after close()
+    assert isinstance(again, np.ndarray) and again.shape == frame.shape
+    env.close()
+
+
+def test_render_none_mode_returns_none():
+    env = calt_env.parallel_env("paper-5.1")
+    env.reset(seed=0)
+    assert env.render() is None
+    env.close()
+
+
+def test_bad_render_mode_rejected():
+    with pytest.raises(ValueError, match="render_mode"):
+        calt_env.parallel_env("paper-5.1", render_mode="ansi")
