@@ -17,7 +17,7 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 demo: $(STAMP)
-	$(PY) -m calt_env.demo
+	$(PY) -m baselines paper --out out/paper
 
 test: $(STAMP)
 	$(VENV)/bin/ruff check .

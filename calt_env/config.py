@@ -115,6 +115,9 @@ class TransportConfig:
     initial_angle_noise: float = 0.0  # rad, std of each attitude and joint angle
     initial_deformation_noise: float = 0.0  # m, std of the payload offset from the centroid
     force_noise: float = 0.0  # N, std of the contact-force sensor noise (observation only)
+    # --- a failing agent -----------------------------------------------------------------
+    failure_agent: int | None = None  # index of an agent that lets go of the payload
+    failure_time: float = math.inf  # s, when it lets go (its contact stiffness drops to 0)
     # --- reward weights -------------------------------------------------------------------
     w_payload_velocity: float = 1.0  # per (m/s)^2 of |x_c' - v_d|^2
     w_agent_velocity: float = 0.5  # per (m/s)^2 of |x_i' - v_d|^2
@@ -217,6 +220,19 @@ class TransportConfig:
             "w_action",
         ):
             _positive(name, getattr(self, name), allow_zero=True)
+        if self.failure_agent is not None and (
+            not isinstance(self.failure_agent, (int, np.integer))
+            or isinstance(self.failure_agent, bool)
+            or not 0 <= self.failure_agent < n
+        ):
+            raise ValueError(
+                f"failure_agent: must be None or an agent index in 0..{n - 1}, "
+                f"got {self.failure_agent!r}"
+            )
+        if not (isinstance(self.failure_time, (int, float)) and self.failure_time >= 0.0):
+            raise ValueError(
+                f"failure_time: must be >= 0 s (inf: never), got {self.failure_time!r}"
+            )
         _positive("max_deformation", self.max_deformation)
         _positive("min_separation", self.min_separation, allow_zero=True)
         _positive("max_roll", self.max_roll)

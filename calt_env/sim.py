@@ -50,6 +50,7 @@ class TransportSim:
         self.condition = np.ones((B, N))
         self.time = np.zeros(B)
         self.steps = np.zeros(B, dtype=np.int64)
+        self.attached = np.ones((B, N), dtype=bool)  # False once an agent has let go
         self.params = DynamicsParams(
             contact=CONTACT_MODELS[config.contact_model],
             arm=self.arm,
@@ -109,6 +110,7 @@ class TransportSim:
         self._v_ee[idx] = 0.0
         self.time[idx] = 0.0
         self.steps[idx] = 0
+        self.attached[idx] = True
         horizon = cfg.max_steps * cfg.dt
         if self.schedule_params.shape[1] > 0:
             self.schedule_params[idx] = cfg.desired_velocity.draw(rng, n, horizon)
@@ -133,6 +135,8 @@ class TransportSim:
         if not np.all(np.isfinite(command)):
             raise ValueError("command: contains NaN or inf")
 
+        self._apply_failure()
+
         def deriv(y: tuple) -> tuple:
             return derivatives(y, command, self.params)
 
@@ -147,6 +151,16 @@ class TransportSim:
         self.steps = self.steps + 1
         idx = np.arange(self.n_envs)
         self._observe(idx, command)
+
+    def _apply_failure(self) -> None:
+        """From failure_time on, the failing agent lets go: its contact stiffness is zero."""
+        cfg = self.config
+        if cfg.failure_agent is None:
+            return
+        failing = (self.time >= cfg.failure_time - 1e-9) & self.attached[:, cfg.failure_agent]
+        if failing.any():
+            self.attached[failing, cfg.failure_agent] = False
+            self.params.stiffness[failing, cfg.failure_agent] = 0.0
 
     def _realizable(self, q: np.ndarray, v_ee: np.ndarray) -> np.ndarray:
         """The part of v_ee (B, N, 3) the arm can realize at q: J_s J_s^+ v_ee.

@@ -141,7 +141,8 @@ class TransportTask:
         cfg = self.config
         finite = sim.is_finite()
         with np.errstate(invalid="ignore"):
-            torn = (np.linalg.norm(sim.deformation, axis=-1) > cfg.max_deformation).any(axis=1)
+            stretched = np.linalg.norm(sim.deformation, axis=-1) > cfg.max_deformation
+            torn = (stretched & sim.attached).any(axis=1)  # a released agent is not torn
             rolled = (np.abs(sim.q[..., 5]) > cfg.max_roll).any(axis=1)
             collided = self._collided(sim.q[..., 0:3])
         reason = np.zeros(sim.n_envs, dtype=np.int64)
