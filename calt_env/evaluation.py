@@ -15,10 +15,11 @@ from typing import Any
 import numpy as np
 
 from calt_env import scenarios
+from calt_env.batch import TransportBatch
 from calt_env.config import TransportConfig
 from calt_env.policy import Policy
 from calt_env.sim import TransportSim
-from calt_env.task import REASONS, TransportTask
+from calt_env.task import REASONS
 
 
 @dataclass
@@ -70,36 +71,30 @@ def rollout(
         if not (np.isfinite(duration) and duration > 0.0):
             raise ValueError(f"duration: must be finite and > 0 s, got {duration!r}")
         config = config.replace(max_steps=max(1, int(round(duration / config.dt))))
-    sim, task = TransportSim(config, n_envs=n_envs), TransportTask(config)
-    rng = np.random.default_rng(seed)
-    sim.reset(rng)
-    policy.reset(task.spec, n_envs=n_envs, seed=seed)
+    batch = TransportBatch(config, n_envs=n_envs)
+    sim = batch.sim
+    obs = batch.reset(seed)
+    policy.reset(batch.spec, n_envs=n_envs, seed=seed)
     T, B, N = config.max_steps + 1, n_envs, config.n_agents
     rec = _allocate(T, B, N, has_estimates=hasattr(policy, "mass_estimates"))
     alive = np.ones(B, dtype=bool)
     reason = np.zeros(B, dtype=np.int64)
-    obs = task.observe(sim, rng)
     _store(rec, 0, sim, policy, alive)
     for k in range(1, T):
-        action = np.asarray(policy.act(obs), dtype=float)
-        if action.shape != (B, N, 3):
-            raise ValueError(f"policy.act: expected shape {(B, N, 3)}, got {action.shape}")
-        if not np.all(np.isfinite(action)):
-            raise ValueError("policy.act returned NaN or inf")
-        action = np.clip(action, -1.0, 1.0)
-        sim.step(action * config.action_scale)
-        obs = task.observe(sim, rng)
-        rec["reward"][k] = np.where(alive[:, None], task.reward(sim, action), 0.0)
+        try:
+            out = batch.step(policy.act(obs))
+        except ValueError as exc:
+            raise ValueError(f"policy.act returned a bad action: {exc}") from exc
+        obs = out.obs
+        rec["reward"][k] = np.where(alive[:, None], out.reward, 0.0)
         _store(rec, k, sim, policy, alive)
-        terminated, truncated, codes = task.termination(sim)
-        ended = alive & terminated
-        reason = np.where(ended, codes, reason)
-        alive = alive & ~terminated
+        reason = np.where(alive & out.terminated, out.reason, reason)
+        alive = alive & ~out.terminated
     return RolloutRecord(
         time=config.dt * np.arange(T),
         termination_reason=[REASONS[c] for c in reason],
         payload_mass=sim.params.payload_mass.copy(),
-        squeeze_setpoints=task.spec.squeeze_setpoints.copy(),
+        squeeze_setpoints=batch.spec.squeeze_setpoints.copy(),
         gravity=config.gravity,
         config=config,
         **rec,

@@ -9,9 +9,9 @@ from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
 from calt_env import scenarios
+from calt_env.batch import TransportBatch
 from calt_env.config import TransportConfig
-from calt_env.sim import TransportSim
-from calt_env.task import REASONS, TaskSpec, TransportTask
+from calt_env.task import REASONS, TaskSpec
 
 INFO_KEYS = (
     "end_effector_position",
@@ -115,9 +115,9 @@ class TransportParallelEnv(ParallelEnv):
             )
         self.config = scenarios.make(scenario, **overrides)
         self.render_mode = render_mode
-        self.sim = TransportSim(self.config, n_envs=1)
-        self.task = TransportTask(self.config)
-        self.task_spec: TaskSpec = self.task.spec
+        self.batch = TransportBatch(self.config, n_envs=1)
+        self.sim = self.batch.sim
+        self.task_spec: TaskSpec = self.batch.spec
         self.obs_layout: dict[str, slice] = self.task_spec.obs_layout
         self.possible_agents = agent_names(self.config.n_agents)
         self.agents: list[str] = []
@@ -129,7 +129,6 @@ class TransportParallelEnv(ParallelEnv):
             a: spaces.Box(-1.0, 1.0, (3,), np.float32) for a in self.possible_agents
         }
         self.state_space = spaces.Box(-np.inf, np.inf, (self._state_dim(),), np.float32)
-        self._rng = np.random.default_rng()
         self._ended = True
         self._renderer = None
 
@@ -144,29 +143,22 @@ class TransportParallelEnv(ParallelEnv):
     def reset(
         self, seed: int | None = None, options: dict | None = None
     ) -> tuple[dict[str, np.ndarray], dict[str, dict]]:
-        if seed is not None:
-            self._rng = np.random.default_rng(seed)
-        self.sim.reset(self._rng)
+        obs = self.batch.reset(seed)[0]
         self.agents = list(self.possible_agents)
         self._ended = False
-        obs = self.task.observe(self.sim, self._rng)[0]
         return self._per_agent(obs), self._infos(None)
 
     def step(self, actions: dict[str, Any]) -> tuple[dict, dict, dict, dict, dict]:
         if self._ended:
             raise RuntimeError("step() called with no episode running; call reset() first")
-        action = np.clip(validate_actions(actions, self.possible_agents), -1.0, 1.0)
-        self.sim.step(action[None] * self.config.action_scale)
-        obs = self.task.observe(self.sim, self._rng)[0]
-        reward = self.task.reward(self.sim, action[None])[0]
-        terminated, truncated, reason = self.task.termination(self.sim)
-        term, trunc = bool(terminated[0]), bool(truncated[0])
+        out = self.batch.step(validate_actions(actions, self.possible_agents)[None])
+        term, trunc = bool(out.terminated[0]), bool(out.truncated[0])
         agents = self.agents
-        rewards = {a: float(r) for a, r in zip(agents, reward)}
+        rewards = {a: float(r) for a, r in zip(agents, out.reward[0])}
         terminations = dict.fromkeys(agents, term)
         truncations = dict.fromkeys(agents, trunc)
-        infos = self._infos(REASONS[int(reason[0])])
-        observations = self._per_agent(obs)
+        infos = self._infos(REASONS[int(out.reason[0])])
+        observations = self._per_agent(out.obs[0])
         if term or trunc:
             self._ended = True
             self.agents = []

@@ -1,0 +1,70 @@
+"""The batched task engine that every API adapter shares: simulation + task + randomness.
+
+`TransportBatch` turns normalized actions (B, N, 3) into observations, rewards and episode
+ends for B environments at once. The PettingZoo env (B = 1), the Gymnasium envs, the SB3
+VecEnv and the evaluation harness all drive this one object, so validation, clipping,
+scaling and the order of observe / reward / terminate exist once.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from calt_env.config import TransportConfig
+from calt_env.sim import TransportSim
+from calt_env.task import TransportTask
+
+
+@dataclass
+class BatchStep:
+    """The outcome of one step: obs (B, N, obs_dim) float32, reward (B, N), terminated and
+    truncated (B,) bool, reason (B,) codes of calt_env.task.REASONS, action (B, N, 3) clipped."""
+
+    obs: np.ndarray
+    reward: np.ndarray
+    terminated: np.ndarray
+    truncated: np.ndarray
+    reason: np.ndarray
+    action: np.ndarray
+
+
+class TransportBatch:
+    """B environments of one task, with the Generator that seeds them."""
+
+    def __init__(self, config: TransportConfig, n_envs: int = 1) -> None:
+        self.config = config
+        self.sim = TransportSim(config, n_envs=n_envs)
+        self.task = TransportTask(config)
+        self.spec = self.task.spec
+        self.n_envs = n_envs
+        self.rng = np.random.default_rng()
+
+    def reset(self, seed: int | None = None, mask: np.ndarray | None = None) -> np.ndarray:
+        """Start new episodes (all, or where mask (B,) is True); a seed re-seeds the Generator.
+
+        Returns the observations of every environment (B, N, obs_dim).
+        """
+        if seed is not None:
+            self.rng = np.random.default_rng(seed)
+        self.sim.reset(self.rng, mask)
+        return self.task.observe(self.sim, self.rng)
+
+    def step(self, action: np.ndarray) -> BatchStep:
+        """Advance every environment under normalized actions (B, N, 3), clipped to [-1, 1].
+
+        A NaN or inf raises ValueError before any integration; a wrong shape too.
+        """
+        action = np.asarray(action, dtype=float)
+        expected = (self.n_envs, self.config.n_agents, 3)
+        if action.shape != expected:
+            raise ValueError(f"action: expected shape {expected}, got {action.shape}")
+        if not np.all(np.isfinite(action)):
+            raise ValueError("action: contains NaN or inf")
+        action = np.clip(action, -1.0, 1.0)
+        self.sim.step(action * self.config.action_scale)
+        obs = self.task.observe(self.sim, self.rng)
+        reward = self.task.reward(self.sim, action)
+        terminated, truncated, reason = self.task.termination(self.sim)
+        return BatchStep(obs, reward, terminated, truncated, reason, action)
