@@ -1,12 +1,13 @@
 """calt_env: cooperative aerial load transport with force control, as a multi-agent env.
 
->>> import calt_env
->>> env = calt_env.parallel_env("paper-5.1")
->>> obs, infos = env.reset(seed=0)
+    >>> import calt_env
+    >>> env = calt_env.parallel_env("paper-5.1")
+    >>> obs, infos = env.reset(seed=0)
 """
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Any
 
 from calt_env import scenarios
@@ -17,14 +18,42 @@ from calt_env.task import TaskSpec
 
 __version__ = "0.1.0"
 __all__ = [
+    "GYM_IDS",
     "TaskSpec",
     "TransportConfig",
     "TransportParallelEnv",
     "VelocitySchedule",
     "env",
+    "make_gym",
+    "make_gym_vec",
+    "make_vec_env",
     "parallel_env",
     "scenarios",
 ]
+
+# Gymnasium ids (Gymnasium 1.x has no plugin entry points: registered on import).
+GYM_IDS = {
+    "calt_env/CooperativeTransport-v0": "centralized",
+    "calt_env/PartnerTransport-v0": "partner",
+}
+PAPER_5_1_STEPS = 200  # max_episode_steps declared for the ids: paper-5.1's 2 s at 0.01 s
+
+
+def _register() -> None:
+    import gymnasium
+
+    for env_id, view in GYM_IDS.items():
+        if env_id not in gymnasium.registry:
+            gymnasium.register(
+                id=env_id,
+                entry_point="calt_env.envs.gym:TransportGymEnv",
+                vector_entry_point="calt_env.envs.gym:TransportVectorEnv",
+                kwargs={"view": view},
+                max_episode_steps=PAPER_5_1_STEPS,
+            )
+
+
+_register()
 
 
 def parallel_env(
@@ -50,3 +79,44 @@ def env(
     from pettingzoo.utils import parallel_to_aec
 
     return parallel_to_aec(parallel_env(scenario, render_mode, max_cycles, **overrides))
+
+
+def make_gym(env_id: str, scenario: str | TransportConfig = "paper-5.1", **kwargs: Any):
+    """gymnasium.make(env_id, ...) with max_episode_steps set to the scenario's max_steps.
+
+    The ids declare paper-5.1's 200 steps; this keeps another scenario's own horizon.
+    Other keywords go to gymnasium.make and to the env (TransportConfig overrides).
+    """
+    import gymnasium
+
+    kwargs.setdefault("max_episode_steps", _horizon(scenario, kwargs))
+    return gymnasium.make(env_id, scenario=scenario, **kwargs)
+
+
+def make_gym_vec(
+    env_id: str, num_envs: int, scenario: str | TransportConfig = "paper-5.1", **kwargs: Any
+):
+    """gymnasium.make_vec over the batched simulation, with the scenario's own horizon."""
+    import gymnasium
+
+    kwargs.setdefault("max_episode_steps", _horizon(scenario, kwargs))
+    return gymnasium.make_vec(env_id, num_envs=num_envs, scenario=scenario, **kwargs)
+
+
+def make_vec_env(
+    scenario: str | TransportConfig = "paper-5.1",
+    n_envs: int = 1,
+    seed: int | None = None,
+    **overrides: Any,
+):
+    """An SB3 VecEnv of B = n_envs environments x N agents, one entry per agent (shared
+    policy, decentralized execution), over the batched simulation. Needs stable-baselines3."""
+    from calt_env.envs.vec import TransportVecEnv
+
+    return TransportVecEnv(scenario, n_envs=n_envs, seed=seed, **overrides)
+
+
+def _horizon(scenario: str | TransportConfig, kwargs: dict[str, Any]) -> int:
+    fields = {f.name for f in dataclasses.fields(TransportConfig)}
+    overrides = {k: v for k, v in kwargs.items() if k in fields}
+    return scenarios.make(scenario, **overrides).max_steps

@@ -24,6 +24,16 @@ REASONS = (
 )
 DEFORMATION, COLLISION, ROLL, NON_FINITE, MAX_STEPS = 1, 2, 3, 4, 5
 REWARD_FLOOR = -1e6  # rewards are clipped here; only a non-finite state can reach it
+# Observation bound, in SI units, for every field: far beyond any state an episode survives
+# (a force of 1e6 N, a speed of 1e6 m/s); observations saturate there, like a sensor's range.
+OBS_LIMIT = 1e6
+
+
+def observation_space(dim: int):
+    """The Box of a `dim`-long observation vector: float32 in [-OBS_LIMIT, OBS_LIMIT]."""
+    from gymnasium import spaces
+
+    return spaces.Box(-OBS_LIMIT, OBS_LIMIT, (dim,), np.float32)
 
 
 def observation_layout(config: TransportConfig) -> dict[str, slice]:
@@ -108,7 +118,7 @@ class TransportTask:
             obs[..., layout["time"]] = sim.time[:, None, None]
         if not np.isfinite(obs).all():  # only after a non-finite state, which terminates
             np.nan_to_num(obs, copy=False, nan=0.0, posinf=0.0, neginf=0.0)
-        return obs
+        return np.clip(obs, -OBS_LIMIT, OBS_LIMIT, out=obs)
 
     def reward(self, sim: TransportSim, action: np.ndarray) -> np.ndarray:
         """Per-agent reward (B, N): negative weighted squared errors, see TransportConfig.

@@ -11,7 +11,8 @@ from pettingzoo import ParallelEnv
 from calt_env import scenarios
 from calt_env.batch import TransportBatch
 from calt_env.config import TransportConfig
-from calt_env.task import REASONS, TaskSpec
+from calt_env.envs.validation import as_action_array
+from calt_env.task import OBS_LIMIT, REASONS, TaskSpec, observation_space
 
 INFO_KEYS = (
     "end_effector_position",
@@ -42,23 +43,7 @@ def validate_actions(actions: Any, agents: list[str]) -> np.ndarray:
     unknown = [a for a in actions if a not in agents]
     if missing or unknown:
         raise ValueError(f"actions: missing agent(s) {missing}, unknown agent(s) {unknown}")
-    out = np.empty((len(agents), 3))
-    for i, agent in enumerate(agents):
-        try:
-            a = np.asarray(actions[agent])
-            if a.dtype.kind not in "iufO":  # no bool, complex, string, bytes or dates
-                raise TypeError(f"dtype {a.dtype}")
-            a = a.astype(float)
-        except (TypeError, ValueError, OverflowError) as exc:
-            raise ValueError(
-                f"actions[{agent!r}]: not a numeric array: {actions[agent]!r}"
-            ) from exc
-        if a.shape != (3,):
-            raise ValueError(f"actions[{agent!r}]: expected shape (3,), got {a.shape}")
-        if not np.all(np.isfinite(a)):
-            raise ValueError(f"actions[{agent!r}]: contains NaN or inf: {a}")
-        out[i] = a
-    return out
+    return np.stack([as_action_array(actions[a], (3,), f"actions[{a!r}]") for a in agents])
 
 
 class TransportParallelEnv(ParallelEnv):
@@ -122,13 +107,11 @@ class TransportParallelEnv(ParallelEnv):
         self.possible_agents = agent_names(self.config.n_agents)
         self.agents: list[str] = []
         dim = self.task_spec.obs_dim
-        self._observation_spaces = {
-            a: spaces.Box(-np.inf, np.inf, (dim,), np.float32) for a in self.possible_agents
-        }
+        self._observation_spaces = {a: observation_space(dim) for a in self.possible_agents}
         self._action_spaces = {
             a: spaces.Box(-1.0, 1.0, (3,), np.float32) for a in self.possible_agents
         }
-        self.state_space = spaces.Box(-np.inf, np.inf, (self._state_dim(),), np.float32)
+        self.state_space = observation_space(self._state_dim())
         self._ended = True
         self._renderer = None
 
@@ -185,7 +168,8 @@ class TransportParallelEnv(ParallelEnv):
             s.contact_force[0].ravel(),
         ]
         state = np.concatenate(parts).astype(np.float32)
-        return np.nan_to_num(state, nan=0.0, posinf=0.0, neginf=0.0)
+        state = np.nan_to_num(state, nan=0.0, posinf=0.0, neginf=0.0)
+        return np.clip(state, -OBS_LIMIT, OBS_LIMIT, out=state)
 
     # --- rendering ----------------------------------------------------------------------
     def render(self) -> np.ndarray | None:

@@ -44,10 +44,18 @@ def _stiffening_energy(z: np.ndarray, b: np.ndarray) -> np.ndarray:
     return 0.25 * b * np.einsum("...i,...i->...", z, z) ** 2  # P = b |z|^4 / 4
 
 
+def _linear_stiffness(k: float, z_max: float) -> float:
+    return k
+
+
+def _stiffening_stiffness(b: float, z_max: float) -> float:
+    return 3.0 * b * z_max**2  # Hessian b (|z|^2 I + 2 z z^T): largest eigenvalue 3 b |z|^2
+
+
+# Module-level functions (no lambdas), so that environments pickle.
 CONTACT_MODELS: dict[str, ContactModel] = {
-    "linear": ContactModel("linear", _linear_force, _linear_energy, lambda k, z_max: k),
-    # Hessian of b|z|^4/4 is b(|z|^2 I + 2 z z^T): largest eigenvalue 3 b |z|^2.
+    "linear": ContactModel("linear", _linear_force, _linear_energy, _linear_stiffness),
     "stiffening": ContactModel(
-        "stiffening", _stiffening_force, _stiffening_energy, lambda b, z_max: 3.0 * b * z_max**2
+        "stiffening", _stiffening_force, _stiffening_energy, _stiffening_stiffness
     ),
 }

@@ -1,0 +1,310 @@
+"""Gymnasium single-learner views of the transport task, single and vectorized.
+
+A *view* says how one learner sees the (B, N) batch:
+  - `CentralizedView`: one agent controls all N arms; observations and actions concatenated.
+  - `PartnerView`: one learning arm (am_0); the other arms run a scripted partner policy
+    (by default the paper's AdaptiveController).
+`TransportGymEnv` (gym.Env, B = 1) and `TransportVectorEnv` (gymnasium VectorEnv over the
+batched simulation, no copies of the env) both drive a `TransportBatch` through a view.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+from gymnasium.vector import AutoresetMode, VectorEnv
+from gymnasium.vector.utils import batch_space
+
+from calt_env import scenarios
+from calt_env.batch import BatchStep, TransportBatch
+from calt_env.config import TransportConfig
+from calt_env.envs.validation import as_action_array
+from calt_env.policy import Policy
+from calt_env.task import REASONS, TaskSpec, observation_space
+
+_REASON_NAMES = np.array(REASONS, dtype=object)
+
+
+class CentralizedView:
+    """One learner for all N arms: obs (B, N * obs_dim), action (B, 3 N), mean reward."""
+
+    def __init__(self, spec: TaskSpec) -> None:
+        self.spec = spec
+        self.obs_dim = spec.n_agents * spec.obs_dim
+        self.act_dim = spec.n_agents * 3
+
+    def reset(self, n_envs: int, seed: int | None) -> None:
+        pass
+
+    def reset_envs(self, mask: np.ndarray) -> None:
+        pass
+
+    def observe(self, obs: np.ndarray) -> np.ndarray:
+        return obs.reshape(obs.shape[0], -1)
+
+    def actions(self, learner: np.ndarray, obs: np.ndarray) -> np.ndarray:
+        return learner.reshape(learner.shape[0], self.spec.n_agents, 3)
+
+    def reward(self, reward: np.ndarray) -> np.ndarray:
+        return reward.mean(axis=1)
+
+
+class PartnerView:
+    """Arm `learner` (default am_0) learns; the others follow `partner` (a batched Policy)."""
+
+    def __init__(self, spec: TaskSpec, partner: Policy, learner: int = 0) -> None:
+        if not 0 <= learner < spec.n_agents:
+            raise ValueError(f"learner: must be in 0..{spec.n_agents - 1}, got {learner}")
+        self.spec, self.partner, self.learner = spec, partner, learner
+        self.obs_dim, self.act_dim = spec.obs_dim, 3
+
+    def reset(self, n_envs: int, seed: int | None) -> None:
+        self.partner.reset(self.spec, n_envs=n_envs, seed=seed)
+
+    def reset_envs(self, mask: np.ndarray) -> None:
+        if hasattr(self.partner, "reset_envs"):
+            self.partner.reset_envs(mask)
+        else:  # a stateless partner: nothing to restart
+            pass
+
+    def observe(self, obs: np.ndarray) -> np.ndarray:
+        return obs[:, self.learner]
+
+    def actions(self, learner: np.ndarray, obs: np.ndarray) -> np.ndarray:
+        action = np.array(self.partner.act(obs), dtype=float)  # (B, N, 3)
+        action[:, self.learner] = learner
+        return action
+
+    def reward(self, reward: np.ndarray) -> np.ndarray:
+        return reward[:, self.learner]
+
+
+def _default_partner() -> Policy:
+    from baselines.adaptive import AdaptiveController
+
+    return AdaptiveController()
+
+
+def make_view(kind: str, spec: TaskSpec, partner: Policy | None = None):
+    if kind == "centralized":
+        if partner is not None:
+            raise ValueError("partner: only the partner view takes a partner policy")
+        return CentralizedView(spec)
+    if kind == "partner":
+        return PartnerView(spec, partner if partner is not None else _default_partner())
+    raise ValueError(f"view: unknown kind {kind!r}; allowed: 'centralized', 'partner'")
+
+
+def _step_info(batch: TransportBatch, out: BatchStep, b: int) -> dict[str, Any]:
+    """Per-environment info: the PettingZoo infos' quantities, stacked over agents."""
+    s = batch.sim
+    return {
+        "termination_reason": REASONS[int(out.reason[b])] if out is not None else None,
+        "payload_velocity": s.payload_velocity[b].copy(),
+        "end_effector_position": s.ee_position[b].copy(),
+        "contact_force": s.contact_force[b].copy(),
+        "deformation": s.deformation[b].copy(),
+        "jacobian_condition": s.condition[b].copy(),
+        "agent_rewards": out.reward[b].copy() if out is not None else np.zeros(s.q.shape[1]),
+    }
+
+
+class TransportGymEnv(gym.Env):
+    """Cooperative aerial transport as a single-learner Gymnasium env (one environment).
+
+    ## Description
+    See calt_env.TransportParallelEnv. `view="centralized"` (CooperativeTransport-v0): one
+    agent controls all N arms. `view="partner"` (PartnerTransport-v0): the agent is am_0 and
+    its partners run the paper's AdaptiveController (or `partner`, any batched Policy).
+
+    ## Observation
+    centralized: the N per-agent observations concatenated, Box(-inf, inf, (N obs_dim,)),
+    float32, agent-major (`obs_layout` gives one agent's slices); partner: am_0's own.
+
+    ## Action
+    centralized: Box(-1, 1, (3 N,)), agent-major; partner: Box(-1, 1, (3,)). Clipped.
+
+    ## Rewards
+    centralized: the mean of the agents' rewards; partner: am_0's reward.
+
+    ## Episode end
+    As the ParallelEnv: terminated on a limit or a non-finite state, truncated at max_steps.
+    The registered ids declare max_episode_steps = 200, paper-5.1's 2 s, and gymnasium.make
+    wraps that TimeLimit around any scenario unless told otherwise: for paper-5.2 (600
+    steps) pass `max_episode_steps=600`, or use `calt_env.make_gym(id, scenario)`, which
+    passes the scenario's own max_steps.
+
+    ## Arguments
+    scenario, render_mode, view, partner, and any TransportConfig field.
+
+    ## Version history
+    v0: first release.
+    """
+
+    metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 25}
+
+    def __init__(
+        self,
+        scenario: str | TransportConfig = "paper-5.1",
+        render_mode: str | None = None,
+        view: str = "centralized",
+        partner: Policy | None = None,
+        **overrides: Any,
+    ) -> None:
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(
+                f"render_mode: {render_mode!r} is not one of {self.metadata['render_modes']}"
+            )
+        self.config = scenarios.make(scenario, **overrides)
+        self.render_mode = render_mode
+        self.batch = TransportBatch(self.config, n_envs=1)
+        self.task_spec = self.batch.spec
+        self.obs_layout = self.task_spec.obs_layout
+        self.view = make_view(view, self.task_spec, partner)
+        self.observation_space = observation_space(self.view.obs_dim)
+        self.action_space = spaces.Box(-1.0, 1.0, (self.view.act_dim,), np.float32)
+        self._obs = np.zeros((1, self.config.n_agents, self.task_spec.obs_dim), np.float32)
+        self._ended = True
+        self._renderer = None
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        self._obs = self.batch.reset(seed)
+        self.view.reset(1, seed)
+        self._ended = False
+        return self.view.observe(self._obs)[0], _step_info(self.batch, None, 0)
+
+    def step(self, action: Any):
+        if self._ended:
+            raise RuntimeError("step() called with no episode running; call reset() first")
+        learner = as_action_array(action, (self.view.act_dim,))[None]
+        out = self.batch.step(self.view.actions(learner, self._obs))
+        self._obs = out.obs
+        terminated, truncated = bool(out.terminated[0]), bool(out.truncated[0])
+        self._ended = terminated or truncated
+        if self.render_mode == "human":
+            self.render()
+        return (
+            self.view.observe(out.obs)[0],
+            float(self.view.reward(out.reward)[0]),
+            terminated,
+            truncated,
+            _step_info(self.batch, out, 0),
+        )
+
+    def render(self):
+        if self.render_mode is None:
+            return None
+        if self._renderer is None:
+            from calt_env.render import TransportRenderer
+
+            self._renderer = TransportRenderer(self.config, self.render_mode)
+        return self._renderer.draw(self.batch.sim, env_index=0)
+
+    def close(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+
+    def __getstate__(self) -> dict:
+        state = self.__dict__.copy()
+        state["_renderer"] = None  # figures do not pickle; a new one is drawn on demand
+        return state
+
+
+class TransportVectorEnv(VectorEnv):
+    """B environments of one task as a Gymnasium VectorEnv, backed by the batched simulation.
+
+    Autoreset mode SAME_STEP: an environment that ends is reset within the same step();
+    infos["final_obs"] (object array) and infos["_final_obs"] (mask) carry its last
+    observation, and infos["final_info"] its info. Made by gymnasium.make_vec with the
+    registered vector entry point, or directly. `max_episode_steps`, which make_vec fills
+    in from the registration, sets the horizon as gymnasium.make's TimeLimit would.
+    """
+
+    metadata = {
+        "render_modes": ["rgb_array"],
+        "render_fps": 25,
+        "autoreset_mode": AutoresetMode.SAME_STEP,
+    }
+
+    def __init__(
+        self,
+        num_envs: int = 1,
+        scenario: str | TransportConfig = "paper-5.1",
+        view: str = "centralized",
+        partner: Policy | None = None,
+        max_episode_steps: int | None = None,
+        render_mode: str | None = None,
+        **overrides: Any,
+    ) -> None:
+        if not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
+            raise ValueError(f"num_envs: must be an integer >= 1, got {num_envs!r}")
+        self.config = scenarios.make(scenario, **overrides)
+        if max_episode_steps is not None:  # the TimeLimit semantics of gymnasium.make
+            if not isinstance(max_episode_steps, (int, np.integer)) or max_episode_steps < 1:
+                raise ValueError(
+                    f"max_episode_steps: must be an integer >= 1, got {max_episode_steps!r}"
+                )
+            self.config = self.config.replace(max_steps=int(max_episode_steps))
+        self.num_envs = int(num_envs)
+        self.render_mode = render_mode
+        self.batch = TransportBatch(self.config, n_envs=self.num_envs)
+        self.task_spec = self.batch.spec
+        self.view = make_view(view, self.task_spec, partner)
+        self.single_observation_space = observation_space(self.view.obs_dim)
+        self.single_action_space = spaces.Box(-1.0, 1.0, (self.view.act_dim,), np.float32)
+        self.observation_space = batch_space(self.single_observation_space, self.num_envs)
+        self.action_space = batch_space(self.single_action_space, self.num_envs)
+        self._obs = None
+        self._renderer = None
+
+    def reset(self, *, seed: int | list[int] | None = None, options: dict | None = None):
+        self._obs = self.batch.reset(seed)
+        self.view.reset(self.num_envs, None if isinstance(seed, list) else seed)
+        return self.view.observe(self._obs), {}
+
+    def step(self, actions: Any):
+        if self._obs is None:
+            raise RuntimeError("step() called before reset()")
+        learner = as_action_array(actions, (self.num_envs, self.view.act_dim), "actions")
+        out = self.batch.step(self.view.actions(learner, self._obs))
+        ended = out.terminated | out.truncated
+        infos: dict[str, Any] = {
+            "termination_reason": _REASON_NAMES[out.reason],
+            "agent_rewards": out.reward.copy(),
+        }
+        obs = out.obs
+        if ended.any():
+            final_obs = np.full(self.num_envs, None, dtype=object)
+            last = self.view.observe(out.obs)
+            for b in np.flatnonzero(ended):  # Gymnasium's layout: one array per ended env
+                final_obs[b] = last[b]
+            infos["final_obs"], infos["_final_obs"] = final_obs, ended.copy()
+            obs = self.batch.reset(mask=ended)
+            self.view.reset_envs(ended)
+        self._obs = obs
+        return (
+            self.view.observe(obs),
+            self.view.reward(out.reward).astype(np.float64),
+            out.terminated.copy(),
+            out.truncated.copy(),
+            infos,
+        )
+
+    def render(self):
+        if self.render_mode != "rgb_array":
+            return None
+        if self._renderer is None:
+            from calt_env.render import TransportRenderer
+
+            self._renderer = TransportRenderer(self.config, "rgb_array")
+        return self._renderer.draw(self.batch.sim, env_index=0)
+
+    def close_extras(self, **kwargs: Any) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None

@@ -1,0 +1,134 @@
+"""An SB3 VecEnv over the batched simulation: one entry per agent, one shared policy.
+
+Entry b * N + i is agent i of environment b (environment-major). Every entry sees only its
+agent's local observation, so a single policy trained on it executes decentrally. Unlike
+SuperSuit's pettingzoo -> SB3 path it: auto-resets each environment on its own with
+`terminal_observation` set for each of its N entries; marks truncation with
+`TimeLimit.truncated` (so PPO bootstraps from the terminal value); and implements `seed()`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices
+
+from calt_env import scenarios
+from calt_env.batch import TransportBatch
+from calt_env.config import TransportConfig
+from calt_env.envs.validation import as_action_array
+from calt_env.task import REASONS, observation_space
+
+
+class TransportVecEnv(VecEnv):
+    """B environments x N agents as an SB3 VecEnv with B * N entries.
+
+    scenario and overrides as for calt_env.parallel_env; seed: the Generator seed of the
+    first reset (SB3's `seed()` sets the next one, as `PPO(..., seed=...)` does).
+    `task_spec` and `obs_layout` describe one entry's observation.
+    """
+
+    render_mode = None
+
+    def __init__(
+        self,
+        scenario: str | TransportConfig = "paper-5.1",
+        n_envs: int = 1,
+        seed: int | None = None,
+        **overrides: Any,
+    ) -> None:
+        if not isinstance(n_envs, (int, np.integer)) or n_envs < 1:
+            raise ValueError(f"n_envs: must be an integer >= 1, got {n_envs!r}")
+        self.config = scenarios.make(scenario, **overrides)
+        self.n_envs = int(n_envs)
+        self.n_agents = self.config.n_agents
+        self.batch = TransportBatch(self.config, n_envs=self.n_envs)
+        self.task_spec = self.batch.spec
+        self.obs_layout = self.task_spec.obs_layout
+        super().__init__(
+            num_envs=self.n_envs * self.n_agents,
+            observation_space=observation_space(self.task_spec.obs_dim),
+            action_space=spaces.Box(-1.0, 1.0, (3,), np.float32),
+        )
+        self._first_seed = seed
+        self._actions: np.ndarray | None = None
+        self._renderer = None
+
+    # --- the VecEnv protocol ------------------------------------------------------------
+    def reset(self) -> np.ndarray:
+        seed = self._seeds[0] if self._seeds[0] is not None else self._first_seed
+        self._first_seed = None
+        obs = self.batch.reset(seed)
+        self._reset_seeds()
+        self._reset_options()
+        return self._entries(obs)
+
+    def step_async(self, actions: np.ndarray) -> None:
+        self._actions = as_action_array(actions, (self.num_envs, 3), "actions")
+
+    def step_wait(self):
+        if self._actions is None:
+            raise RuntimeError("step_wait() without step_async(actions)")
+        B, N = self.n_envs, self.n_agents
+        out = self.batch.step(self._actions.reshape(B, N, 3))
+        self._actions = None
+        ended = out.terminated | out.truncated  # (B,)
+        obs = self._entries(out.obs)
+        rewards = out.reward.reshape(-1).astype(np.float32)
+        dones = np.repeat(ended, N)
+        infos: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
+        if ended.any():
+            bootstrap = out.truncated & ~out.terminated
+            for b in np.flatnonzero(ended):  # per ended environment, its N entries
+                for k in range(b * N, (b + 1) * N):
+                    infos[k] = {
+                        "terminal_observation": obs[k].copy(),
+                        "TimeLimit.truncated": bool(bootstrap[b]),
+                        "termination_reason": REASONS[int(out.reason[b])],
+                    }
+            obs = self._entries(self.batch.reset(mask=ended))
+        return obs, rewards, dones, infos
+
+    def close(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+
+    def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
+        """All entries share one simulation: its attribute, once per entry."""
+        value = getattr(self, attr_name)
+        return [value for _ in self._get_indices(indices)]
+
+    def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
+        if indices is not None and len(list(self._get_indices(indices))) != self.num_envs:
+            raise ValueError("set_attr: the entries share one simulation; set all or none")
+        setattr(self, attr_name, value)
+
+    def env_method(
+        self, method_name: str, *method_args, indices: VecEnvIndices = None, **method_kwargs
+    ) -> list[Any]:
+        result = getattr(self, method_name)(*method_args, **method_kwargs)
+        return [result for _ in self._get_indices(indices)]
+
+    def env_is_wrapped(self, wrapper_class: type, indices: VecEnvIndices = None) -> list[bool]:
+        return [False for _ in self._get_indices(indices)]
+
+    def get_images(self) -> Sequence[np.ndarray | None]:
+        if self._renderer is None:
+            from calt_env.render import TransportRenderer
+
+            self._renderer = TransportRenderer(self.config, "rgb_array")
+        return [self._renderer.draw(self.batch.sim, env_index=0)]
+
+    # --- helpers ------------------------------------------------------------------------
+    def _entries(self, obs: np.ndarray) -> np.ndarray:
+        """(B, N, obs_dim) -> (B * N, obs_dim), environment-major."""
+        return obs.reshape(self.num_envs, -1)
+
+    def __getstate__(self) -> dict:
+        state = self.__dict__.copy()
+        state["_renderer"] = None
+        return state
