@@ -130,6 +130,9 @@ class TransportConfig:
     # --- optional observation fields ------------------------------------------------------
     observe_configuration: bool = False  # append q_i (8)
     observe_time: bool = False  # append t (1)
+    # append the running integral of the agent's own velocity error, int (x_i' - v_d) dt
+    # (3, m): memory for a memoryless policy (the adaptive law is integral action on it)
+    observe_velocity_error_integral: bool = False
 
     def __post_init__(self) -> None:
         n = self.n_agents

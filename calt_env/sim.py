@@ -51,6 +51,9 @@ class TransportSim:
         self.time = np.zeros(B)
         self.steps = np.zeros(B, dtype=np.int64)
         self.attached = np.ones((B, N), dtype=bool)  # False once an agent has let go
+        # int_0^t (x_i' - v_d) dt (B, N, 3) m, by the rectangle rule on the control samples:
+        # the velocity observed at a step's start is the one held over that step.
+        self.velocity_error_integral = np.zeros((B, N, 3))
         self.params = DynamicsParams(
             contact=CONTACT_MODELS[config.contact_model],
             arm=self.arm,
@@ -111,6 +114,7 @@ class TransportSim:
         self.time[idx] = 0.0
         self.steps[idx] = 0
         self.attached[idx] = True
+        self.velocity_error_integral[idx] = 0.0
         horizon = cfg.max_steps * cfg.dt
         if self.schedule_params.shape[1] > 0:
             self.schedule_params[idx] = cfg.desired_velocity.draw(rng, n, horizon)
@@ -136,6 +140,9 @@ class TransportSim:
             raise ValueError("command: contains NaN or inf")
 
         self._apply_failure()
+        self.velocity_error_integral += self.config.dt * (
+            self.ee_velocity - self.desired_velocity()[:, None, :]
+        )
 
         def deriv(y: tuple) -> tuple:
             return derivatives(y, command, self.params)

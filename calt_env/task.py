@@ -48,6 +48,8 @@ def observation_layout(config: TransportConfig) -> dict[str, slice]:
         fields.append(("configuration", 8))
     if config.observe_time:
         fields.append(("time", 1))
+    if config.observe_velocity_error_integral:
+        fields.append(("velocity_error_integral", 3))
     layout, start = {}, 0
     for name, size in fields:
         layout[name] = slice(start, start + size)
@@ -116,6 +118,8 @@ class TransportTask:
             obs[..., layout["configuration"]] = sim.q
         if cfg.observe_time:
             obs[..., layout["time"]] = sim.time[:, None, None]
+        if cfg.observe_velocity_error_integral:
+            obs[..., layout["velocity_error_integral"]] = sim.velocity_error_integral
         if not np.isfinite(obs).all():  # only after a non-finite state, which terminates
             np.nan_to_num(obs, copy=False, nan=0.0, posinf=0.0, neginf=0.0)
         return np.clip(obs, -OBS_LIMIT, OBS_LIMIT, out=obs)
