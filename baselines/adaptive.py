@@ -46,7 +46,7 @@ class AdaptiveController:
 
     gamma: adaptation gains (scalar or (N,)); None: `default_gamma(N)`.
     gain: K_i in m/(s N) (velocity mode) or Gamma_i in N s/m (force mode), scalar or (N,);
-      None: 0.1 (Sec. 6) or 20.
+      None: 0.1 (Sec. 6) or baselines.known_mass.DEFAULT_FORCE_GAIN (80).
     initial_estimate: Mhat_i(0) in kg, scalar or (N,); default 0.1 (Sec. 6).
     sign: "corrected" (default) or "printed" (eq. (13) as printed, diverges).
     It reads only the observation and the TaskSpec, never the simulator's state.
@@ -108,7 +108,8 @@ class AdaptiveController:
         g = spec.gravity
         action = force_feedback_action(obs, spec, self.mass_estimates * g, self.gain)  # (15)
         layout = spec.obs_layout
-        xi_z = obs[..., layout["velocity"]][..., 2] - obs[..., layout["desired_velocity"]][..., 2]
+        v_z = obs[..., layout["velocity"]][..., 2].astype(float)
+        xi_z = v_z - obs[..., layout["desired_velocity"]][..., 2].astype(float)
         if self.sign == "corrected":
             rate = -self.gamma * g * xi_z  # corrected (13), as in the authors' code
         else:

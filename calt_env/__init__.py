@@ -1,8 +1,8 @@
 """calt_env: cooperative aerial load transport with force control, as a multi-agent env.
 
-    >>> import calt_env
-    >>> env = calt_env.parallel_env("paper-5.1")
-    >>> obs, infos = env.reset(seed=0)
+>>> import calt_env
+>>> env = calt_env.parallel_env("paper-5.1")
+>>> obs, infos = env.reset(seed=0)
 """
 
 from __future__ import annotations

@@ -184,7 +184,7 @@ def metrics(record: RolloutRecord) -> dict[str, np.ndarray]:
         "success": np.array(
             [reason in (None, "max_steps") for reason in r.termination_reason], dtype=float
         ),
-        "return": r.reward.mean(axis=-1).sum(axis=0),
+        "return": np.where(live, r.reward.mean(axis=-1), 0.0).sum(axis=0),
     }
     if r.mass_estimates is not None:
         m_err = np.abs(r.mass_estimates.sum(axis=-1) - r.payload_mass)  # (T, B)

@@ -65,3 +65,33 @@ class TransportRenderer:
         if self._plt is not None:
             self._plt.close(self.fig)
         self.fig.clear()
+
+
+def validate_render_mode(mode: str | None, allowed: list[str]) -> None:
+    """ValueError unless `mode` is None or one of `allowed`."""
+    if mode is not None and mode not in allowed:
+        raise ValueError(f"render_mode: {mode!r} is not one of {allowed}")
+
+
+class LazyRenderer:
+    """What an env holds: draws on demand, creates the figure on the first frame, and
+    pickles without it (figures do not pickle; a new one is made when next drawn)."""
+
+    def __init__(self, config: TransportConfig, mode: str | None) -> None:
+        self.config, self.mode = config, mode
+        self._renderer: TransportRenderer | None = None
+
+    def draw(self, sim: TransportSim, env_index: int = 0) -> np.ndarray | None:
+        if self.mode is None:
+            return None
+        if self._renderer is None:
+            self._renderer = TransportRenderer(self.config, self.mode)
+        return self._renderer.draw(sim, env_index)
+
+    def close(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+
+    def __getstate__(self) -> dict:
+        return {"config": self.config, "mode": self.mode, "_renderer": None}

@@ -23,6 +23,7 @@ from calt_env.batch import BatchStep, TransportBatch
 from calt_env.config import TransportConfig
 from calt_env.envs.validation import as_action_array
 from calt_env.policy import Policy
+from calt_env.render import LazyRenderer, validate_render_mode
 from calt_env.task import REASONS, TaskSpec, observation_space
 
 _REASON_NAMES = np.array(REASONS, dtype=object)
@@ -154,10 +155,7 @@ class TransportGymEnv(gym.Env):
         partner: Policy | None = None,
         **overrides: Any,
     ) -> None:
-        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(
-                f"render_mode: {render_mode!r} is not one of {self.metadata['render_modes']}"
-            )
+        validate_render_mode(render_mode, self.metadata["render_modes"])
         self.config = scenarios.make(scenario, **overrides)
         self.render_mode = render_mode
         self.batch = TransportBatch(self.config, n_envs=1)
@@ -168,7 +166,7 @@ class TransportGymEnv(gym.Env):
         self.action_space = spaces.Box(-1.0, 1.0, (self.view.act_dim,), np.float32)
         self._obs = np.zeros((1, self.config.n_agents, self.task_spec.obs_dim), np.float32)
         self._ended = True
-        self._renderer = None
+        self._renderer = LazyRenderer(self.config, render_mode)
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
@@ -196,23 +194,10 @@ class TransportGymEnv(gym.Env):
         )
 
     def render(self):
-        if self.render_mode is None:
-            return None
-        if self._renderer is None:
-            from calt_env.render import TransportRenderer
-
-            self._renderer = TransportRenderer(self.config, self.render_mode)
         return self._renderer.draw(self.batch.sim, env_index=0)
 
     def close(self) -> None:
-        if self._renderer is not None:
-            self._renderer.close()
-            self._renderer = None
-
-    def __getstate__(self) -> dict:
-        state = self.__dict__.copy()
-        state["_renderer"] = None  # figures do not pickle; a new one is drawn on demand
-        return state
+        self._renderer.close()
 
 
 class TransportVectorEnv(VectorEnv):
@@ -260,7 +245,7 @@ class TransportVectorEnv(VectorEnv):
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
         self._obs = None
-        self._renderer = None
+        self._renderer = LazyRenderer(self.config, "rgb_array" if render_mode else None)
 
     def reset(self, *, seed: int | list[int] | None = None, options: dict | None = None):
         self._obs = self.batch.reset(seed)
@@ -296,15 +281,7 @@ class TransportVectorEnv(VectorEnv):
         )
 
     def render(self):
-        if self.render_mode != "rgb_array":
-            return None
-        if self._renderer is None:
-            from calt_env.render import TransportRenderer
-
-            self._renderer = TransportRenderer(self.config, "rgb_array")
         return self._renderer.draw(self.batch.sim, env_index=0)
 
     def close_extras(self, **kwargs: Any) -> None:
-        if self._renderer is not None:
-            self._renderer.close()
-            self._renderer = None
+        self._renderer.close()

@@ -12,6 +12,7 @@ from calt_env import scenarios
 from calt_env.batch import TransportBatch
 from calt_env.config import TransportConfig
 from calt_env.envs.validation import as_action_array
+from calt_env.render import LazyRenderer, validate_render_mode
 from calt_env.task import OBS_LIMIT, REASONS, TaskSpec, observation_space
 
 INFO_KEYS = (
@@ -94,10 +95,7 @@ class TransportParallelEnv(ParallelEnv):
         render_mode: str | None = None,
         **overrides: Any,
     ) -> None:
-        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(
-                f"render_mode: {render_mode!r} is not one of {self.metadata['render_modes']}"
-            )
+        validate_render_mode(render_mode, self.metadata["render_modes"])
         self.config = scenarios.make(scenario, **overrides)
         self.render_mode = render_mode
         self.batch = TransportBatch(self.config, n_envs=1)
@@ -113,7 +111,7 @@ class TransportParallelEnv(ParallelEnv):
         }
         self.state_space = observation_space(self._state_dim())
         self._ended = True
-        self._renderer = None
+        self._renderer = LazyRenderer(self.config, render_mode)
 
     # --- spaces -------------------------------------------------------------------------
     def observation_space(self, agent: str) -> spaces.Box:
@@ -173,18 +171,10 @@ class TransportParallelEnv(ParallelEnv):
 
     # --- rendering ----------------------------------------------------------------------
     def render(self) -> np.ndarray | None:
-        if self.render_mode is None:
-            return None
-        if self._renderer is None:
-            from calt_env.render import TransportRenderer
-
-            self._renderer = TransportRenderer(self.config, self.render_mode)
         return self._renderer.draw(self.sim, env_index=0)
 
     def close(self) -> None:
-        if self._renderer is not None:
-            self._renderer.close()
-            self._renderer = None
+        self._renderer.close()
 
     # --- helpers ------------------------------------------------------------------------
     def _per_agent(self, rows: np.ndarray) -> dict[str, np.ndarray]:

@@ -20,6 +20,7 @@ from calt_env import scenarios
 from calt_env.batch import TransportBatch
 from calt_env.config import TransportConfig
 from calt_env.envs.validation import as_action_array
+from calt_env.render import LazyRenderer
 from calt_env.task import REASONS, observation_space
 
 
@@ -55,7 +56,7 @@ class TransportVecEnv(VecEnv):
         )
         self._first_seed = seed
         self._actions: np.ndarray | None = None
-        self._renderer = None
+        self._renderer = LazyRenderer(self.config, "rgb_array")
 
     # --- the VecEnv protocol ------------------------------------------------------------
     def reset(self) -> np.ndarray:
@@ -93,9 +94,7 @@ class TransportVecEnv(VecEnv):
         return obs, rewards, dones, infos
 
     def close(self) -> None:
-        if self._renderer is not None:
-            self._renderer.close()
-            self._renderer = None
+        self._renderer.close()
 
     def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
         """All entries share one simulation: its attribute, once per entry."""
@@ -117,18 +116,9 @@ class TransportVecEnv(VecEnv):
         return [False for _ in self._get_indices(indices)]
 
     def get_images(self) -> Sequence[np.ndarray | None]:
-        if self._renderer is None:
-            from calt_env.render import TransportRenderer
-
-            self._renderer = TransportRenderer(self.config, "rgb_array")
         return [self._renderer.draw(self.batch.sim, env_index=0)]
 
     # --- helpers ------------------------------------------------------------------------
     def _entries(self, obs: np.ndarray) -> np.ndarray:
         """(B, N, obs_dim) -> (B * N, obs_dim), environment-major."""
         return obs.reshape(self.num_envs, -1)
-
-    def __getstate__(self) -> dict:
-        state = self.__dict__.copy()
-        state["_renderer"] = None
-        return state
