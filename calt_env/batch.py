@@ -65,6 +65,6 @@ class TransportBatch:
         action = np.clip(action, -1.0, 1.0)
         self.sim.step(action * self.config.action_scale)
         obs = self.task.observe(self.sim, self.rng)
-        reward = self.task.reward(self.sim, action)
         terminated, truncated, reason = self.task.termination(self.sim)
+        reward = self.task.reward(self.sim, action, terminated)
         return BatchStep(obs, reward, terminated, truncated, reason, action)

@@ -123,6 +123,9 @@ class TransportConfig:
     w_agent_velocity: float = 0.5  # per (m/s)^2 of |x_i' - v_d|^2
     w_squeeze: float = 0.1  # per N^2 of |f_i,xy - f_i,xy^d|^2
     w_action: float = 0.01  # per unit^2 of the normalized action
+    # Subtracted from every agent's reward at a terminating step. The per-step rewards are
+    # negative, so without it ending an episode early (e.g. by rolling over) would pay.
+    termination_penalty: float = 100.0
     # --- episode end ----------------------------------------------------------------------
     max_deformation: float = 0.25  # m: beyond it the payload is torn loose
     min_separation: float = 0.2  # m between quadrotor centres
@@ -221,6 +224,7 @@ class TransportConfig:
             "w_agent_velocity",
             "w_squeeze",
             "w_action",
+            "termination_penalty",
         ):
             _positive(name, getattr(self, name), allow_zero=True)
         if self.failure_agent is not None and (

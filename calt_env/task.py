@@ -124,11 +124,14 @@ class TransportTask:
             np.nan_to_num(obs, copy=False, nan=0.0, posinf=0.0, neginf=0.0)
         return np.clip(obs, -OBS_LIMIT, OBS_LIMIT, out=obs)
 
-    def reward(self, sim: TransportSim, action: np.ndarray) -> np.ndarray:
+    def reward(
+        self, sim: TransportSim, action: np.ndarray, terminated: np.ndarray | None = None
+    ) -> np.ndarray:
         """Per-agent reward (B, N): negative weighted squared errors, see TransportConfig.
 
         -(w_payload |x_c' - v_d|^2 + w_agent |x_i' - v_d|^2 + w_squeeze |f_i,xy - f_i^d|^2
-          + w_action |a_i|^2), with a_i the normalized action.
+          + w_action |a_i|^2), with a_i the normalized action, minus termination_penalty in
+        the environments where `terminated` (B,) is True.
         """
         cfg = self.config
         v_d = sim.desired_velocity()  # (B, 3)
@@ -144,7 +147,10 @@ class TransportTask:
         )
         with np.errstate(invalid="ignore"):
             reward = np.clip(-cost, REWARD_FLOOR, 0.0)
-        return np.where(np.isfinite(reward), reward, REWARD_FLOOR)
+        reward = np.where(np.isfinite(reward), reward, REWARD_FLOOR)
+        if terminated is not None:
+            reward = reward - cfg.termination_penalty * terminated[:, None]
+        return reward
 
     def termination(self, sim: TransportSim) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(terminated (B,), truncated (B,), reason codes (B,)).

@@ -338,3 +338,21 @@ def test_no_termination_under_zero_action_with_defaults():
     k, _, terms, truncs, infos = _run_until_end(env, lambda e: _valid(e, (0.0, 0.0, 0.0)), 100)
     assert k == 100 and all(truncs.values()) and not any(terms.values())
     assert {i["termination_reason"] for i in infos.values()} == {"max_steps"}
+
+
+@pytest.mark.parametrize("penalty", [0.0, 100.0, 7.5])
+def test_termination_penalty_is_charged_once_at_the_terminating_step(penalty):
+    """Ending early must not pay: the terminating step's reward carries -penalty, and the
+    steps before it none (their rewards equal a run with penalty 0)."""
+    rewards = {}
+    for p in (0.0, penalty):
+        env = calt_env.parallel_env("paper-5.1", max_roll=0.15, termination_penalty=p)
+        env.reset(seed=0)
+        trace, done = [], False
+        while not done:
+            _, r, terms, _, _ = env.step({a: np.array([0.0, 0.0, 1.0]) for a in env.agents})
+            trace.append(list(r.values()))
+            done = any(terms.values())
+        rewards[p] = np.array(trace)
+    np.testing.assert_allclose(rewards[penalty][:-1], rewards[0.0][:-1])
+    np.testing.assert_allclose(rewards[penalty][-1], rewards[0.0][-1] - penalty)

@@ -67,7 +67,8 @@ class TransportParallelEnv(ParallelEnv):
 
     ## Rewards
     Per agent: -(w_payload_velocity |x_c' - v_d|^2 + w_agent_velocity |x_i' - v_d|^2 +
-    w_squeeze |f_i,xy - f_i^d|^2 + w_action |a_i|^2).
+    w_squeeze |f_i,xy - f_i^d|^2 + w_action |a_i|^2), and -termination_penalty (100) at a
+    terminating step, so that ending an episode early never pays.
 
     ## Episode end
     All agents together. Terminated when a deformation exceeds max_deformation, two
