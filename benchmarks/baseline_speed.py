@@ -16,7 +16,7 @@ from pathlib import Path
 
 import calt_env
 from baselines.adaptive import AdaptiveController
-from benchmarks._machine import describe
+from benchmarks.report import describe
 from calt_env.evaluation import rollout
 from calt_env.policy import DictPolicy
 

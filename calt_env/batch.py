@@ -51,6 +51,13 @@ class TransportBatch:
         self.sim.reset(self.rng, mask)
         return self.task.observe(self.sim, self.rng)
 
+    def autoreset(self, out: BatchStep, ended: np.ndarray) -> np.ndarray:
+        """Reset the environments where ended (B,) is True; observations (B, N, obs_dim) of
+        every environment: fresh ones where reset, the step's own elsewhere (so a running
+        environment keeps the sensor-noise sample its step drew)."""
+        fresh = self.reset(mask=ended)
+        return np.where(ended[:, None, None], fresh, out.obs)
+
     def step(self, action: np.ndarray) -> BatchStep:
         """Advance every environment under normalized actions (B, N, 3), clipped to [-1, 1].
 

@@ -18,6 +18,7 @@ import json
 import shutil
 from pathlib import Path
 
+from benchmarks.report import write_section
 from train.evaluate import COLUMNS, baseline_policies, evaluate_policies
 from train.policies import ModelPolicy
 from train.ppo import EVAL_SEED, env_overrides, load, train
@@ -162,13 +163,7 @@ def write_doc(sections: list[str], args) -> None:
             END,
         ]
     )
-    doc = args.doc.read_text() if args.doc.exists() else "# Benchmarks\n"
-    if START in doc and END in doc:
-        head, rest = doc.split(START, 1)
-        doc = head + body + rest.split(END, 1)[1]
-    else:
-        doc = doc.rstrip("\n") + "\n\n" + body + "\n"
-    args.doc.write_text(doc)
+    write_section(args.doc, START, END, body)
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -24,7 +24,7 @@ from calt_env.config import TransportConfig
 from calt_env.envs.validation import as_action_array
 from calt_env.policy import Policy
 from calt_env.render import LazyRenderer, validate_render_mode
-from calt_env.task import REASONS, TaskSpec, observation_space
+from calt_env.task import MAX_STEPS, REASONS, TaskSpec, observation_space
 
 _REASON_NAMES = np.array(REASONS, dtype=object)
 
@@ -207,7 +207,8 @@ class TransportVectorEnv(VectorEnv):
     infos["final_obs"] (object array) and infos["_final_obs"] (mask) carry its last
     observation, and infos["final_info"] its info. Made by gymnasium.make_vec with the
     registered vector entry point, or directly. `max_episode_steps`, which make_vec fills
-    in from the registration, sets the horizon as gymnasium.make's TimeLimit would.
+    in from the registration, truncates each environment at that step count, exactly as
+    gymnasium.make's TimeLimit does; the scenario's own max_steps still applies too.
     """
 
     metadata = {
@@ -229,12 +230,13 @@ class TransportVectorEnv(VectorEnv):
         if not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
             raise ValueError(f"num_envs: must be an integer >= 1, got {num_envs!r}")
         self.config = scenarios.make(scenario, **overrides)
-        if max_episode_steps is not None:  # the TimeLimit semantics of gymnasium.make
-            if not isinstance(max_episode_steps, (int, np.integer)) or max_episode_steps < 1:
-                raise ValueError(
-                    f"max_episode_steps: must be an integer >= 1, got {max_episode_steps!r}"
-                )
-            self.config = self.config.replace(max_steps=int(max_episode_steps))
+        if max_episode_steps is not None and (
+            not isinstance(max_episode_steps, (int, np.integer)) or max_episode_steps < 1
+        ):
+            raise ValueError(
+                f"max_episode_steps: must be None or an integer >= 1, got {max_episode_steps!r}"
+            )
+        self.max_episode_steps = max_episode_steps  # a TimeLimit, as gymnasium.make's
         self.num_envs = int(num_envs)
         self.render_mode = render_mode
         self.batch = TransportBatch(self.config, n_envs=self.num_envs)
@@ -257,26 +259,36 @@ class TransportVectorEnv(VectorEnv):
             raise RuntimeError("step() called before reset()")
         learner = as_action_array(actions, (self.num_envs, self.view.act_dim), "actions")
         out = self.batch.step(self.view.actions(learner, self._obs))
-        ended = out.terminated | out.truncated
+        terminated, truncated, reason = out.terminated.copy(), out.truncated.copy(), out.reason
+        if self.max_episode_steps is not None:  # TimeLimit: truncated at the limit step,
+            limit = self.batch.sim.steps >= self.max_episode_steps  # terminated or not
+            truncated |= limit
+            reason = np.where(limit & ~terminated, MAX_STEPS, reason)
+        ended = terminated | truncated
         infos: dict[str, Any] = {
-            "termination_reason": _REASON_NAMES[out.reason],
+            "termination_reason": _REASON_NAMES[reason],
             "agent_rewards": out.reward.copy(),
         }
         obs = out.obs
         if ended.any():
             final_obs = np.full(self.num_envs, None, dtype=object)
+            final_info = {
+                "termination_reason": infos["termination_reason"].copy(),
+                "agent_rewards": infos["agent_rewards"].copy(),
+            }
             last = self.view.observe(out.obs)
             for b in np.flatnonzero(ended):  # Gymnasium's layout: one array per ended env
                 final_obs[b] = last[b]
             infos["final_obs"], infos["_final_obs"] = final_obs, ended.copy()
-            obs = self.batch.reset(mask=ended)
+            infos["final_info"], infos["_final_info"] = final_info, ended.copy()
+            obs = self.batch.autoreset(out, ended)
             self.view.reset_envs(ended)
         self._obs = obs
         return (
             self.view.observe(obs),
             self.view.reward(out.reward).astype(np.float64),
-            out.terminated.copy(),
-            out.truncated.copy(),
+            terminated,
+            truncated,
             infos,
         )
 

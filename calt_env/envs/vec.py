@@ -90,7 +90,7 @@ class TransportVecEnv(VecEnv):
                         "TimeLimit.truncated": bool(bootstrap[b]),
                         "termination_reason": REASONS[int(out.reason[b])],
                     }
-            obs = self._entries(self.batch.reset(mask=ended))
+            obs = self._entries(self.batch.autoreset(out, ended))
         return obs, rewards, dones, infos
 
     def close(self) -> None:

@@ -1,9 +1,10 @@
-"""What a benchmark ran on: CPU, cores, library versions and thread counts."""
+"""Shared by the benchmark commands: what they ran on, and writing their doc sections."""
 
 from __future__ import annotations
 
 import os
 import platform
+from pathlib import Path
 
 import numpy as np
 
@@ -26,3 +27,15 @@ def describe() -> str:
         f"{cpu}; {os.cpu_count()} cores; Python {platform.python_version()}; "
         f"numpy {np.__version__}; threads: {threads}"
     )
+
+
+def write_section(path: Path, start: str, end: str, body: str) -> None:
+    """Put `body` (which begins with `start` and ends with `end`) into the markdown file at
+    `path`, replacing the previous section between those markers, or appending it."""
+    doc = path.read_text() if path.exists() else "# Benchmarks\n"
+    if start in doc and end in doc:
+        head, rest = doc.split(start, 1)
+        doc = head + body + rest.split(end, 1)[1]
+    else:
+        doc = doc.rstrip("\n") + "\n\n" + body + "\n"
+    path.write_text(doc)

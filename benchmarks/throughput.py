@@ -1,0 +1,255 @@
+"""Throughput of the batched simulation, side by side with its peers, in one run.
+
+    python -m benchmarks.throughput [--quick] [--write docs/benchmarks.md] [--no-ppo]
+
+Measures, in this one process:
+  1. a single PettingZoo ParallelEnv step() for N = 2, 4, 8 ("ring"), both action modes;
+  2. agent-steps/s of TransportBatch.step and of calt_env.make_vec_env for
+     B in (1, 64, 1024, 4096, 16384) and N in (2, 4, 8) ("ring", velocity mode);
+  3. the same shapes on VMAS's "transport" scenario on CPU, and one env of MPE2's
+     simple_spread (optional: skipped with a message when vmas / mpe2 are not installed);
+  4. PPO training fps on make_vec_env against SuperSuit's path.
+It prints a table with the ratios and writes it, with a scaling plot, between this
+command's markers in --write. Thread counts of torch and numpy are recorded.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import numpy as np
+
+import calt_env
+from benchmarks.report import describe, write_section
+
+START, END = "<!-- throughput:start -->", "<!-- throughput:end -->"
+BATCHES = (1, 64, 1024, 4096, 16384)
+AGENTS = (2, 4, 8)
+
+
+def rate(fn, work: float, budget: float) -> float:
+    """work / second of fn(), called repeatedly for about `budget` s (after one warm-up)."""
+    fn()
+    calls, start = 0, time.perf_counter()
+    while True:
+        fn()
+        calls += 1
+        elapsed = time.perf_counter() - start
+        if elapsed >= budget:
+            return work * calls / elapsed
+
+
+def parallel_env_rate(n_agents: int, mode: str, budget: float) -> float:
+    """env-steps/s of one ParallelEnv under pre-drawn random actions."""
+    env = calt_env.parallel_env("ring", n_agents=n_agents, action_mode=mode, max_steps=10**9)
+    env.reset(seed=0)
+    rng = np.random.default_rng(0)
+    actions = [
+        {a: rng.uniform(-0.05, 0.05, 3).astype(np.float32) for a in env.possible_agents}
+        for _ in range(64)
+    ]
+    k = [0]
+
+    def step():
+        env.step(actions[k[0] % 64])
+        k[0] += 1
+
+    return rate(step, 1.0, budget)
+
+
+def batch_rate(B: int, N: int, budget: float) -> float:
+    from calt_env.batch import TransportBatch
+
+    batch = TransportBatch(calt_env.scenarios.make("ring", n_agents=N, max_steps=10**9), B)
+    batch.reset(0)
+    action = np.random.default_rng(0).uniform(-0.05, 0.05, (B, N, 3))
+    return rate(lambda: batch.step(action), B * N, budget)
+
+
+def vec_env_rate(B: int, N: int, budget: float) -> float:
+    venv = calt_env.make_vec_env("ring", n_envs=B, seed=0, n_agents=N)
+    venv.reset()
+    action = np.random.default_rng(0).uniform(-0.05, 0.05, (B * N, 3)).astype(np.float32)
+
+    def step():
+        venv.step_async(action)
+        venv.step_wait()
+
+    return rate(step, B * N, budget)
+
+
+def vmas_rate(B: int, N: int, budget: float) -> float | None:
+    try:
+        import torch
+        import vmas
+    except ImportError:
+        return None
+    env = vmas.make_env(
+        "transport", num_envs=B, device="cpu", continuous_actions=True, n_agents=N, seed=0
+    )
+    env.reset()
+    actions = [torch.zeros(B, 2) for _ in range(N)]
+    return rate(lambda: env.step(actions), B * N, budget)
+
+
+def mpe2_rate(budget: float) -> float | None:
+    try:
+        from mpe2 import simple_spread_v3
+    except ImportError:
+        return None
+    env = simple_spread_v3.parallel_env(continuous_actions=True, max_cycles=10**9)
+    env.reset(seed=0)
+    action = {a: env.action_space(a).sample() for a in env.possible_agents}
+    return rate(lambda: env.step(action), 1.0, budget)
+
+
+def ppo_rates(timesteps: int) -> tuple[float, float | None, float]:
+    """(fps on make_vec_env, fps on SuperSuit's path or None, env share of our wall time)."""
+    import torch
+    from stable_baselines3 import PPO
+
+    torch.set_num_threads(1)
+    venv = calt_env.make_vec_env("paper-5.1", n_envs=16, seed=0)
+    model = PPO("MlpPolicy", venv, n_steps=64, batch_size=512, seed=0, device="cpu")
+    env_time = _time_env_steps(venv)
+    start = time.perf_counter()
+    model.learn(timesteps)
+    ours = timesteps / (time.perf_counter() - start)
+    share = env_time * ours
+    try:
+        import supersuit as ss
+    except ImportError:
+        return ours, None, share
+    sv = ss.concat_vec_envs_v1(
+        ss.pettingzoo_env_to_vec_env_v1(calt_env.parallel_env()),
+        num_vec_envs=16,
+        base_class="stable_baselines3",
+    )
+    model = PPO("MlpPolicy", sv, n_steps=64, batch_size=512, device="cpu")  # no seed: raises
+    start = time.perf_counter()
+    model.learn(timesteps)
+    return ours, timesteps / (time.perf_counter() - start), share
+
+
+def _time_env_steps(venv, steps: int = 200) -> float:
+    """Seconds of env time per entry-step (one agent-step), measured on its own."""
+    venv.reset()
+    action = np.zeros((venv.num_envs, 3), np.float32)
+    start = time.perf_counter()
+    for _ in range(steps):
+        venv.step_async(action)
+        venv.step_wait()
+    return (time.perf_counter() - start) / (steps * venv.num_envs)
+
+
+def threads() -> str:
+    import torch
+
+    return f"torch {torch.get_num_threads()} thread(s); {describe()}"
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(
+        prog="python -m benchmarks.throughput",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    parser.add_argument("--quick", action="store_true", help="short timing budgets")
+    parser.add_argument("--budget", type=float, default=None, help="seconds per measurement")
+    parser.add_argument("--no-ppo", action="store_true")
+    parser.add_argument("--ppo-timesteps", type=int, default=32_768)
+    parser.add_argument("--write", type=Path, default=None)
+    args = parser.parse_args(argv)
+    budget = args.budget or (0.3 if args.quick else 1.5)
+
+    lines = [
+        START,
+        "## Throughput",
+        "",
+        "Generated by `python -m benchmarks.throughput --write docs/benchmarks.md`.",
+        f"Machine: {threads()}.",
+        "",
+    ]
+
+    mpe = mpe2_rate(budget)
+    lines += [
+        "### One ParallelEnv step (ring scenario)",
+        "",
+        "| N | mode | env-steps/s | vs. MPE2 simple_spread |",
+        "| --- | --- | --- | --- |",
+    ]
+    for N in AGENTS:
+        for mode in ("velocity", "force"):
+            r = parallel_env_rate(N, mode, budget)
+            ratio = f"{r / mpe:.2f}x" if mpe else "mpe2 not installed"
+            lines.append(f"| {N} | {mode} | {r:,.0f} | {ratio} |")
+    lines += [
+        "",
+        f"MPE2 simple_spread, one env: {mpe:,.0f} env-steps/s."
+        if mpe
+        else "MPE2 not installed (`pip install mpe2`): no peer figure.",
+        "",
+    ]
+
+    curves: dict[int, list[tuple[int, float]]] = {N: [] for N in AGENTS}
+    lines += [
+        "### Batched simulation, agent-steps/s (ring, velocity mode)",
+        "",
+        "| B | N | TransportBatch | make_vec_env | VMAS transport | vec / VMAS |",
+        "| --- | --- | --- | --- | --- | --- |",
+    ]
+    for N in AGENTS:
+        for B in BATCHES:
+            ours = batch_rate(B, N, budget)
+            vec = vec_env_rate(B, N, budget)
+            peer = vmas_rate(B, N, budget)
+            curves[N].append((B, vec))
+            peer_text = f"{peer:,.0f}" if peer else "not installed"
+            ratio = f"{vec / peer:.2f}x" if peer else "-"
+            lines.append(f"| {B} | {N} | {ours:,.0f} | {vec:,.0f} | {peer_text} | {ratio} |")
+            print(lines[-1], flush=True)
+    lines.append("")
+
+    if not args.no_ppo:
+        ours, theirs, share = ppo_rates(args.ppo_timesteps)
+        lines += [
+            "### PPO training (paper-5.1, 16 envs x 2 agents, 1 torch thread)",
+            "",
+            "| VecEnv | PPO fps | ratio |",
+            "| --- | --- | --- |",
+            f"| calt_env.make_vec_env | {ours:,.0f} | 1.00x |",
+        ]
+        if theirs:
+            lines.append(f"| SuperSuit concat_vec_envs | {theirs:,.0f} | {theirs / ours:.2f}x |")
+        lines += ["", f"Environment share of PPO wall time on make_vec_env: {share:.1%}.", ""]
+
+    if args.write:
+        plot = args.write.parent / "throughput_scaling.png"
+        _plot(curves, plot)
+        lines += [f"![scaling]({plot.name})", ""]
+    lines.append(END)
+    report = "\n".join(lines)
+    print(report)
+    if args.write:
+        write_section(args.write, START, END, report)
+
+
+def _plot(curves: dict[int, list[tuple[int, float]]], path: Path) -> None:
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(6.4, 4.0), dpi=100, layout="constrained")
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot()
+    for N, points in curves.items():
+        ax.loglog(*zip(*points), marker="o", label=f"N = {N}")
+    ax.set_xlabel("B (environments)")
+    ax.set_ylabel("agent-steps/s (make_vec_env)")
+    ax.legend()
+    fig.savefig(path)
+
+
+if __name__ == "__main__":
+    main()

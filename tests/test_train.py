@@ -1,0 +1,194 @@
+"""train.ppo and train.evaluate: smoke runs (memoryless, integral, recurrent), the run folder,
+seed reproducibility of trained policies, and parse_overrides."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+import calt_env
+from train.evaluate import evaluate_run
+from train.policies import ModelPolicy
+from train.ppo import load, parse_overrides, train
+
+SMOKE = dict(timesteps=4096, n_envs=4, eval_freq=1024, eval_episodes=4, progress_bar=False)
+FILES = ("model.zip", "vecnormalize.pkl", "run.json", "eval.csv")
+ROWS = ("AdaptiveController", "KnownMassController", "zero")
+# metrics that are finite for every policy on every episode (settling times are NaN while
+# a policy never settles; mass metrics are NaN for a policy without mass estimates)
+FINITE = (
+    "payload_velocity_rmse",
+    "agent_velocity_rmse",
+    "squeeze_force_rmse",
+    "weight_error",
+    "success",
+    "settled_fraction",
+    "return",
+)
+
+
+def _eval_rows(run_dir: Path) -> list[dict[str, str]]:
+    with (run_dir / "eval.csv").open(newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def _check_results(results: dict, label: str, episodes: int) -> None:
+    assert list(results) == [label, *ROWS]
+    for name, summary in results.items():
+        for key in FINITE:
+            assert math.isfinite(summary[key]), (name, key, summary[key])
+        assert 0.0 <= summary["success"] <= 1.0
+        assert summary["return"] <= 0.0
+        assert all(isinstance(v, float) for v in summary.values()), name
+    assert episodes >= 1
+
+
+@pytest.fixture(scope="module")
+def seed_runs(tmp_path_factory):
+    """Three runs of the smoke budget: seed 0 twice (to different folders) and seed 1."""
+    torch.set_num_threads(1)
+    out = {}
+    for name, seed in (("a", 0), ("b", 0), ("c", 1)):
+        folder = tmp_path_factory.mktemp(f"run_{name}")
+        start = time.perf_counter()
+        run = train("paper-5.1", seed=seed, out=folder, **SMOKE)
+        out[name] = (folder, run, time.perf_counter() - start)
+    return out
+
+
+def test_smoke_train_and_evaluate(seed_runs):
+    folder, run, seconds = seed_runs["a"]
+    start = time.perf_counter()
+    results, loaded_run = evaluate_run(folder, episodes=4)
+    seconds += time.perf_counter() - start
+    assert seconds < 60.0
+    for name in FILES:
+        assert (folder / name).is_file(), name
+    assert json.loads((folder / "run.json").read_text()) == run == loaded_run
+    assert run["scenario"] == "paper-5.1" and run["memory"] == "none" and run["seed"] == 0
+    assert run["timesteps"] >= SMOKE["timesteps"]
+    _check_results(results, "PPO (none)", 4)
+    rows = _eval_rows(folder)
+    steps = [int(r["timesteps"]) for r in rows]
+    assert steps == sorted(set(steps))  # one row per evaluation, in order
+    assert steps[-1] == run["timesteps"]
+    assert set(range(SMOKE["eval_freq"], SMOKE["timesteps"] + 1, SMOKE["eval_freq"])) <= set(steps)
+    for r in rows:
+        assert math.isfinite(float(r["payload_velocity_rmse"]))
+        assert math.isfinite(float(r["return"]))
+
+
+def test_train_integral_memory(tmp_path):
+    torch.set_num_threads(1)
+    run = train(
+        "paper-5.1",
+        timesteps=1024,
+        n_envs=2,
+        seed=0,
+        out=tmp_path,
+        memory="integral",
+        eval_freq=10_000,
+        eval_episodes=2,
+        progress_bar=False,
+    )
+    assert run["memory"] == "integral"
+    model, normalizer, _ = load(tmp_path)
+    assert model.observation_space.shape == (14,)
+    assert normalizer.observation_space.shape == (14,)
+    assert normalizer.obs_rms.mean.shape == (14,)
+    results, _ = evaluate_run(tmp_path, episodes=2)
+    _check_results(results, "PPO (integral)", 2)
+    for name in FILES:
+        assert (tmp_path / name).is_file(), name
+
+
+def test_train_recurrent_memory(tmp_path):
+    torch.set_num_threads(1)
+    run = train(
+        "paper-5.1",
+        timesteps=256,
+        n_envs=1,
+        seed=0,
+        out=tmp_path,
+        memory="recurrent",
+        n_steps=32,
+        eval_freq=10_000,
+        eval_episodes=2,
+        progress_bar=False,
+    )
+    assert run["memory"] == "recurrent"
+    model, _, _ = load(tmp_path)
+    assert type(model).__name__ == "RecurrentPPO"
+    assert model.observation_space.shape == (11,)
+    results, _ = evaluate_run(tmp_path, episodes=2)
+    _check_results(results, "PPO (recurrent)", 2)
+    for name in FILES:
+        assert (tmp_path / name).is_file(), name
+
+
+def _observations() -> np.ndarray:
+    """A batch of real per-agent observations (randomized episodes, random actions)."""
+    venv = calt_env.make_vec_env("randomized", n_envs=4, seed=0)
+    obs = [venv.reset()]
+    rng = np.random.default_rng(0)
+    for _ in range(10):
+        obs.append(venv.step(rng.uniform(-1, 1, (venv.num_envs, 3)).astype(np.float32))[0])
+    return np.concatenate(obs)
+
+
+def _predict(run_dir: Path, obs: np.ndarray) -> np.ndarray:
+    model, normalizer, _ = load(run_dir)
+    action, _ = model.predict(normalizer.normalize_obs(obs), deterministic=True)
+    policy = ModelPolicy(model, normalizer)
+    policy.reset(calt_env.make_vec_env().task_spec, n_envs=obs.shape[0] // 2)
+    np.testing.assert_array_equal(
+        policy.act(obs.reshape(-1, 2, obs.shape[-1])).reshape(-1, 3), action
+    )
+    return action
+
+
+def test_same_seed_same_actions_different_seed_different(seed_runs):
+    obs = _observations()
+    a, b, c = (_predict(seed_runs[k][0], obs) for k in ("a", "b", "c"))
+    assert a.shape == (obs.shape[0], 3)
+    assert np.array_equal(a, b)
+    assert not np.array_equal(a, c)
+    stats = [load(seed_runs[k][0])[1].obs_rms for k in ("a", "b", "c")]
+    np.testing.assert_array_equal(stats[0].mean, stats[1].mean)
+    assert not np.array_equal(stats[0].mean, stats[2].mean)
+    assert (
+        _eval_rows(seed_runs["a"][0])[-1]["return"] == _eval_rows(seed_runs["b"][0])[-1]["return"]
+    )
+
+
+# --- parse_overrides -------------------------------------------------------------------------
+def test_parse_overrides_values():
+    out = parse_overrides(
+        ["payload_mass=(0.2, 2.0)", "contact_model=stiffening", "n_agents=3", "force_noise=0.05"]
+    )
+    assert out == {
+        "payload_mass": (0.2, 2.0),
+        "contact_model": "stiffening",
+        "n_agents": 3,
+        "force_noise": 0.05,
+    }
+    assert type(out["n_agents"]) is int and type(out["payload_mass"]) is tuple
+    assert parse_overrides([]) == {}
+    # the parsed values are accepted by the config
+    cfg = calt_env.scenarios.make("ring", **out)
+    assert cfg.payload_mass == (0.2, 2.0) and cfg.contact_model == "stiffening"
+    # a later repetition wins, as argparse's append order implies
+    assert parse_overrides(["max_steps=10", "max_steps=20"]) == {"max_steps": 20}
+
+
+@pytest.mark.parametrize("item", ["payload_mass", "=0.5", "", "payload_mass:0.5"])
+def test_parse_overrides_bad_input(item):
+    with pytest.raises(ValueError):
+        parse_overrides([item])
