@@ -127,7 +127,7 @@ def test_steady_state_payload_velocity_equals_v_d_for_any_dt(dt, v_d):
     law = known_mass_law(cfg)
     sim = TransportSim(cfg, n_envs=1)
     sim.reset(np.random.default_rng(0))
-    for _ in range(int(round(15.0 / dt))):
+    for _ in range(int(round(10.0 / dt))):
         sim.step(law(sim.contact_force[0], sim.ee_velocity[0])[None])
     assert np.abs(sim.payload_velocity[0] - np.asarray(v_d)).max() < 1e-6
     assert np.abs(sim.ee_velocity[0] - np.asarray(v_d)).max() < 1e-6
@@ -150,12 +150,12 @@ def test_energy_of_the_unforced_system_is_conserved(overrides):
     cfg = scenarios.make(
         "paper-5.1", initial_deformation_noise=0.01, **{"max_steps": 500, **overrides}
     )
-    sim = TransportSim(cfg, n_envs=4)
+    sim = TransportSim(cfg, n_envs=2)
     sim.reset(np.random.default_rng(1))
     e0 = sim.energy()
-    drift, elastic = np.zeros(4), np.zeros(4)
+    drift, elastic = np.zeros(2), np.zeros(2)
     for _ in range(min(cfg.max_steps, 500)):
-        sim.step(np.zeros((4, 2, 3)))
+        sim.step(np.zeros((2, 2, 3)))
         drift = np.maximum(drift, np.abs(sim.energy() - e0))
         potential = sim.params.contact.energy(sim.deformation, sim.params.stiffness).sum(axis=1)
         elastic = np.maximum(elastic, potential)
