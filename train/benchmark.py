@@ -157,7 +157,7 @@ def write_doc(sections: list[str], args) -> None:
             "and the setting's `--set` overrides; run.json beside each model lists them).",
             f"Models: `{args.models}/<setting>_<memory>/`. Velocity RMSE is the payload's;",
             "settling is to 2 % of |v_d| and averages the episodes that settled; return is per",
-            "agent.",
+            "agent. Training wall-clock is as measured, with whatever else the machine ran then.",
             "",
             *sections,
             END,
