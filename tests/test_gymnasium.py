@@ -21,6 +21,7 @@ import calt_env
 from baselines import AdaptiveController
 from calt_env.envs.gym import TransportGymEnv, TransportVectorEnv
 from calt_env.evaluation import rollout
+from tests.helpers import spy_steps
 
 CENTRAL = "calt_env/CooperativeTransport-v0"
 PARTNER = "calt_env/PartnerTransport-v0"
@@ -36,20 +37,6 @@ CHECK_IDS = ["paper-5.1", "ring-3", "randomized-force"]
 
 def _obs_dim(env_id: str, n_agents: int) -> int:
     return n_agents * OBS_DIM if env_id == CENTRAL else OBS_DIM
-
-
-def _spy_steps(batch) -> list[np.ndarray]:
-    """Record the observations (B, N, obs_dim) every batch.step produces, before any reset."""
-    seen: list[np.ndarray] = []
-    step = batch.step
-
-    def spy(action):
-        out = step(action)
-        seen.append(out.obs.copy())
-        return out
-
-    batch.step = spy
-    return seen
 
 
 # --- registration ----------------------------------------------------------------------------
@@ -271,7 +258,7 @@ def test_vector_autoreset_same_step(env_id):
     random (terminates early): an ended env reports its last obs, then starts afresh."""
     B, H = 3, 20
     venv = gym.make_vec(env_id, num_envs=B, max_episode_steps=H, max_deformation=0.05)
-    seen = _spy_steps(venv.batch)
+    seen = spy_steps(venv.batch)
     obs, _ = venv.reset(seed=0)
     reset_obs = obs.copy()
     np.testing.assert_array_equal(reset_obs[0], reset_obs[1])  # paper-5.1: deterministic

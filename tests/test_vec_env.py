@@ -18,20 +18,7 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 import calt_env
 from baselines import AdaptiveController, ZeroPolicy
 from calt_env.policy import SB3Predictor
-
-
-def _spy_steps(batch) -> list[np.ndarray]:
-    """Record the observations (B, N, obs_dim) every batch.step produces, before any reset."""
-    seen: list[np.ndarray] = []
-    step = batch.step
-
-    def spy(action):
-        out = step(action)
-        seen.append(out.obs.copy())
-        return out
-
-    batch.step = spy
-    return seen
+from tests.helpers import spy_steps
 
 
 def _rollout(venv: VecEnv, actions: np.ndarray, reset: bool = True):
@@ -114,7 +101,7 @@ def _mixed_actions(rng: np.random.Generator, B: int, N: int, shaky: tuple[int, .
 def test_each_environment_auto_resets_on_its_own():
     B, N, T = 4, 2, 100
     venv = calt_env.make_vec_env("paper-5.1", n_envs=B, seed=0, **CONFIG)
-    seen = _spy_steps(venv.batch)
+    seen = spy_steps(venv.batch)
     obs = venv.reset()
     first = obs.copy()
     vel = venv.obs_layout["velocity"]
