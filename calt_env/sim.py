@@ -10,10 +10,10 @@ from __future__ import annotations
 import numpy as np
 
 from calt_env.config import TransportConfig
+from calt_env.physics import kernel
 from calt_env.physics.contact import CONTACT_MODELS
-from calt_env.physics.dynamics import DynamicsParams, contact_state, derivatives
-from calt_env.physics.integration import rk4_step
-from calt_env.physics.manipulator import ArmGeometry, kinematics, partial_inverse
+from calt_env.physics.dynamics import DynamicsParams
+from calt_env.physics.manipulator import ArmGeometry
 
 
 class TransportSim:
@@ -73,6 +73,8 @@ class TransportSim:
             1,
             2,
         }
+        self._coords = np.asarray(config.coordinates, dtype=np.int64)
+        self._contact_kind = kernel.CONTACT_KINDS[config.contact_model]
         horizon = config.max_steps * config.dt
         self.schedule_params = config.desired_velocity.draw(np.random.default_rng(0), B, horizon)
 
@@ -99,7 +101,7 @@ class TransportSim:
             q[..., 0:3] += rng.normal(0.0, cfg.initial_position_noise, size=(n, N, 3))
         if cfg.initial_angle_noise > 0.0:
             q[..., 3:8] += rng.normal(0.0, cfg.initial_angle_noise, size=(n, N, 5))
-        x = kinematics(q, self.arm).x  # (n, N, 3)
+        x = self._derived(q, np.zeros((n, 3)), np.zeros((n, N, 3)), idx, np.zeros((n, N, 3)))[0]
         if cfg.payload_initial_position is None:
             x_c = x.mean(axis=1)
         else:
@@ -129,9 +131,11 @@ class TransportSim:
 
         The command (end-effector velocity in m/s, or applied force in N) is held over dt;
         the coupled ODE is integrated with n_substeps RK4 steps, so the contact force seen
-        after the step is the force acting on the payload at that instant.
+        after the step is the force acting on the payload at that instant. The integration
+        is the fused kernel of physics/kernel.py (the numpy derivatives of physics/dynamics.py
+        are its reference, tested equal to round-off).
         """
-        command = np.asarray(command, dtype=float)
+        command = np.ascontiguousarray(command, dtype=float)
         if command.shape != self.q.shape[:2] + (3,):
             raise ValueError(
                 f"command: expected shape {self.q.shape[:2] + (3,)}, got {command.shape}"
@@ -144,20 +148,41 @@ class TransportSim:
             self.ee_velocity - self.desired_velocity()[:, None, :]
         )
 
-        def deriv(y: tuple) -> tuple:
-            return derivatives(y, command, self.params)
-
-        state = (self.q, self.payload_position, self.payload_velocity, self._v_ee)
-        with np.errstate(all="ignore"):  # a blow-up is detected and reported, not warned
-            for _ in range(self.n_substeps):
-                state = rk4_step(deriv, state, self.h)
-                if self._project_velocity:
-                    state = state[:3] + (self._realizable(state[0], state[3]),)
-        self.q, self.payload_position, self.payload_velocity, self._v_ee = state
+        p = self.params
+        # In place: q, payload_position, payload_velocity, _v_ee advance; the derived arrays
+        # (positions, velocities, deformation, force, condition) are written from the result.
+        kernel.advance_observe(
+            self.q,
+            self.payload_position,
+            self.payload_velocity,
+            self._v_ee,
+            command,
+            p.offsets,
+            p.stiffness,
+            p.payload_mass,
+            p.agent_mass,
+            p.arm.axes,
+            p.arm.links,
+            self._coords,
+            self._contact_kind,
+            bool(p.force_level),
+            bool(self._project_velocity),
+            float(p.gravity),
+            float(p.singular_threshold),
+            float(p.max_damping),
+            float(self.h),
+            int(self.n_substeps),
+            (
+                self.ee_position,
+                self.elbow_position,
+                self.ee_velocity,
+                self.deformation,
+                self.contact_force,
+                self.condition,
+            ),
+        )
         self.time = self.time + self.config.dt
         self.steps = self.steps + 1
-        idx = np.arange(self.n_envs)
-        self._observe(idx, command)
 
     def _apply_failure(self) -> None:
         """From failure_time on, the failing agent lets go: its contact stiffness is zero."""
@@ -169,41 +194,48 @@ class TransportSim:
             self.attached[failing, cfg.failure_agent] = False
             self.params.stiffness[failing, cfg.failure_agent] = 0.0
 
-    def _realizable(self, q: np.ndarray, v_ee: np.ndarray) -> np.ndarray:
-        """The part of v_ee (B, N, 3) the arm can realize at q: J_s J_s^+ v_ee.
-
-        Force mode with angular inverse coordinates only: where J_s turns singular, the
-        velocity along the lost direction is absorbed (as by a joint limit) instead of
-        accumulating in a velocity the end-effector does not have.
-        """
+    def _derived(
+        self,
+        q: np.ndarray,
+        x_c: np.ndarray,
+        offsets: np.ndarray,
+        idx: np.ndarray,
+        command: np.ndarray,
+    ) -> tuple[np.ndarray, ...]:
+        """(x, elbow, velocity, deformation, force, condition) of environments `idx` at the
+        configuration q (n, N, 8) and payload position x_c (n, 3), by the kernel."""
         p = self.params
-        J_t = kinematics(q, self.arm).J_t
-        return partial_inverse(
-            J_t, v_ee, p.coordinates, p.singular_threshold, p.max_damping
-        ).velocity
+        n, N = q.shape[:2]
+        out = tuple(np.empty((n, N, 3)) for _ in range(5)) + (np.empty((n, N)),)
+        kernel.observe(
+            np.ascontiguousarray(q),
+            np.ascontiguousarray(x_c),
+            np.ascontiguousarray(self._v_ee[idx]),
+            np.ascontiguousarray(command, dtype=float),
+            np.ascontiguousarray(offsets),
+            np.ascontiguousarray(p.stiffness[idx]),
+            p.arm.axes,
+            p.arm.links,
+            self._coords,
+            self._contact_kind,
+            bool(p.force_level),
+            float(p.singular_threshold),
+            float(p.max_damping),
+            *out,
+        )
+        return out
 
     def _observe(self, idx: np.ndarray, command: np.ndarray) -> None:
         """Recompute the derived quantities of environments `idx` from the state."""
-        p = self.params
-        with np.errstate(all="ignore"):
-            kin, z, f = contact_state(
-                self.q[idx],
-                self.payload_position[idx],
-                p.offsets[idx],
-                p.stiffness[idx],
-                p.arm,
-                p.contact,
-            )
-            ee_velocity = self._v_ee[idx] if p.force_level else command
-            inv = partial_inverse(
-                kin.J_t, ee_velocity, p.coordinates, p.singular_threshold, p.max_damping
-            )
-        self.ee_position[idx] = kin.x
-        self.elbow_position[idx] = kin.elbow
-        self.ee_velocity[idx] = inv.velocity
+        x, elbow, velocity, z, f, condition = self._derived(
+            self.q[idx], self.payload_position[idx], self.params.offsets[idx], idx, command
+        )
+        self.ee_position[idx] = x
+        self.elbow_position[idx] = elbow
+        self.ee_velocity[idx] = velocity
         self.deformation[idx] = z
         self.contact_force[idx] = f
-        self.condition[idx] = inv.condition
+        self.condition[idx] = condition
 
     def is_finite(self) -> np.ndarray:
         """(B,) True where every state variable is finite."""

@@ -149,6 +149,7 @@ def train(
     progress_bar: bool = True,
 ) -> dict[str, Any]:
     """Train one model and write the run folder; returns the contents of run.json."""
+    import numba
     import torch
     from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback
     from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
@@ -156,6 +157,7 @@ def train(
     import calt_env
 
     torch.set_num_threads(threads)
+    numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))  # the env kernel too
     env_kw = env_overrides(overrides or {}, memory)
     out.mkdir(parents=True, exist_ok=True)
     (out / "eval.csv").unlink(missing_ok=True)
@@ -263,7 +265,9 @@ def main(argv: list[str] | None = None) -> None:
         metavar="KEY=VALUE",
         help="a TransportConfig override (repeatable)",
     )
-    parser.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
+    parser.add_argument(
+        "--threads", type=int, default=1, help="torch and numba threads (default 1)"
+    )
     parser.add_argument("--n-steps", type=int, default=64, help="rollout steps per entry")
     parser.add_argument("--eval-freq", type=int, default=50_000)
     parser.add_argument("--eval-episodes", type=int, default=32)

@@ -1,0 +1,750 @@
+"""Fused numba kernels for the hot path of `TransportSim.step` and `TransportSim._observe`.
+
+`advance` integrates the coupled ODE of `dynamics.derivatives` with `n_substeps` classical RK4
+steps (and the force-mode velocity projection of `TransportSim._realizable`), in place;
+`observe` computes what `TransportSim._observe` stores. Both follow the numpy code of
+`manipulator.kinematics` / `manipulator.partial_inverse` / `contact` operation by operation
+where it matters, so results agree with it to round-off (~1e-15 relative per evaluation).
+
+Differences in method, none of which changes a result beyond round-off:
+  * J_t is never formed: only the 3 columns of J_s = J_t[:, coordinates] are computed. The
+    rates are nonzero only in those coordinates, so the other 5 entries of q stay constant
+    over a control step: their trigonometry, the body-frame arm (if neither joint angle is
+    chosen) and the body rotation (if no Euler angle is chosen) are computed once per call.
+  * The damped branch uses a one-sided (Hestenes) Jacobi SVD of J_s, i.e. the Jacobi
+    rotations that diagonalize J_s^T J_s, applied to the columns of J_s: with W = J_s V,
+    rates = V diag(1 / (sigma^2 + lambda^2)) W^T v, which equals V diag(sigma / (sigma^2 +
+    lambda^2)) U^T v without dividing by a vanishing sigma. No LAPACK (numba's np.linalg
+    needs scipy).
+  * `observe` decides between the exact and the damped inverse with the closed-form Gram
+    eigenvalues of `_gram_eigenvalues`, exactly as `partial_inverse` does (the decision also
+    selects how the condition number is computed). `advance` needs only the decision, and
+    takes it with Sylvester's test of J_s^T J_s - (1.1 threshold)^2 I for positive
+    definiteness (no trigonometry). The two tests can only disagree within round-off of
+    sigma_min = 1.1 threshold, where both branches give the exact inverse (the damping is zero
+    for sigma >= threshold), so the rates agree there to round-off as well.
+
+The hot path works on scalars and tuples only (no array views), so that no reference counting
+happens per agent and per stage. Inputs must be float64 (coordinates int64); pass
+C-contiguous arrays to avoid a second compilation.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit, prange
+
+CONDITION_CAP = 1e16  # as manipulator.CONDITION_CAP
+_TWO_THIRDS_PI = 2.0 * np.pi / 3.0  # as in _gram_eigenvalues
+_JACOBI_TOL = 1e-15  # columns count as orthogonal when |w_p . w_q| <= tol |w_p| |w_q|
+_EPS2 = np.finfo(np.float64).eps ** 2  # a column shorter than eps |other| counts as zero
+_JACOBI_SWEEPS = 30  # a 3 x 3 one-sided Jacobi SVD converges in 3 to 5 sweeps
+
+LINEAR, STIFFENING = 0, 1  # contact_kind
+CONTACT_KINDS = {"linear": LINEAR, "stiffening": STIFFENING}  # by CONTACT_MODELS name
+
+# Below this many environments the thread-pool launch costs more than it saves.
+PARALLEL_MIN_ENVS = 4
+
+
+# ------------------------------------------------------------------------------------------
+# Kinematics of one agent, `manipulator.kinematics`
+# ------------------------------------------------------------------------------------------
+@njit(cache=True)
+def _arm(a1, a2, p12, p2T, c1, s1, c2, s2):
+    """The body-frame arm at eta = (eta1, eta2), given cos/sin of both. a1, a2, p12, p2T are
+    3-tuples. Returns (x_b (41), J_v[:, 0], J_v[:, 1], R01 p12), 12 floats."""
+    ax, ay, az = a1
+    bx, by, bz = a2
+    p12x, p12y, p12z = p12
+    ux, uy, uz = p2T
+    # R01 = I + s K + (1 - c) K K (Rodrigues, K = hat(a1)); R12 likewise with a2.
+    o1, o2 = 1.0 - c1, 1.0 - c2
+    a00 = 1.0 + o1 * (-az * az - ay * ay)
+    a01 = -s1 * az + o1 * (ay * ax)
+    a02 = s1 * ay + o1 * (az * ax)
+    a10 = s1 * az + o1 * (ax * ay)
+    a11 = 1.0 + o1 * (-az * az - ax * ax)
+    a12 = -s1 * ax + o1 * (az * ay)
+    a20 = -s1 * ay + o1 * (ax * az)
+    a21 = s1 * ax + o1 * (ay * az)
+    a22 = 1.0 + o1 * (-ay * ay - ax * ax)
+    b00 = 1.0 + o2 * (-bz * bz - by * by)
+    b01 = -s2 * bz + o2 * (by * bx)
+    b02 = s2 * by + o2 * (bz * bx)
+    b10 = s2 * bz + o2 * (bx * by)
+    b11 = 1.0 + o2 * (-bz * bz - bx * bx)
+    b12 = -s2 * bx + o2 * (bz * by)
+    b20 = -s2 * by + o2 * (bx * bz)
+    b21 = s2 * bx + o2 * (by * bz)
+    b22 = 1.0 + o2 * (-by * by - bx * bx)
+    # tip_in_link1 = p12 + R12 p2T; x_b = R01 tip_in_link1
+    tx = p12x + (b00 * ux + b01 * uy + b02 * uz)
+    ty = p12y + (b10 * ux + b11 * uy + b12 * uz)
+    tz = p12z + (b20 * ux + b21 * uy + b22 * uz)
+    xbx = a00 * tx + a01 * ty + a02 * tz
+    xby = a10 * tx + a11 * ty + a12 * tz
+    xbz = a20 * tx + a21 * ty + a22 * tz
+    # J_v[:, 0] = a1 x x_b; J_v[:, 1] = (R01 a2) x (R01 (tip_in_link1 - p12))
+    gx = a00 * bx + a01 * by + a02 * bz
+    gy = a10 * bx + a11 * by + a12 * bz
+    gz = a20 * bx + a21 * by + a22 * bz
+    dx, dy, dz = tx - p12x, ty - p12y, tz - p12z
+    hx = a00 * dx + a01 * dy + a02 * dz
+    hy = a10 * dx + a11 * dy + a12 * dz
+    hz = a20 * dx + a21 * dy + a22 * dz
+    return (
+        xbx, xby, xbz,
+        ay * xbz - az * xby, az * xbx - ax * xbz, ax * xby - ay * xbx,
+        gy * hz - gz * hy, gz * hx - gx * hz, gx * hy - gy * hx,
+        a00 * p12x + a01 * p12y + a02 * p12z,
+        a10 * p12x + a11 * p12y + a12 * p12z,
+        a20 * p12x + a21 * p12y + a22 * p12z,
+    )
+
+
+@njit(cache=True)
+def _rotation(cps, sps, cth, sth, cph, sph):
+    """R(Phi) = Rz(psi) Ry(theta) Rx(phi), row-major 9-tuple, as `manipulator.rotation`."""
+    return (
+        cps * cth,
+        cps * sth * sph - sps * cph,
+        cps * sth * cph + sps * sph,
+        sps * cth,
+        sps * sth * sph + cps * cph,
+        sps * sth * cph - cps * sph,
+        -sth,
+        cth * sph,
+        cth * cph,
+    )
+
+
+@njit(cache=True)
+def _column(j, R, r, arm, cps, sps, cth, sth):
+    """Column j of J_t (48) as a 3-tuple: I, -hat(r) T(Phi), R J_v."""
+    if j < 3:
+        return (1.0 if j == 0 else 0.0, 1.0 if j == 1 else 0.0, 1.0 if j == 2 else 0.0)
+    rx, ry, rz = r
+    if j < 6:  # -hat(r) T[:, j - 3] = T[:, j - 3] x r, T of eq. (32)
+        if j == 3:
+            t0, t1, t2 = 0.0, 0.0, 1.0
+        elif j == 4:
+            t0, t1, t2 = -sps, cps, 0.0
+        else:
+            t0, t1, t2 = cps * cth, sps * cth, -sth
+        return (rz * t1 - ry * t2, -rz * t0 + rx * t2, ry * t0 - rx * t1)
+    o = 3 if j == 6 else 6
+    vx, vy, vz = arm[o], arm[o + 1], arm[o + 2]
+    return (
+        R[0] * vx + R[1] * vy + R[2] * vz,
+        R[3] * vx + R[4] * vy + R[5] * vz,
+        R[6] * vx + R[7] * vy + R[8] * vz,
+    )
+
+
+@njit(cache=True)
+def _outer(p, R, arm, cps, sps, cth, sth, c0, c1, c2):
+    """End-effector position x = p + R x_b (42) and J_s = J_t[:, (c0, c1, c2)].
+
+    Returns (x, J_s) as a 3-tuple and a row-major 9-tuple."""
+    xbx, xby, xbz = arm[0], arm[1], arm[2]
+    rx = R[0] * xbx + R[1] * xby + R[2] * xbz
+    ry = R[3] * xbx + R[4] * xby + R[5] * xbz
+    rz = R[6] * xbx + R[7] * xby + R[8] * xbz
+    r = (rx, ry, rz)
+    u = _column(c0, R, r, arm, cps, sps, cth, sth)
+    v = _column(c1, R, r, arm, cps, sps, cth, sth)
+    w = _column(c2, R, r, arm, cps, sps, cth, sth)
+    x = (p[0] + rx, p[1] + ry, p[2] + rz)
+    return x, (u[0], v[0], w[0], u[1], v[1], w[1], u[2], v[2], w[2])
+
+
+# ------------------------------------------------------------------------------------------
+# The partial inverse of one J_s (row-major 9-tuple), `manipulator.partial_inverse`
+# ------------------------------------------------------------------------------------------
+@njit(cache=True)
+def _gram(J):
+    """The 6 distinct entries of A = J^T J (A00, A11, A22, A01, A02, A12)."""
+    return (
+        J[0] * J[0] + J[3] * J[3] + J[6] * J[6],
+        J[1] * J[1] + J[4] * J[4] + J[7] * J[7],
+        J[2] * J[2] + J[5] * J[5] + J[8] * J[8],
+        J[0] * J[1] + J[3] * J[4] + J[6] * J[7],
+        J[0] * J[2] + J[3] * J[5] + J[6] * J[8],
+        J[1] * J[2] + J[4] * J[5] + J[7] * J[8],
+    )
+
+
+@njit(cache=True)
+def _gram_low_top(J):
+    """(lowest, highest) eigenvalue of J^T J, clipped at 0, as `_gram_eigenvalues`."""
+    A00, A11, A22, A01, A02, A12 = _gram(J)
+    q = (A00 + A11 + A22) / 3.0
+    off = A01 * A01 + A02 * A02 + A12 * A12
+    d0, d1, d2 = A00 - q, A11 - q, A22 - q
+    p = math.sqrt((d0 * d0 + d1 * d1 + d2 * d2 + 2.0 * off) / 6.0)
+    safe_p = p if p > 0.0 else 1.0
+    det_b = (
+        d0 * (d1 * d2 - A12 * A12)
+        - A01 * (A01 * d2 - A12 * A02)
+        + A02 * (A01 * A12 - d1 * A02)
+    ) / (safe_p * safe_p * safe_p)
+    c = det_b / 2.0
+    if c < -1.0:
+        c = -1.0
+    elif c > 1.0:
+        c = 1.0
+    phi = math.acos(c) / 3.0
+    top = q + 2.0 * p * math.cos(phi)
+    low = q + 2.0 * p * math.cos(phi + _TWO_THIRDS_PI)
+    if low < 0.0:  # NaN stays NaN, as np.maximum
+        low = 0.0
+    if top < 0.0:
+        top = 0.0
+    return low, top
+
+
+@njit(cache=True)
+def _is_near(J, limit2):
+    """lambda_min(J^T J) < limit2, by Sylvester's criterion on J^T J - limit2 I. False for
+    NaN, as the closed-form test of `partial_inverse`."""
+    A00, A11, A22, A01, A02, A12 = _gram(J)
+    e0, e1, e2 = A00 - limit2, A11 - limit2, A22 - limit2
+    if e0 <= 0.0:
+        return True
+    if e0 * e1 - A01 * A01 <= 0.0:
+        return True
+    det = e0 * (e1 * e2 - A12 * A12) - A01 * (A01 * e2 - A12 * A02) + A02 * (A01 * A12 - e1 * A02)
+    return det <= 0.0
+
+
+@njit(cache=True)
+def _solve3(J, v0, v1, v2):
+    """J^-1 v by the adjugate (Cramer's rule), as `manipulator._solve3`."""
+    c00, c01, c02 = J[0], J[3], J[6]  # column 0
+    c10, c11, c12 = J[1], J[4], J[7]  # column 1
+    c20, c21, c22 = J[2], J[5], J[8]  # column 2
+    x0 = c11 * c22 - c12 * c21  # c1 x c2
+    x1 = c12 * c20 - c10 * c22
+    x2 = c10 * c21 - c11 * c20
+    det = c00 * x0 + c01 * x1 + c02 * x2
+    y0 = v1 * c22 - v2 * c21  # v x c2
+    y1 = v2 * c20 - v0 * c22
+    y2 = v0 * c21 - v1 * c20
+    w0 = c11 * v2 - c12 * v1  # c1 x v
+    w1 = c12 * v0 - c10 * v2
+    w2 = c10 * v1 - c11 * v0
+    return (
+        (v0 * x0 + v1 * x1 + v2 * x2) / det,
+        (c00 * y0 + c01 * y1 + c02 * y2) / det,
+        (c00 * w0 + c01 * w1 + c02 * w2) / det,
+    )
+
+
+@njit(cache=True)
+def _jacobi_rotation(a, b, va, vb):
+    """The Jacobi rotation making columns a, b (3-tuples) orthogonal, applied to them and to
+    the matching columns va, vb of V. Returns (rotated?, a, b, va, vb)."""
+    alpha = a[0] * a[0] + a[1] * a[1] + a[2] * a[2]
+    beta = b[0] * b[0] + b[1] * b[1] + b[2] * b[2]
+    gamma = a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+    if not abs(gamma) > _JACOBI_TOL * math.sqrt(alpha * beta):  # also for NaN
+        return False, a, b, va, vb
+    if min(alpha, beta) <= _EPS2 * max(alpha, beta):
+        return False, a, b, va, vb  # a column below round-off of the other: sigma = 0
+    zeta = (beta - alpha) / (2.0 * gamma)
+    if abs(zeta) < 1e150:
+        t = math.copysign(1.0, zeta) / (abs(zeta) + math.sqrt(1.0 + zeta * zeta))
+    else:
+        t = 0.5 / zeta
+    c = 1.0 / math.sqrt(1.0 + t * t)
+    s = c * t
+    return (
+        True,
+        (c * a[0] - s * b[0], c * a[1] - s * b[1], c * a[2] - s * b[2]),
+        (s * a[0] + c * b[0], s * a[1] + c * b[1], s * a[2] + c * b[2]),
+        (c * va[0] - s * vb[0], c * va[1] - s * vb[1], c * va[2] - s * vb[2]),
+        (s * va[0] + c * vb[0], s * va[1] + c * vb[1], s * va[2] + c * vb[2]),
+    )
+
+
+@njit(cache=True)
+def _damped(J, v0, v1, v2, thr, max_damping):
+    """Damped least-squares rates (`manipulator._damped_rates`) by a one-sided Jacobi SVD.
+
+    Returns (rates 3-tuple, sigma_min, sigma_max)."""
+    w0, w1, w2 = (J[0], J[3], J[6]), (J[1], J[4], J[7]), (J[2], J[5], J[8])
+    e0, e1, e2 = (1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0)
+    for _ in range(_JACOBI_SWEEPS):
+        r01, w0, w1, e0, e1 = _jacobi_rotation(w0, w1, e0, e1)
+        r02, w0, w2, e0, e2 = _jacobi_rotation(w0, w2, e0, e2)
+        r12, w1, w2, e1, e2 = _jacobi_rotation(w1, w2, e1, e2)
+        if not (r01 or r02 or r12):
+            break
+    # Now J e_j = w_j = sigma_j u_j: the gain on u_j . v is sigma_j / (sigma_j^2 + lambda_j^2).
+    md2 = max_damping**2
+    g0, s0 = _gain(w0, v0, v1, v2, thr, md2)
+    g1, s1 = _gain(w1, v0, v1, v2, thr, md2)
+    g2, s2 = _gain(w2, v0, v1, v2, thr, md2)
+    rates = (
+        e0[0] * g0 + e1[0] * g1 + e2[0] * g2,
+        e0[1] * g0 + e1[1] * g1 + e2[1] * g2,
+        e0[2] * g0 + e1[2] * g1 + e2[2] * g2,
+    )
+    return rates, min(s0, s1, s2), max(s0, s1, s2)
+
+
+@njit(cache=True)
+def _gain(w, v0, v1, v2, thr, md2):
+    """(w . v / (sigma^2 + lambda^2), sigma) for a column w = sigma u of J V."""
+    sigma = math.sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2])
+    ratio = min(sigma / thr, 1.0)
+    lam2 = md2 * (1.0 - ratio * ratio)  # 0 for sigma >= thr; > 0 where sigma = 0
+    return (w[0] * v0 + w[1] * v1 + w[2] * v2) / (sigma * sigma + lam2), sigma
+
+
+@njit(cache=True)
+def _rates(J, v0, v1, v2, limit2, thr, max_damping):
+    """J_s^+ v: the exact inverse unless sigma_min(J_s) < 1.1 thr, then damped."""
+    if _is_near(J, limit2):
+        return _damped(J, v0, v1, v2, thr, max_damping)[0]
+    return _solve3(J, v0, v1, v2)
+
+
+@njit(cache=True)
+def _apply(J, r):
+    """J r for a row-major 9-tuple J."""
+    return (
+        J[0] * r[0] + J[1] * r[1] + J[2] * r[2],
+        J[3] * r[0] + J[4] * r[1] + J[5] * r[2],
+        J[6] * r[0] + J[7] * r[1] + J[8] * r[2],
+    )
+
+
+# ------------------------------------------------------------------------------------------
+# advance: one environment
+# ------------------------------------------------------------------------------------------
+# Columns of the per-environment scratch array (N, _NCOL).
+_YC, _SC, _AC, _SV, _AV, _X, _JS = 0, 3, 6, 9, 12, 15, 18  # 3, 3, 3, 3, 3, 3, 9 wide
+_CS, _RM, _BD, _QA = 27, 37, 46, 58  # trig of q[3:8] (cos, sin), R, _arm, q: 10, 9, 12, 8
+_NCOL = 66
+
+
+@njit(cache=True)
+def _advance_env(
+    b, q, xc, vc, vee, command, offsets, stiffness, payload_mass, agent_mass, axes, links,
+    coords, contact_kind, force_level, project_velocity, gravity, singular_threshold,
+    max_damping, h, n_substeps,
+):
+    """advance() for environment b. Per stage `dynamics.derivatives`, combined as in
+    `integration.rk4_step`: y + (h / 6) (k1 + 2 k2 + 2 k3 + k4), summed in that order.
+
+    Arrays are only indexed here, never passed on (that would cost reference counting)."""
+    N = q.shape[1]
+    thr, md = singular_threshold, max_damping
+    limit2 = (1.1 * thr) ** 2
+    c0, c1, c2 = coords[0], coords[1], coords[2]
+    body_var = c0 >= 6 or c1 >= 6 or c2 >= 6  # the arm moves
+    rot_var = 3 <= c0 < 6 or 3 <= c1 < 6 or 3 <= c2 < 6  # the body rotates
+    stiffening = contact_kind == STIFFENING
+    mass = payload_mass[b]
+    s = np.empty((N, _NCOL))
+    for n in range(N):
+        for i in range(8):
+            s[n, _QA + i] = q[b, n, i]
+        for i in range(5):
+            s[n, _CS + 2 * i] = math.cos(q[b, n, 3 + i])
+            s[n, _CS + 2 * i + 1] = math.sin(q[b, n, 3 + i])
+        arm = _arm(
+            (axes[n, 0, 0], axes[n, 0, 1], axes[n, 0, 2]),
+            (axes[n, 1, 0], axes[n, 1, 1], axes[n, 1, 2]),
+            (links[n, 0, 0], links[n, 0, 1], links[n, 0, 2]),
+            (links[n, 1, 0], links[n, 1, 1], links[n, 1, 2]),
+            s[n, _CS + 6], s[n, _CS + 7], s[n, _CS + 8], s[n, _CS + 9],
+        )
+        for i in range(12):
+            s[n, _BD + i] = arm[i]
+        R = _rotation(
+            s[n, _CS], s[n, _CS + 1], s[n, _CS + 2], s[n, _CS + 3], s[n, _CS + 4], s[n, _CS + 5]
+        )
+        for i in range(9):
+            s[n, _RM + i] = R[i]
+        for k in range(3):
+            s[n, _YC + k] = q[b, n, coords[k]]
+    half, sixth = 0.5 * h, h / 6.0
+    x0, x1, x2 = xc[b, 0], xc[b, 1], xc[b, 2]  # y: payload
+    u0, u1, u2 = vc[b, 0], vc[b, 1], vc[b, 2]
+    n_stages = 5 if project_velocity else 4  # stage 4: vee <- J_s J_s^+ vee at the new y
+    have_kin = False  # s[:, _X], s[:, _JS] hold x, J_s at y (after a projection)
+    for _ in range(n_substeps):
+        for n in range(N):
+            for k in range(3):
+                s[n, _SC + k] = s[n, _YC + k]
+                s[n, _SV + k] = vee[b, n, k]
+        sx0, sx1, sx2, su0, su1, su2 = x0, x1, x2, u0, u1, u2  # the stage's payload state
+        ax0, ax1, ax2, au0, au1, au2 = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+        for stage in range(n_stages):
+            w = 2.0 if stage == 1 or stage == 2 else 1.0
+            step = half if stage < 2 else h  # the next stage state is y + step * k
+            f0, f1, f2 = 0.0, 0.0, 0.0
+            for n in range(N):
+                # --- kinematics at the stage state (only the chosen coordinates move)
+                if have_kin and stage == 0:
+                    x = (s[n, _X], s[n, _X + 1], s[n, _X + 2])
+                    o = _JS
+                    J = (
+                        s[n, o], s[n, o + 1], s[n, o + 2], s[n, o + 3], s[n, o + 4],
+                        s[n, o + 5], s[n, o + 6], s[n, o + 7], s[n, o + 8],
+                    )
+                else:
+                    for k in range(3):
+                        j = c0 if k == 0 else c1 if k == 1 else c2
+                        val = s[n, _SC + k]
+                        s[n, _QA + j] = val
+                        if j >= 3:
+                            s[n, _CS + 2 * (j - 3)] = math.cos(val)
+                            s[n, _CS + 2 * (j - 3) + 1] = math.sin(val)
+                    if body_var:
+                        arm = _arm(
+                            (axes[n, 0, 0], axes[n, 0, 1], axes[n, 0, 2]),
+                            (axes[n, 1, 0], axes[n, 1, 1], axes[n, 1, 2]),
+                            (links[n, 0, 0], links[n, 0, 1], links[n, 0, 2]),
+                            (links[n, 1, 0], links[n, 1, 1], links[n, 1, 2]),
+                            s[n, _CS + 6], s[n, _CS + 7], s[n, _CS + 8], s[n, _CS + 9],
+                        )
+                    else:
+                        o = _BD
+                        arm = (
+                            s[n, o], s[n, o + 1], s[n, o + 2], s[n, o + 3], s[n, o + 4],
+                            s[n, o + 5], s[n, o + 6], s[n, o + 7], s[n, o + 8], s[n, o + 9],
+                            s[n, o + 10], s[n, o + 11],
+                        )
+                    if rot_var:
+                        R = _rotation(
+                            s[n, _CS], s[n, _CS + 1], s[n, _CS + 2], s[n, _CS + 3],
+                            s[n, _CS + 4], s[n, _CS + 5],
+                        )
+                    else:
+                        o = _RM
+                        R = (
+                            s[n, o], s[n, o + 1], s[n, o + 2], s[n, o + 3], s[n, o + 4],
+                            s[n, o + 5], s[n, o + 6], s[n, o + 7], s[n, o + 8],
+                        )
+                    p = (s[n, _QA], s[n, _QA + 1], s[n, _QA + 2])
+                    x, J = _outer(
+                        p, R, arm, s[n, _CS], s[n, _CS + 1], s[n, _CS + 2], s[n, _CS + 3],
+                        c0, c1, c2,
+                    )
+                if stage == 4:  # the projection; keep x, J_s for the next first stage
+                    r = _rates(J, vee[b, n, 0], vee[b, n, 1], vee[b, n, 2], limit2, thr, md)
+                    v = _apply(J, r)
+                    for k in range(3):
+                        vee[b, n, k] = v[k]
+                        s[n, _X + k] = x[k]
+                    for i in range(9):
+                        s[n, _JS + i] = J[i]
+                    continue
+                # --- contact force (3)-(4)
+                z0 = x[0] - (sx0 + offsets[b, n, 0])
+                z1 = x[1] - (sx1 + offsets[b, n, 1])
+                z2 = x[2] - (sx2 + offsets[b, n, 2])
+                kf = stiffness[b, n]
+                if stiffening:
+                    kf = kf * (z0 * z0 + z1 * z1 + z2 * z2)
+                g0, g1, g2 = kf * z0, kf * z1, kf * z2
+                f0 += g0
+                f1 += g1
+                f2 += g2
+                # --- rates q' = J_s^+ v, and in force mode m_i v_ee' = F_i - f_i (8)
+                if force_level:
+                    r = _rates(J, s[n, _SV], s[n, _SV + 1], s[n, _SV + 2], limit2, thr, md)
+                    m = agent_mass[n]
+                    for k in range(3):
+                        d = (command[b, n, k] - (g0 if k == 0 else g1 if k == 1 else g2)) / m
+                        if stage == 0:
+                            s[n, _AV + k] = d
+                        else:
+                            s[n, _AV + k] = s[n, _AV + k] + w * d
+                        if stage < 3:
+                            s[n, _SV + k] = vee[b, n, k] + step * d
+                        else:
+                            vee[b, n, k] = vee[b, n, k] + sixth * s[n, _AV + k]
+                else:
+                    u = (command[b, n, 0], command[b, n, 1], command[b, n, 2])
+                    r = _rates(J, u[0], u[1], u[2], limit2, thr, md)
+                for k in range(3):
+                    if stage == 0:
+                        s[n, _AC + k] = r[k]
+                    else:
+                        s[n, _AC + k] = s[n, _AC + k] + w * r[k]
+                    if stage < 3:
+                        s[n, _SC + k] = s[n, _YC + k] + step * r[k]
+                    else:  # the sub-step's result y + (h / 6) (k1 + 2 k2 + 2 k3 + k4)
+                        y = s[n, _YC + k] + sixth * s[n, _AC + k]
+                        s[n, _YC + k] = y
+                        s[n, _SC + k] = y  # for the projection stage
+                        q[b, n, coords[k]] = y
+            if stage == 4:
+                continue
+            # --- payload (7): x_c' = v_c, v_c' = sum_i f_i / M_c - g e3
+            a0, a1, a2 = f0 / mass, f1 / mass, f2 / mass - gravity
+            if stage == 0:
+                ax0, ax1, ax2, au0, au1, au2 = su0, su1, su2, a0, a1, a2
+            else:
+                ax0, ax1, ax2 = ax0 + w * su0, ax1 + w * su1, ax2 + w * su2
+                au0, au1, au2 = au0 + w * a0, au1 + w * a1, au2 + w * a2
+            if stage < 3:
+                sx0, sx1, sx2 = x0 + step * su0, x1 + step * su1, x2 + step * su2
+                su0, su1, su2 = u0 + step * a0, u1 + step * a1, u2 + step * a2
+            else:
+                x0, x1, x2 = x0 + sixth * ax0, x1 + sixth * ax1, x2 + sixth * ax2
+                u0, u1, u2 = u0 + sixth * au0, u1 + sixth * au1, u2 + sixth * au2
+        have_kin = project_velocity
+    xc[b, 0], xc[b, 1], xc[b, 2] = x0, x1, x2
+    vc[b, 0], vc[b, 1], vc[b, 2] = u0, u1, u2
+
+
+@njit(cache=True, parallel=True)
+def _advance_parallel(
+    q, xc, vc, vee, command, offsets, stiffness, payload_mass, agent_mass, axes, links,
+    coords, contact_kind, force_level, project_velocity, gravity, singular_threshold,
+    max_damping, h, n_substeps,
+):
+    for b in prange(q.shape[0]):
+        _advance_env(
+            b, q, xc, vc, vee, command, offsets, stiffness, payload_mass, agent_mass, axes,
+            links, coords, contact_kind, force_level, project_velocity, gravity,
+            singular_threshold, max_damping, h, n_substeps,
+        )
+
+
+@njit(cache=True)
+def _advance_serial(
+    q, xc, vc, vee, command, offsets, stiffness, payload_mass, agent_mass, axes, links,
+    coords, contact_kind, force_level, project_velocity, gravity, singular_threshold,
+    max_damping, h, n_substeps,
+):
+    for b in range(q.shape[0]):
+        _advance_env(
+            b, q, xc, vc, vee, command, offsets, stiffness, payload_mass, agent_mass, axes,
+            links, coords, contact_kind, force_level, project_velocity, gravity,
+            singular_threshold, max_damping, h, n_substeps,
+        )
+
+
+@njit(cache=True)
+def advance(
+    q, xc, vc, vee, command, offsets, stiffness, payload_mass, agent_mass, axes, links,
+    coords, contact_kind, force_level, project_velocity, gravity, singular_threshold,
+    max_damping, h, n_substeps,
+):
+    """In place: n_substeps RK4 steps of h seconds of the coupled ODE, as TransportSim.step.
+
+    q (B, N, 8), xc, vc (B, 3), vee (B, N, 3) are updated; command (B, N, 3) is held;
+    offsets (B, N, 3), stiffness (B, N), payload_mass (B,), agent_mass (N,), axes (N, 2, 3)
+    unit, links (N, 2, 3), coords int64 (3,), contact_kind 0 linear / 1 stiffening.
+    force_level: command is a force and vee is integrated; project_velocity: after each
+    sub-step vee <- J_s J_s^+ vee. Parallel over B (numba threads) from PARALLEL_MIN_ENVS.
+    """
+    if q.shape[0] >= PARALLEL_MIN_ENVS:
+        _advance_parallel(
+            q, xc, vc, vee, command, offsets, stiffness, payload_mass, agent_mass, axes,
+            links, coords, contact_kind, force_level, project_velocity, gravity,
+            singular_threshold, max_damping, h, n_substeps,
+        )
+    else:
+        _advance_serial(
+            q, xc, vc, vee, command, offsets, stiffness, payload_mass, agent_mass, axes,
+            links, coords, contact_kind, force_level, project_velocity, gravity,
+            singular_threshold, max_damping, h, n_substeps,
+        )
+
+
+# ------------------------------------------------------------------------------------------
+# observe
+# ------------------------------------------------------------------------------------------
+@njit(cache=True)
+def _observe_env(
+    b, q, xc, vee, command, offsets, stiffness, axes, links, coords, contact_kind,
+    force_level, singular_threshold, max_damping, out_x, out_elbow, out_velocity,
+    out_deformation, out_force, out_condition,
+):
+    limit2 = (1.1 * singular_threshold) ** 2
+    c0, c1, c2 = coords[0], coords[1], coords[2]
+    for n in range(q.shape[1]):
+        cps, sps = math.cos(q[b, n, 3]), math.sin(q[b, n, 3])
+        cth, sth = math.cos(q[b, n, 4]), math.sin(q[b, n, 4])
+        cph, sph = math.cos(q[b, n, 5]), math.sin(q[b, n, 5])
+        arm = _arm(
+            (axes[n, 0, 0], axes[n, 0, 1], axes[n, 0, 2]),
+            (axes[n, 1, 0], axes[n, 1, 1], axes[n, 1, 2]),
+            (links[n, 0, 0], links[n, 0, 1], links[n, 0, 2]),
+            (links[n, 1, 0], links[n, 1, 1], links[n, 1, 2]),
+            math.cos(q[b, n, 6]), math.sin(q[b, n, 6]),
+            math.cos(q[b, n, 7]), math.sin(q[b, n, 7]),
+        )
+        R = _rotation(cps, sps, cth, sth, cph, sph)
+        p = (q[b, n, 0], q[b, n, 1], q[b, n, 2])
+        x, J = _outer(p, R, arm, cps, sps, cth, sth, c0, c1, c2)
+        ex, ey, ez = arm[9], arm[10], arm[11]  # elbow = p + R R01 p12
+        out_elbow[b, n, 0] = p[0] + (R[0] * ex + R[1] * ey + R[2] * ez)
+        out_elbow[b, n, 1] = p[1] + (R[3] * ex + R[4] * ey + R[5] * ez)
+        out_elbow[b, n, 2] = p[2] + (R[6] * ex + R[7] * ey + R[8] * ez)
+        z0 = x[0] - (xc[b, 0] + offsets[b, n, 0])
+        z1 = x[1] - (xc[b, 1] + offsets[b, n, 1])
+        z2 = x[2] - (xc[b, 2] + offsets[b, n, 2])
+        kf = stiffness[b, n]
+        if contact_kind == STIFFENING:
+            kf = kf * (z0 * z0 + z1 * z1 + z2 * z2)
+        if force_level:
+            v0, v1, v2 = vee[b, n, 0], vee[b, n, 1], vee[b, n, 2]
+        else:
+            v0, v1, v2 = command[b, n, 0], command[b, n, 1], command[b, n, 2]
+        low, top = _gram_low_top(J)
+        if low < limit2:
+            r, s_min, s_max = _damped(J, v0, v1, v2, singular_threshold, max_damping)
+        else:
+            r = _solve3(J, v0, v1, v2)
+            s_min, s_max = math.sqrt(low), math.sqrt(top)
+        cond = s_max / s_min if s_min > 0.0 else CONDITION_CAP
+        out_condition[b, n] = CONDITION_CAP if cond > CONDITION_CAP else cond  # NaN stays
+        v = _apply(J, r)
+        for k in range(3):
+            out_x[b, n, k] = x[k]
+            out_velocity[b, n, k] = v[k]
+        out_deformation[b, n, 0] = z0
+        out_deformation[b, n, 1] = z1
+        out_deformation[b, n, 2] = z2
+        out_force[b, n, 0] = kf * z0
+        out_force[b, n, 1] = kf * z1
+        out_force[b, n, 2] = kf * z2
+
+
+@njit(cache=True, parallel=True)
+def _observe_parallel(
+    q, xc, vee, command, offsets, stiffness, axes, links, coords, contact_kind, force_level,
+    singular_threshold, max_damping, out_x, out_elbow, out_velocity, out_deformation,
+    out_force, out_condition,
+):
+    for b in prange(q.shape[0]):
+        _observe_env(
+            b, q, xc, vee, command, offsets, stiffness, axes, links, coords, contact_kind,
+            force_level, singular_threshold, max_damping, out_x, out_elbow, out_velocity,
+            out_deformation, out_force, out_condition,
+        )
+
+
+@njit(cache=True)
+def _observe_serial(
+    q, xc, vee, command, offsets, stiffness, axes, links, coords, contact_kind, force_level,
+    singular_threshold, max_damping, out_x, out_elbow, out_velocity, out_deformation,
+    out_force, out_condition,
+):
+    for b in range(q.shape[0]):
+        _observe_env(
+            b, q, xc, vee, command, offsets, stiffness, axes, links, coords, contact_kind,
+            force_level, singular_threshold, max_damping, out_x, out_elbow, out_velocity,
+            out_deformation, out_force, out_condition,
+        )
+
+
+@njit(cache=True)
+def observe(
+    q, xc, vee, command, offsets, stiffness, axes, links, coords, contact_kind, force_level,
+    singular_threshold, max_damping, out_x, out_elbow, out_velocity, out_deformation,
+    out_force, out_condition,
+):
+    """What TransportSim._observe stores, for all B environments, into the out_* arrays.
+
+    out_x, out_elbow: end-effector (42) and elbow positions (B, N, 3); out_velocity: the
+    velocity J_s J_s^+ v realized from v = vee (force_level) or command; out_deformation:
+    z = x - (xc + offsets); out_force: the contact force on the payload, f = grad P(z);
+    out_condition (B, N): condition number of J_s, capped at CONDITION_CAP.
+    """
+    if q.shape[0] >= PARALLEL_MIN_ENVS:
+        _observe_parallel(
+            q, xc, vee, command, offsets, stiffness, axes, links, coords, contact_kind,
+            force_level, singular_threshold, max_damping, out_x, out_elbow, out_velocity,
+            out_deformation, out_force, out_condition,
+        )
+    else:
+        _observe_serial(
+            q, xc, vee, command, offsets, stiffness, axes, links, coords, contact_kind,
+            force_level, singular_threshold, max_damping, out_x, out_elbow, out_velocity,
+            out_deformation, out_force, out_condition,
+        )
+
+
+# ------------------------------------------------------------------------------------------
+# advance + observe in one call
+# ------------------------------------------------------------------------------------------
+@njit(cache=True)
+def _step_env(
+    b, q, xc, vc, vee, command, offsets, stiffness, payload_mass, agent_mass, axes, links,
+    coords, contact_kind, force_level, project_velocity, gravity, singular_threshold,
+    max_damping, h, n_substeps, out,
+):
+    _advance_env(
+        b, q, xc, vc, vee, command, offsets, stiffness, payload_mass, agent_mass, axes, links,
+        coords, contact_kind, force_level, project_velocity, gravity, singular_threshold,
+        max_damping, h, n_substeps,
+    )
+    out_x, out_elbow, out_velocity, out_deformation, out_force, out_condition = out
+    _observe_env(
+        b, q, xc, vee, command, offsets, stiffness, axes, links, coords, contact_kind,
+        force_level, singular_threshold, max_damping, out_x, out_elbow, out_velocity,
+        out_deformation, out_force, out_condition,
+    )
+
+
+@njit(cache=True, parallel=True)
+def _step_parallel(
+    q, xc, vc, vee, command, offsets, stiffness, payload_mass, agent_mass, axes, links,
+    coords, contact_kind, force_level, project_velocity, gravity, singular_threshold,
+    max_damping, h, n_substeps, out,
+):
+    for b in prange(q.shape[0]):
+        _step_env(
+            b, q, xc, vc, vee, command, offsets, stiffness, payload_mass, agent_mass, axes,
+            links, coords, contact_kind, force_level, project_velocity, gravity,
+            singular_threshold, max_damping, h, n_substeps, out,
+        )
+
+
+@njit(cache=True)
+def _step_serial(
+    q, xc, vc, vee, command, offsets, stiffness, payload_mass, agent_mass, axes, links,
+    coords, contact_kind, force_level, project_velocity, gravity, singular_threshold,
+    max_damping, h, n_substeps, out,
+):
+    for b in range(q.shape[0]):
+        _step_env(
+            b, q, xc, vc, vee, command, offsets, stiffness, payload_mass, agent_mass, axes,
+            links, coords, contact_kind, force_level, project_velocity, gravity,
+            singular_threshold, max_damping, h, n_substeps, out,
+        )
+
+
+@njit(cache=True)
+def advance_observe(
+    q, xc, vc, vee, command, offsets, stiffness, payload_mass, agent_mass, axes, links,
+    coords, contact_kind, force_level, project_velocity, gravity, singular_threshold,
+    max_damping, h, n_substeps, out,
+):
+    """advance(...) then observe(...) per environment, in one call (one dispatch, one pass
+    over memory). `out` is the tuple (out_x, out_elbow, out_velocity, out_deformation,
+    out_force, out_condition) of observe's output arrays."""
+    if q.shape[0] >= PARALLEL_MIN_ENVS:
+        _step_parallel(
+            q, xc, vc, vee, command, offsets, stiffness, payload_mass, agent_mass, axes,
+            links, coords, contact_kind, force_level, project_velocity, gravity,
+            singular_threshold, max_damping, h, n_substeps, out,
+        )
+    else:
+        _step_serial(
+            q, xc, vc, vee, command, offsets, stiffness, payload_mass, agent_mass, axes,
+            links, coords, contact_kind, force_level, project_velocity, gravity,
+            singular_threshold, max_damping, h, n_substeps, out,
+        )

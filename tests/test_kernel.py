@@ -1,0 +1,308 @@
+"""The numba kernel (calt_env.physics.kernel) against the numpy physics it replaces.
+
+The numpy side is run exactly as TransportSim.step / TransportSim._observe run it: rk4_step
+over dynamics.derivatives, the velocity projection through partial_inverse after each
+sub-step, contact_state + partial_inverse for the observation.
+"""
+
+from __future__ import annotations
+
+import zlib
+
+import numpy as np
+import pytest
+
+pytest.importorskip("numba")
+
+from calt_env import scenarios  # noqa: E402
+from calt_env.physics import kernel  # noqa: E402
+from calt_env.physics.contact import CONTACT_MODELS  # noqa: E402
+from calt_env.physics.dynamics import DynamicsParams, contact_state, derivatives  # noqa: E402
+from calt_env.physics.integration import rk4_step  # noqa: E402
+from calt_env.physics.manipulator import (  # noqa: E402
+    CONDITION_CAP,
+    ArmGeometry,
+    _gram_eigenvalues,
+    kinematics,
+    partial_inverse,
+)
+from calt_env.sim import TransportSim  # noqa: E402
+
+THRESHOLD, DAMPING, GRAVITY = 0.1, 0.1, 9.81
+RING_ARM = (((1.0, 0.0, 0.0), (0.0, -1.0, 0.0)), ((0.0, 0.0, -0.2), (0.0, -0.2, 0.0)))
+DOWN_ARM = (((1.0, 0.0, 0.0), (0.0, 1.0, 0.0)), ((0.0, 0.0, -0.2), (0.0, 0.0, -0.2)))
+
+
+# ------------------------------------------------------------------------------------------
+# The numpy reference, as TransportSim runs it
+# ------------------------------------------------------------------------------------------
+def numpy_advance(state, command, p: DynamicsParams, h: float, n_substeps: int, project: bool):
+    def deriv(y):
+        return derivatives(y, command, p)
+
+    with np.errstate(all="ignore"):
+        for _ in range(n_substeps):
+            state = rk4_step(deriv, state, h)
+            if project:
+                J_t = kinematics(state[0], p.arm).J_t
+                v = partial_inverse(
+                    J_t, state[3], p.coordinates, p.singular_threshold, p.max_damping
+                ).velocity
+                state = state[:3] + (v,)
+    return state
+
+
+def numpy_observe(q, xc, vee, command, p: DynamicsParams):
+    with np.errstate(all="ignore"):
+        kin, z, f = contact_state(q, xc, p.offsets, p.stiffness, p.arm, p.contact)
+        inv = partial_inverse(
+            kin.J_t, vee if p.force_level else command, p.coordinates, p.singular_threshold,
+            p.max_damping,
+        )
+    return {
+        "x": kin.x, "elbow": kin.elbow, "velocity": inv.velocity, "deformation": z,
+        "force": f, "condition": inv.condition,
+    }
+
+
+def kernel_observe(q, xc, vee, command, p: DynamicsParams):
+    B, N = q.shape[:2]
+    out = {k: np.empty((B, N, 3)) for k in ("x", "elbow", "velocity", "deformation", "force")}
+    out["condition"] = np.empty((B, N))
+    kernel.observe(
+        q, xc, vee, command, p.offsets, p.stiffness, p.arm.axes, p.arm.links,
+        np.asarray(p.coordinates, dtype=np.int64), kernel.CONTACT_KINDS[p.contact.name],
+        p.force_level, p.singular_threshold, p.max_damping, out["x"], out["elbow"],
+        out["velocity"], out["deformation"], out["force"], out["condition"],
+    )
+    return out
+
+
+def kernel_advance(state, command, p: DynamicsParams, h: float, n_substeps: int, project: bool):
+    q, xc, vc, vee = (np.array(a, dtype=float, order="C") for a in state)
+    kernel.advance(
+        q, xc, vc, vee, command, p.offsets, p.stiffness, p.payload_mass, p.agent_mass,
+        p.arm.axes, p.arm.links, np.asarray(p.coordinates, dtype=np.int64),
+        kernel.CONTACT_KINDS[p.contact.name], p.force_level, project, p.gravity,
+        p.singular_threshold, p.max_damping, h, n_substeps,
+    )
+    return q, xc, vc, vee
+
+
+def assert_close(got, ref, tol=1e-10, what=""):
+    got, ref = np.asarray(got), np.asarray(ref)
+    assert np.all(np.isfinite(got) == np.isfinite(ref)), what
+    fin = np.isfinite(ref)
+    err = np.abs(got[fin] - ref[fin]) / np.maximum(1.0, np.abs(ref[fin]))
+    assert err.size == 0 or err.max() <= tol, f"{what}: max rel err {err.max():.3g}"
+
+
+def assert_condition_close(got, ref):
+    """Condition numbers agree up to the round-off of sigma_min: relative 1e-10 + 1e-14 c."""
+    err = np.abs(got - ref)
+    assert np.all(err <= 1e-10 * ref + 1e-14 * ref**2), f"max err {err.max():.3g}"
+
+
+# ------------------------------------------------------------------------------------------
+# Random cases
+# ------------------------------------------------------------------------------------------
+def make_case(rng, B, N, coords, force, contact, arm="random", near=False):
+    """Random configurations, parameters and commands of B environments of N agents."""
+    if arm == "random":
+        axes = rng.normal(size=(N, 2, 3))
+        links = rng.uniform(-0.25, 0.25, size=(N, 2, 3))
+    else:
+        geo = RING_ARM if arm == "ring" else DOWN_ARM
+        axes, links = np.tile(geo[0], (N, 1, 1)), np.tile(geo[1], (N, 1, 1))
+    geom = ArmGeometry.from_config(axes, links)
+    q = np.empty((B, N, 8))
+    q[..., 0:3] = rng.normal(0.0, 0.5, size=(B, N, 3))
+    if near:  # roll near pi/4: the ring arm's phi column of J_s loses its z component
+        q[..., 3:5] = rng.normal(0.0, 0.05, size=(B, N, 2))
+        q[..., 5] = np.pi / 4 + rng.normal(0.0, 0.1, size=(B, N))
+        q[..., 6:8] = rng.normal(0.0, 0.1, size=(B, N, 2))
+    else:
+        q[..., 3:8] = rng.uniform(-np.pi, np.pi, size=(B, N, 5))
+        q[..., 4] *= 0.45  # keep the pitch off +-pi/2
+    x = kinematics(q, geom).x
+    xc = x.mean(axis=1) + rng.normal(0.0, 0.01, size=(B, 3))
+    offsets = x - x.mean(axis=1, keepdims=True) + rng.normal(0.0, 0.01, size=(B, N, 3))
+    stiffness = rng.uniform(50.0, 150.0, size=(B, N))
+    if contact == "stiffening":
+        stiffness = stiffness * 200.0
+    p = DynamicsParams(
+        contact=CONTACT_MODELS[contact], arm=geom,
+        payload_mass=rng.uniform(0.3, 1.5, size=B), stiffness=stiffness,
+        agent_mass=rng.uniform(0.8, 1.5, size=N), offsets=offsets, gravity=GRAVITY,
+        force_level=force, coordinates=coords, singular_threshold=THRESHOLD,
+        max_damping=DAMPING,
+    )
+    vc = rng.normal(0.0, 0.1, size=(B, 3))
+    vee = rng.normal(0.0, 0.3, size=(B, N, 3)) if force else np.zeros((B, N, 3))
+    command = rng.normal(0.0, 3.0 if force else 0.4, size=(B, N, 3))
+    return (q, xc, vc, vee), command, p
+
+
+def j_s(q, p):
+    return kinematics(q, p.arm).J_t[..., :, list(p.coordinates)]
+
+
+COORDS = [(0, 1, 5), (0, 1, 2), (2, 5, 6), (3, 4, 7)]
+SHAPES = [(B, N) for B in (1, 7) for N in (1, 2, 5)]
+
+
+@pytest.mark.parametrize("coords", COORDS, ids=str)
+@pytest.mark.parametrize("force", [False, True], ids=["velocity", "force"])
+@pytest.mark.parametrize("contact", ["linear", "stiffening"])
+@pytest.mark.parametrize("arm", ["random", "ring-near"])
+def test_advance_and_observe_match_numpy(coords, force, contact, arm):
+    rng = np.random.default_rng(zlib.crc32(repr((coords, force, contact, arm)).encode()))
+    h, n_substeps, n_steps = 0.005, 2, 5
+    project = force and not set(coords) <= {0, 1, 2}
+    n_near = 0
+    for B, N in SHAPES:
+        state, command, p = make_case(
+            rng, B, N, coords, force, contact, "random" if arm == "random" else "ring",
+            near=arm == "ring-near",
+        )
+        ref, got = state, state
+        for step in range(n_steps):
+            ref = numpy_advance(ref, command, p, h, n_substeps, project)
+            got = kernel_advance(got, command, p, h, n_substeps, project)
+            for name, a, b in zip(("q", "xc", "vc", "vee"), got, ref):
+                assert_close(a, b, what=f"B={B} N={N} step {step}: {name}")
+            obs_ref = numpy_observe(*ref[:2], ref[3], command, p)
+            obs = kernel_observe(*got[:2], got[3], command, p)
+            for name in ("x", "elbow", "velocity", "deformation", "force"):
+                assert_close(obs[name], obs_ref[name], what=f"B={B} N={N} step {step}: {name}")
+            assert_condition_close(obs["condition"], obs_ref["condition"])
+            sigma2 = _gram_eigenvalues(j_s(ref[0], p))[..., 0]
+            n_near += int(np.sum(sigma2 < (1.1 * THRESHOLD) ** 2))
+    if coords != (0, 1, 2) and arm == "ring-near":
+        assert n_near > 0  # the damped branch was exercised
+
+
+def test_velocity_projection_changes_vee():
+    """The force-mode projection is exercised: near singular, J_s J_s^+ vee != vee."""
+    rng = np.random.default_rng(5)
+    state, command, p = make_case(rng, 7, 5, (0, 1, 5), True, "linear", "ring", near=True)
+    plain = kernel_advance(state, command, p, 0.005, 2, False)
+    projected = kernel_advance(state, command, p, 0.005, 2, True)
+    ref = numpy_advance(state, command, p, 0.005, 2, True)
+    assert np.abs(plain[3] - projected[3]).max() > 1e-3
+    assert_close(projected[3], ref[3])
+
+
+@pytest.mark.parametrize("coords", [(0, 1, 5), (2, 5, 6), (0, 1, 7)], ids=str)
+def test_exactly_singular(coords):
+    """Link 2 straight down (DOWN_ARM, phi column parallel to y); ring arm: phi and eta1 spin
+    about the same axis (2, 5, 6), joint 2 spins link 2 about itself (0, 1, 7)."""
+    arm = "down" if coords == (0, 1, 5) else "ring"
+    rng = np.random.default_rng(1)
+    state, command, p = make_case(rng, 3, 2, coords, True, "linear", arm)
+    q = state[0]
+    q[..., 3:8] = 0.0
+    q[1, :, 5] = 0.3  # roll: still singular for the ring arm cases
+    q[2, :, 6] = 0.4
+    if coords == (0, 1, 5):
+        q[1:] = q[0]
+    sigma = np.linalg.svd(j_s(q, p), compute_uv=False)
+    assert sigma[..., -1].max() < 1e-15
+    obs = kernel_observe(q, *state[1:2], state[3], command, p)
+    ref = numpy_observe(q, *state[1:2], state[3], command, p)
+    for name in ("x", "elbow", "velocity", "deformation", "force"):
+        assert np.all(np.isfinite(obs[name]))
+        assert_close(obs[name], ref[name], what=name)
+    assert np.all(obs["condition"] >= 1e15)
+    exact = sigma[..., -1] == 0.0
+    assert np.all(obs["condition"][exact] == CONDITION_CAP)
+    got = kernel_advance((q, *state[1:]), command, p, 0.005, 2, True)
+    want = numpy_advance((q, *state[1:]), command, p, 0.005, 2, True)
+    for a, b in zip(got, want):
+        assert np.all(np.isfinite(a))
+        assert_close(a, b)
+
+
+def test_condition_matches_numpy_cond():
+    rng = np.random.default_rng(2)
+    for coords, arm, near in [((0, 1, 5), "random", False), ((0, 1, 5), "ring", True),
+                              ((2, 5, 6), "random", False), ((0, 1, 6), "random", False)]:
+        state, command, p = make_case(rng, 7, 5, coords, False, "linear", arm, near=near)
+        obs = kernel_observe(state[0], state[1], state[3], command, p)
+        with np.errstate(all="ignore"):
+            ref = np.minimum(np.linalg.cond(j_s(state[0], p)), CONDITION_CAP)
+        # The closed-form eigenvalues (exact branch) are accurate to ~1e-12 relative here.
+        err = np.abs(obs["condition"] - ref)
+        assert np.all(err <= 1e-8 * ref + 1e-14 * ref**2), err.max()
+
+
+@pytest.mark.parametrize("B", [1, 7])
+def test_advance_observe_is_advance_then_observe(B):
+    rng = np.random.default_rng(6)
+    state, command, p = make_case(rng, B, 3, (2, 5, 6), True, "stiffening", "random")
+    got = kernel_advance(state, command, p, 0.005, 3, True)
+    obs = kernel_observe(got[0], got[1], got[3], command, p)
+    fused = [np.array(a) for a in state]
+    out = tuple(np.empty_like(obs[k]) for k in
+                ("x", "elbow", "velocity", "deformation", "force", "condition"))
+    kernel.advance_observe(
+        *fused, command, p.offsets, p.stiffness, p.payload_mass, p.agent_mass, p.arm.axes,
+        p.arm.links, np.asarray(p.coordinates, dtype=np.int64), kernel.STIFFENING, True, True,
+        p.gravity, p.singular_threshold, p.max_damping, 0.005, 3, out,
+    )
+    for a, b in zip(fused, got):
+        np.testing.assert_array_equal(a, b)
+    for a, k in zip(out, ("x", "elbow", "velocity", "deformation", "force", "condition")):
+        np.testing.assert_array_equal(a, obs[k])
+
+
+def test_nan_state_propagates_like_numpy():
+    rng = np.random.default_rng(3)
+    state, command, p = make_case(rng, 2, 2, (0, 1, 5), True, "linear", "random")
+    state[0][0, 1, 5] = np.nan
+    got = kernel_advance(state, command, p, 0.005, 2, True)
+    want = numpy_advance(state, command, p, 0.005, 2, True)
+    for a, b in zip(got, want):
+        np.testing.assert_array_equal(np.isnan(a), np.isnan(b))
+    obs = kernel_observe(got[0], got[1], got[3], command, p)
+    ref = numpy_observe(want[0], want[1], want[3], command, p)
+    for name in obs:
+        np.testing.assert_array_equal(np.isnan(obs[name]), np.isnan(ref[name]))
+
+
+# ------------------------------------------------------------------------------------------
+# Drop-in for TransportSim
+# ------------------------------------------------------------------------------------------
+@pytest.mark.parametrize(
+    "overrides",
+    [{}, {"action_mode": "force"}, {"action_mode": "force", "inverse_coordinates": (0, 1, 5)},
+     {"contact_model": "stiffening", "stiffness": 2e4}],
+    ids=["velocity", "force", "force-projected", "stiffening"],
+)
+def test_matches_transport_sim(overrides):
+    """TransportSim.step vs advance + observe on the sim's own arrays (ring, N = 4)."""
+    cfg = scenarios.make("ring", n_agents=4, **overrides)
+    sim = TransportSim(cfg, n_envs=7)
+    rng = np.random.default_rng(4)
+    sim.reset(rng)
+    p = sim.params
+    coords = np.asarray(p.coordinates, dtype=np.int64)
+    state = [a.copy() for a in (sim.q, sim.payload_position, sim.payload_velocity, sim._v_ee)]
+    scale = cfg.action_scale
+    for _ in range(6):
+        command = rng.uniform(-0.3, 0.3, size=sim.q.shape[:2] + (3,)) * scale
+        sim.step(command)
+        kernel.advance(
+            *state, command, p.offsets, p.stiffness, p.payload_mass, p.agent_mass, p.arm.axes,
+            p.arm.links, coords, kernel.CONTACT_KINDS[cfg.contact_model], p.force_level,
+            sim._project_velocity, p.gravity, p.singular_threshold, p.max_damping, sim.h,
+            sim.n_substeps,
+        )
+        for a, b in zip(state, (sim.q, sim.payload_position, sim.payload_velocity, sim._v_ee)):
+            assert_close(a, b)
+        obs = kernel_observe(state[0], state[1], state[3], command, p)
+        for name, ref in [("x", sim.ee_position), ("elbow", sim.elbow_position),
+                          ("velocity", sim.ee_velocity), ("deformation", sim.deformation),
+                          ("force", sim.contact_force)]:
+            assert_close(obs[name], ref, what=name)
+        assert_condition_close(obs["condition"], sim.condition)
