@@ -53,6 +53,8 @@ def parallel_env_rate(n_agents: int, mode: str, budget: float) -> float:
     k = [0]
 
     def step():
+        if not env.agents:  # an episode ended (a random force can tear the load loose)
+            env.reset()
         env.step(actions[k[0] % 64])
         k[0] += 1
 
