@@ -1,7 +1,8 @@
 """Fused numba kernels for the hot path of `TransportSim.step` and `TransportSim._observe`.
 
 `advance` integrates the coupled ODE of `dynamics.derivatives` with `n_substeps` classical RK4
-steps (and the force-mode velocity projection of `TransportSim._realizable`), in place;
+steps (and, in force mode with angular coordinates, the projection vee <- J_s J_s^+ vee
+after each sub-step, so the velocity state never outruns a singular arm), in place;
 `observe` computes what `TransportSim._observe` stores. Both follow the numpy code of
 `manipulator.kinematics` / `manipulator.partial_inverse` / `contact` operation by operation
 where it matters, so results agree with it to round-off (~1e-15 relative per evaluation).
