@@ -77,6 +77,7 @@ class TransportSim:
         self._contact_kind = kernel.CONTACT_KINDS[config.contact_model]
         horizon = config.max_steps * config.dt
         self.schedule_params = config.desired_velocity.draw(np.random.default_rng(0), B, horizon)
+        self._update_desired_velocity()
 
     # ------------------------------------------------------------------------------------
     def reset(self, rng: np.random.Generator, mask: np.ndarray | None = None) -> None:
@@ -120,11 +121,16 @@ class TransportSim:
         horizon = cfg.max_steps * cfg.dt
         if self.schedule_params.shape[1] > 0:
             self.schedule_params[idx] = cfg.desired_velocity.draw(rng, n, horizon)
+        self._update_desired_velocity()
         self._observe(idx, np.zeros((n, N, 3)))
 
     def desired_velocity(self) -> np.ndarray:
-        """v_d at the current time of each environment, (B, 3) m/s."""
-        return self.config.desired_velocity.evaluate(self.time, self.schedule_params)
+        """v_d at the current time of each environment, (B, 3) m/s (evaluated once per reset
+        and step, when the time changes)."""
+        return self._v_d
+
+    def _update_desired_velocity(self) -> None:
+        self._v_d = self.config.desired_velocity.evaluate(self.time, self.schedule_params)
 
     def step(self, command: np.ndarray) -> None:
         """Advance every environment by one control step dt under `command` (B, N, 3).
@@ -183,6 +189,7 @@ class TransportSim:
         )
         self.time = self.time + self.config.dt
         self.steps = self.steps + 1
+        self._update_desired_velocity()
 
     def _apply_failure(self) -> None:
         """From failure_time on, the failing agent lets go: its contact stiffness is zero."""

@@ -101,6 +101,7 @@ class TransportTask:
         self.config = config
         self.spec = TaskSpec.from_config(config)
         self.squeeze = self.spec.squeeze_setpoints  # (N, 2)
+        self._pairs = np.triu_indices(config.n_agents, k=1)  # quadrotor pairs (i < j)
 
     def observe(self, sim: TransportSim, rng: np.random.Generator) -> np.ndarray:
         """Per-agent local observations (B, N, obs_dim) float32; see observation_layout."""
@@ -179,6 +180,6 @@ class TransportTask:
         N = p.shape[1]
         if N < 2 or self.config.min_separation <= 0.0:
             return np.zeros(p.shape[0], dtype=bool)
-        i, j = np.triu_indices(N, k=1)
+        i, j = self._pairs
         dist = np.linalg.norm(p[:, i] - p[:, j], axis=-1)  # (B, pairs)
         return (dist < self.config.min_separation).any(axis=1)
