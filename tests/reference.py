@@ -3,8 +3,14 @@ differences. Never imported by the package."""
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 from scipy.spatial.transform import Rotation
+
+from calt_env.physics.contact import ContactModel
+from calt_env.physics.dynamics import DynamicsParams
+from calt_env.physics.manipulator import ArmGeometry, Kinematics, kinematics, partial_inverse
 
 
 def body_rotation(angles: np.ndarray) -> np.ndarray:
@@ -68,3 +74,50 @@ def closed_loop_rhs(config, offsets, command_fn):
         return np.concatenate([dq.ravel(), v_c, a_c, a_ee.ravel()])
 
     return rhs
+
+
+# --- the coupled ODE in numpy: the oracle of the fused kernel (calt_env/physics/kernel.py) ---
+State = tuple[np.ndarray, ...]
+
+
+def rk4_step(deriv: Callable[[State], State], state: State, h: float) -> State:
+    """One classical Runge-Kutta step of y' = deriv(y) over h seconds, y a tuple of arrays."""
+    k1 = deriv(state)
+    k2 = deriv(tuple(y + 0.5 * h * d for y, d in zip(state, k1)))
+    k3 = deriv(tuple(y + 0.5 * h * d for y, d in zip(state, k2)))
+    k4 = deriv(tuple(y + h * d for y, d in zip(state, k3)))
+    return tuple(
+        y + (h / 6.0) * (a + 2.0 * b + 2.0 * c + d) for y, a, b, c, d in zip(state, k1, k2, k3, k4)
+    )
+
+
+def contact_state(
+    q: np.ndarray,
+    x_c: np.ndarray,
+    offsets: np.ndarray,
+    stiffness: np.ndarray,
+    arm: ArmGeometry,
+    contact: ContactModel,
+) -> tuple[Kinematics, np.ndarray, np.ndarray]:
+    """Kinematics, deformation z = x - (x_c + r) (3) and contact force f = grad P(z) (4).
+
+    q (B, N, 8), x_c (B, 3), offsets r_i (B, N, 3), stiffness (B, N). z and f are (B, N, 3).
+    """
+    kin = kinematics(q, arm)
+    z = kin.x - (x_c[:, None, :] + offsets)  # a_i = x_c + r_i, eqs (1)-(2)
+    return kin, z, contact.force(z, stiffness)
+
+
+def derivatives(state: tuple, command: np.ndarray, p: DynamicsParams) -> tuple:
+    """Time derivative of y = (q, x_c, v_c, v_ee) under the held command (B, N, 3)."""
+    q, x_c, v_c, v_ee = state
+    kin, _, f = contact_state(q, x_c, p.offsets, p.stiffness, p.arm, p.contact)
+    ee_velocity = v_ee if p.force_level else command
+    inv = partial_inverse(kin.J_t, ee_velocity, p.coordinates, p.singular_threshold, p.max_damping)
+    a_c = f.sum(axis=1) / p.payload_mass[:, None]  # (7): M_c x_c'' = sum f_i - M_c g e3
+    a_c[:, 2] -= p.gravity
+    if p.force_level:
+        a_ee = (command - f) / p.agent_mass[None, :, None]  # (8): m_i x_i'' = F_i - f_i
+    else:
+        a_ee = np.zeros_like(v_ee)
+    return inv.q_dot, v_c, a_c, a_ee

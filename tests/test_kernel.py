@@ -17,8 +17,7 @@ pytest.importorskip("numba")
 from calt_env import scenarios  # noqa: E402
 from calt_env.physics import kernel  # noqa: E402
 from calt_env.physics.contact import CONTACT_MODELS  # noqa: E402
-from calt_env.physics.dynamics import DynamicsParams, contact_state, derivatives  # noqa: E402
-from calt_env.physics.integration import rk4_step  # noqa: E402
+from calt_env.physics.dynamics import DynamicsParams  # noqa: E402
 from calt_env.physics.manipulator import (  # noqa: E402
     CONDITION_CAP,
     ArmGeometry,
@@ -27,6 +26,7 @@ from calt_env.physics.manipulator import (  # noqa: E402
     partial_inverse,
 )
 from calt_env.sim import TransportSim  # noqa: E402
+from tests.reference import contact_state, derivatives, rk4_step  # noqa: E402
 
 THRESHOLD, DAMPING, GRAVITY = 0.1, 0.1, 9.81
 RING_ARM = (((1.0, 0.0, 0.0), (0.0, -1.0, 0.0)), ((0.0, 0.0, -0.2), (0.0, -0.2, 0.0)))

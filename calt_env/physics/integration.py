@@ -1,12 +1,9 @@
-"""Sub-stepping: how many physics steps resolve the fastest mode, and the RK4 step itself."""
+"""Sub-stepping: how many RK4 sub-steps of the kernel resolve the fastest mode."""
 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
 from typing import TYPE_CHECKING
-
-import numpy as np
 
 from calt_env.physics.contact import CONTACT_MODELS
 
@@ -84,17 +81,3 @@ def resolve_substeps(config: TransportConfig) -> int:
             f"{MAX_H_RATE}, kinematic rate {rate:.4g} 1/s from v_max and max_damping)"
         )
     return int(config.substeps)
-
-
-State = tuple[np.ndarray, ...]
-
-
-def rk4_step(deriv: Callable[[State], State], state: State, h: float) -> State:
-    """One classical Runge-Kutta step of y' = deriv(y) over h seconds, y a tuple of arrays."""
-    k1 = deriv(state)
-    k2 = deriv(tuple(y + 0.5 * h * d for y, d in zip(state, k1)))
-    k3 = deriv(tuple(y + 0.5 * h * d for y, d in zip(state, k2)))
-    k4 = deriv(tuple(y + h * d for y, d in zip(state, k3)))
-    return tuple(
-        y + (h / 6.0) * (a + 2.0 * b + 2.0 * c + d) for y, a, b, c, d in zip(state, k1, k2, k3, k4)
-    )

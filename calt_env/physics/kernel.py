@@ -1,8 +1,9 @@
 """Fused numba kernels for the hot path of `TransportSim.step` and `TransportSim._observe`.
 
-`advance` integrates the coupled ODE of `dynamics.derivatives` with `n_substeps` classical RK4
-steps (and, in force mode with angular coordinates, the projection vee <- J_s J_s^+ vee
-after each sub-step, so the velocity state never outruns a singular arm), in place;
+`advance` integrates the coupled ODE (tests/reference.py::derivatives states it in numpy)
+with `n_substeps` classical RK4 steps (and, in force mode with angular coordinates, the
+projection vee <- J_s J_s^+ vee after each sub-step, so the velocity state never outruns a
+singular arm), in place;
 `observe` computes what `TransportSim._observe` stores. Both follow the numpy code of
 `manipulator.kinematics` / `manipulator.partial_inverse` / `contact` operation by operation
 where it matters, so results agree with it to round-off (~1e-15 relative per evaluation).
@@ -97,9 +98,15 @@ def _arm(a1, a2, p12, p2T, c1, s1, c2, s2):
     hy = a10 * dx + a11 * dy + a12 * dz
     hz = a20 * dx + a21 * dy + a22 * dz
     return (
-        xbx, xby, xbz,
-        ay * xbz - az * xby, az * xbx - ax * xbz, ax * xby - ay * xbx,
-        gy * hz - gz * hy, gz * hx - gx * hz, gx * hy - gy * hx,
+        xbx,
+        xby,
+        xbz,
+        ay * xbz - az * xby,
+        az * xbx - ax * xbz,
+        ax * xby - ay * xbx,
+        gy * hz - gz * hy,
+        gz * hx - gx * hz,
+        gx * hy - gy * hx,
         a00 * p12x + a01 * p12y + a02 * p12z,
         a10 * p12x + a11 * p12y + a12 * p12z,
         a20 * p12x + a21 * p12y + a22 * p12z,
@@ -188,9 +195,7 @@ def _gram_low_top(J):
     p = math.sqrt((d0 * d0 + d1 * d1 + d2 * d2 + 2.0 * off) / 6.0)
     safe_p = p if p > 0.0 else 1.0
     det_b = (
-        d0 * (d1 * d2 - A12 * A12)
-        - A01 * (A01 * d2 - A12 * A02)
-        + A02 * (A01 * A12 - d1 * A02)
+        d0 * (d1 * d2 - A12 * A12) - A01 * (A01 * d2 - A12 * A02) + A02 * (A01 * A12 - d1 * A02)
     ) / (safe_p * safe_p * safe_p)
     c = det_b / 2.0
     if c < -1.0:
@@ -335,12 +340,30 @@ _NCOL = 66
 
 @njit(cache=True)
 def _advance_env(
-    b, q, xc, vc, vee, command, offsets, stiffness, payload_mass, agent_mass, axes, links,
-    coords, contact_kind, force_level, project_velocity, gravity, singular_threshold,
-    max_damping, h, n_substeps,
+    b,
+    q,
+    xc,
+    vc,
+    vee,
+    command,
+    offsets,
+    stiffness,
+    payload_mass,
+    agent_mass,
+    axes,
+    links,
+    coords,
+    contact_kind,
+    force_level,
+    project_velocity,
+    gravity,
+    singular_threshold,
+    max_damping,
+    h,
+    n_substeps,
 ):
-    """advance() for environment b. Per stage `dynamics.derivatives`, combined as in
-    `integration.rk4_step`: y + (h / 6) (k1 + 2 k2 + 2 k3 + k4), summed in that order.
+    """advance() for environment b. Per stage the ODE's right side (tests/reference.py::
+    derivatives), combined as classical RK4: y + (h / 6) (k1 + 2 k2 + 2 k3 + k4), in that order.
 
     Arrays are only indexed here, never passed on (that would cost reference counting)."""
     N = q.shape[1]
@@ -363,7 +386,10 @@ def _advance_env(
             (axes[n, 1, 0], axes[n, 1, 1], axes[n, 1, 2]),
             (links[n, 0, 0], links[n, 0, 1], links[n, 0, 2]),
             (links[n, 1, 0], links[n, 1, 1], links[n, 1, 2]),
-            s[n, _CS + 6], s[n, _CS + 7], s[n, _CS + 8], s[n, _CS + 9],
+            s[n, _CS + 6],
+            s[n, _CS + 7],
+            s[n, _CS + 8],
+            s[n, _CS + 9],
         )
         for i in range(12):
             s[n, _BD + i] = arm[i]
@@ -396,8 +422,15 @@ def _advance_env(
                     x = (s[n, _X], s[n, _X + 1], s[n, _X + 2])
                     o = _JS
                     J = (
-                        s[n, o], s[n, o + 1], s[n, o + 2], s[n, o + 3], s[n, o + 4],
-                        s[n, o + 5], s[n, o + 6], s[n, o + 7], s[n, o + 8],
+                        s[n, o],
+                        s[n, o + 1],
+                        s[n, o + 2],
+                        s[n, o + 3],
+                        s[n, o + 4],
+                        s[n, o + 5],
+                        s[n, o + 6],
+                        s[n, o + 7],
+                        s[n, o + 8],
                     )
                 else:
                     for k in range(3):
@@ -413,30 +446,61 @@ def _advance_env(
                             (axes[n, 1, 0], axes[n, 1, 1], axes[n, 1, 2]),
                             (links[n, 0, 0], links[n, 0, 1], links[n, 0, 2]),
                             (links[n, 1, 0], links[n, 1, 1], links[n, 1, 2]),
-                            s[n, _CS + 6], s[n, _CS + 7], s[n, _CS + 8], s[n, _CS + 9],
+                            s[n, _CS + 6],
+                            s[n, _CS + 7],
+                            s[n, _CS + 8],
+                            s[n, _CS + 9],
                         )
                     else:
                         o = _BD
                         arm = (
-                            s[n, o], s[n, o + 1], s[n, o + 2], s[n, o + 3], s[n, o + 4],
-                            s[n, o + 5], s[n, o + 6], s[n, o + 7], s[n, o + 8], s[n, o + 9],
-                            s[n, o + 10], s[n, o + 11],
+                            s[n, o],
+                            s[n, o + 1],
+                            s[n, o + 2],
+                            s[n, o + 3],
+                            s[n, o + 4],
+                            s[n, o + 5],
+                            s[n, o + 6],
+                            s[n, o + 7],
+                            s[n, o + 8],
+                            s[n, o + 9],
+                            s[n, o + 10],
+                            s[n, o + 11],
                         )
                     if rot_var:
                         R = _rotation(
-                            s[n, _CS], s[n, _CS + 1], s[n, _CS + 2], s[n, _CS + 3],
-                            s[n, _CS + 4], s[n, _CS + 5],
+                            s[n, _CS],
+                            s[n, _CS + 1],
+                            s[n, _CS + 2],
+                            s[n, _CS + 3],
+                            s[n, _CS + 4],
+                            s[n, _CS + 5],
                         )
                     else:
                         o = _RM
                         R = (
-                            s[n, o], s[n, o + 1], s[n, o + 2], s[n, o + 3], s[n, o + 4],
-                            s[n, o + 5], s[n, o + 6], s[n, o + 7], s[n, o + 8],
+                            s[n, o],
+                            s[n, o + 1],
+                            s[n, o + 2],
+                            s[n, o + 3],
+                            s[n, o + 4],
+                            s[n, o + 5],
+                            s[n, o + 6],
+                            s[n, o + 7],
+                            s[n, o + 8],
                         )
                     p = (s[n, _QA], s[n, _QA + 1], s[n, _QA + 2])
                     x, J = _outer(
-                        p, R, arm, s[n, _CS], s[n, _CS + 1], s[n, _CS + 2], s[n, _CS + 3],
-                        c0, c1, c2,
+                        p,
+                        R,
+                        arm,
+                        s[n, _CS],
+                        s[n, _CS + 1],
+                        s[n, _CS + 2],
+                        s[n, _CS + 3],
+                        c0,
+                        c1,
+                        c2,
                     )
                 if stage == 4:  # the projection; keep x, J_s for the next first stage
                     r = _rates(J, vee[b, n, 0], vee[b, n, 1], vee[b, n, 2], limit2, thr, md)
@@ -509,37 +573,124 @@ def _advance_env(
 
 @njit(cache=True, parallel=True)
 def _advance_parallel(
-    q, xc, vc, vee, command, offsets, stiffness, payload_mass, agent_mass, axes, links,
-    coords, contact_kind, force_level, project_velocity, gravity, singular_threshold,
-    max_damping, h, n_substeps,
+    q,
+    xc,
+    vc,
+    vee,
+    command,
+    offsets,
+    stiffness,
+    payload_mass,
+    agent_mass,
+    axes,
+    links,
+    coords,
+    contact_kind,
+    force_level,
+    project_velocity,
+    gravity,
+    singular_threshold,
+    max_damping,
+    h,
+    n_substeps,
 ):
     for b in prange(q.shape[0]):
         _advance_env(
-            b, q, xc, vc, vee, command, offsets, stiffness, payload_mass, agent_mass, axes,
-            links, coords, contact_kind, force_level, project_velocity, gravity,
-            singular_threshold, max_damping, h, n_substeps,
+            b,
+            q,
+            xc,
+            vc,
+            vee,
+            command,
+            offsets,
+            stiffness,
+            payload_mass,
+            agent_mass,
+            axes,
+            links,
+            coords,
+            contact_kind,
+            force_level,
+            project_velocity,
+            gravity,
+            singular_threshold,
+            max_damping,
+            h,
+            n_substeps,
         )
 
 
 @njit(cache=True)
 def _advance_serial(
-    q, xc, vc, vee, command, offsets, stiffness, payload_mass, agent_mass, axes, links,
-    coords, contact_kind, force_level, project_velocity, gravity, singular_threshold,
-    max_damping, h, n_substeps,
+    q,
+    xc,
+    vc,
+    vee,
+    command,
+    offsets,
+    stiffness,
+    payload_mass,
+    agent_mass,
+    axes,
+    links,
+    coords,
+    contact_kind,
+    force_level,
+    project_velocity,
+    gravity,
+    singular_threshold,
+    max_damping,
+    h,
+    n_substeps,
 ):
     for b in range(q.shape[0]):
         _advance_env(
-            b, q, xc, vc, vee, command, offsets, stiffness, payload_mass, agent_mass, axes,
-            links, coords, contact_kind, force_level, project_velocity, gravity,
-            singular_threshold, max_damping, h, n_substeps,
+            b,
+            q,
+            xc,
+            vc,
+            vee,
+            command,
+            offsets,
+            stiffness,
+            payload_mass,
+            agent_mass,
+            axes,
+            links,
+            coords,
+            contact_kind,
+            force_level,
+            project_velocity,
+            gravity,
+            singular_threshold,
+            max_damping,
+            h,
+            n_substeps,
         )
 
 
 @njit(cache=True)
 def advance(
-    q, xc, vc, vee, command, offsets, stiffness, payload_mass, agent_mass, axes, links,
-    coords, contact_kind, force_level, project_velocity, gravity, singular_threshold,
-    max_damping, h, n_substeps,
+    q,
+    xc,
+    vc,
+    vee,
+    command,
+    offsets,
+    stiffness,
+    payload_mass,
+    agent_mass,
+    axes,
+    links,
+    coords,
+    contact_kind,
+    force_level,
+    project_velocity,
+    gravity,
+    singular_threshold,
+    max_damping,
+    h,
+    n_substeps,
 ):
     """In place: n_substeps RK4 steps of h seconds of the coupled ODE, as TransportSim.step.
 
@@ -551,15 +702,49 @@ def advance(
     """
     if q.shape[0] >= PARALLEL_MIN_ENVS:
         _advance_parallel(
-            q, xc, vc, vee, command, offsets, stiffness, payload_mass, agent_mass, axes,
-            links, coords, contact_kind, force_level, project_velocity, gravity,
-            singular_threshold, max_damping, h, n_substeps,
+            q,
+            xc,
+            vc,
+            vee,
+            command,
+            offsets,
+            stiffness,
+            payload_mass,
+            agent_mass,
+            axes,
+            links,
+            coords,
+            contact_kind,
+            force_level,
+            project_velocity,
+            gravity,
+            singular_threshold,
+            max_damping,
+            h,
+            n_substeps,
         )
     else:
         _advance_serial(
-            q, xc, vc, vee, command, offsets, stiffness, payload_mass, agent_mass, axes,
-            links, coords, contact_kind, force_level, project_velocity, gravity,
-            singular_threshold, max_damping, h, n_substeps,
+            q,
+            xc,
+            vc,
+            vee,
+            command,
+            offsets,
+            stiffness,
+            payload_mass,
+            agent_mass,
+            axes,
+            links,
+            coords,
+            contact_kind,
+            force_level,
+            project_velocity,
+            gravity,
+            singular_threshold,
+            max_damping,
+            h,
+            n_substeps,
         )
 
 
@@ -568,9 +753,26 @@ def advance(
 # ------------------------------------------------------------------------------------------
 @njit(cache=True)
 def _observe_env(
-    b, q, xc, vee, command, offsets, stiffness, axes, links, coords, contact_kind,
-    force_level, singular_threshold, max_damping, out_x, out_elbow, out_velocity,
-    out_deformation, out_force, out_condition,
+    b,
+    q,
+    xc,
+    vee,
+    command,
+    offsets,
+    stiffness,
+    axes,
+    links,
+    coords,
+    contact_kind,
+    force_level,
+    singular_threshold,
+    max_damping,
+    out_x,
+    out_elbow,
+    out_velocity,
+    out_deformation,
+    out_force,
+    out_condition,
 ):
     limit2 = (1.1 * singular_threshold) ** 2
     c0, c1, c2 = coords[0], coords[1], coords[2]
@@ -583,8 +785,10 @@ def _observe_env(
             (axes[n, 1, 0], axes[n, 1, 1], axes[n, 1, 2]),
             (links[n, 0, 0], links[n, 0, 1], links[n, 0, 2]),
             (links[n, 1, 0], links[n, 1, 1], links[n, 1, 2]),
-            math.cos(q[b, n, 6]), math.sin(q[b, n, 6]),
-            math.cos(q[b, n, 7]), math.sin(q[b, n, 7]),
+            math.cos(q[b, n, 6]),
+            math.sin(q[b, n, 6]),
+            math.cos(q[b, n, 7]),
+            math.sin(q[b, n, 7]),
         )
         R = _rotation(cps, sps, cth, sth, cph, sph)
         p = (q[b, n, 0], q[b, n, 1], q[b, n, 2])
@@ -625,37 +829,119 @@ def _observe_env(
 
 @njit(cache=True, parallel=True)
 def _observe_parallel(
-    q, xc, vee, command, offsets, stiffness, axes, links, coords, contact_kind, force_level,
-    singular_threshold, max_damping, out_x, out_elbow, out_velocity, out_deformation,
-    out_force, out_condition,
+    q,
+    xc,
+    vee,
+    command,
+    offsets,
+    stiffness,
+    axes,
+    links,
+    coords,
+    contact_kind,
+    force_level,
+    singular_threshold,
+    max_damping,
+    out_x,
+    out_elbow,
+    out_velocity,
+    out_deformation,
+    out_force,
+    out_condition,
 ):
     for b in prange(q.shape[0]):
         _observe_env(
-            b, q, xc, vee, command, offsets, stiffness, axes, links, coords, contact_kind,
-            force_level, singular_threshold, max_damping, out_x, out_elbow, out_velocity,
-            out_deformation, out_force, out_condition,
+            b,
+            q,
+            xc,
+            vee,
+            command,
+            offsets,
+            stiffness,
+            axes,
+            links,
+            coords,
+            contact_kind,
+            force_level,
+            singular_threshold,
+            max_damping,
+            out_x,
+            out_elbow,
+            out_velocity,
+            out_deformation,
+            out_force,
+            out_condition,
         )
 
 
 @njit(cache=True)
 def _observe_serial(
-    q, xc, vee, command, offsets, stiffness, axes, links, coords, contact_kind, force_level,
-    singular_threshold, max_damping, out_x, out_elbow, out_velocity, out_deformation,
-    out_force, out_condition,
+    q,
+    xc,
+    vee,
+    command,
+    offsets,
+    stiffness,
+    axes,
+    links,
+    coords,
+    contact_kind,
+    force_level,
+    singular_threshold,
+    max_damping,
+    out_x,
+    out_elbow,
+    out_velocity,
+    out_deformation,
+    out_force,
+    out_condition,
 ):
     for b in range(q.shape[0]):
         _observe_env(
-            b, q, xc, vee, command, offsets, stiffness, axes, links, coords, contact_kind,
-            force_level, singular_threshold, max_damping, out_x, out_elbow, out_velocity,
-            out_deformation, out_force, out_condition,
+            b,
+            q,
+            xc,
+            vee,
+            command,
+            offsets,
+            stiffness,
+            axes,
+            links,
+            coords,
+            contact_kind,
+            force_level,
+            singular_threshold,
+            max_damping,
+            out_x,
+            out_elbow,
+            out_velocity,
+            out_deformation,
+            out_force,
+            out_condition,
         )
 
 
 @njit(cache=True)
 def observe(
-    q, xc, vee, command, offsets, stiffness, axes, links, coords, contact_kind, force_level,
-    singular_threshold, max_damping, out_x, out_elbow, out_velocity, out_deformation,
-    out_force, out_condition,
+    q,
+    xc,
+    vee,
+    command,
+    offsets,
+    stiffness,
+    axes,
+    links,
+    coords,
+    contact_kind,
+    force_level,
+    singular_threshold,
+    max_damping,
+    out_x,
+    out_elbow,
+    out_velocity,
+    out_deformation,
+    out_force,
+    out_condition,
 ):
     """What TransportSim._observe stores, for all B environments, into the out_* arrays.
 
@@ -666,15 +952,47 @@ def observe(
     """
     if q.shape[0] >= PARALLEL_MIN_ENVS:
         _observe_parallel(
-            q, xc, vee, command, offsets, stiffness, axes, links, coords, contact_kind,
-            force_level, singular_threshold, max_damping, out_x, out_elbow, out_velocity,
-            out_deformation, out_force, out_condition,
+            q,
+            xc,
+            vee,
+            command,
+            offsets,
+            stiffness,
+            axes,
+            links,
+            coords,
+            contact_kind,
+            force_level,
+            singular_threshold,
+            max_damping,
+            out_x,
+            out_elbow,
+            out_velocity,
+            out_deformation,
+            out_force,
+            out_condition,
         )
     else:
         _observe_serial(
-            q, xc, vee, command, offsets, stiffness, axes, links, coords, contact_kind,
-            force_level, singular_threshold, max_damping, out_x, out_elbow, out_velocity,
-            out_deformation, out_force, out_condition,
+            q,
+            xc,
+            vee,
+            command,
+            offsets,
+            stiffness,
+            axes,
+            links,
+            coords,
+            contact_kind,
+            force_level,
+            singular_threshold,
+            max_damping,
+            out_x,
+            out_elbow,
+            out_velocity,
+            out_deformation,
+            out_force,
+            out_condition,
         )
 
 
@@ -683,69 +1001,251 @@ def observe(
 # ------------------------------------------------------------------------------------------
 @njit(cache=True)
 def _step_env(
-    b, q, xc, vc, vee, command, offsets, stiffness, payload_mass, agent_mass, axes, links,
-    coords, contact_kind, force_level, project_velocity, gravity, singular_threshold,
-    max_damping, h, n_substeps, out,
+    b,
+    q,
+    xc,
+    vc,
+    vee,
+    command,
+    offsets,
+    stiffness,
+    payload_mass,
+    agent_mass,
+    axes,
+    links,
+    coords,
+    contact_kind,
+    force_level,
+    project_velocity,
+    gravity,
+    singular_threshold,
+    max_damping,
+    h,
+    n_substeps,
+    out,
 ):
     _advance_env(
-        b, q, xc, vc, vee, command, offsets, stiffness, payload_mass, agent_mass, axes, links,
-        coords, contact_kind, force_level, project_velocity, gravity, singular_threshold,
-        max_damping, h, n_substeps,
+        b,
+        q,
+        xc,
+        vc,
+        vee,
+        command,
+        offsets,
+        stiffness,
+        payload_mass,
+        agent_mass,
+        axes,
+        links,
+        coords,
+        contact_kind,
+        force_level,
+        project_velocity,
+        gravity,
+        singular_threshold,
+        max_damping,
+        h,
+        n_substeps,
     )
     out_x, out_elbow, out_velocity, out_deformation, out_force, out_condition = out
     _observe_env(
-        b, q, xc, vee, command, offsets, stiffness, axes, links, coords, contact_kind,
-        force_level, singular_threshold, max_damping, out_x, out_elbow, out_velocity,
-        out_deformation, out_force, out_condition,
+        b,
+        q,
+        xc,
+        vee,
+        command,
+        offsets,
+        stiffness,
+        axes,
+        links,
+        coords,
+        contact_kind,
+        force_level,
+        singular_threshold,
+        max_damping,
+        out_x,
+        out_elbow,
+        out_velocity,
+        out_deformation,
+        out_force,
+        out_condition,
     )
 
 
 @njit(cache=True, parallel=True)
 def _step_parallel(
-    q, xc, vc, vee, command, offsets, stiffness, payload_mass, agent_mass, axes, links,
-    coords, contact_kind, force_level, project_velocity, gravity, singular_threshold,
-    max_damping, h, n_substeps, out,
+    q,
+    xc,
+    vc,
+    vee,
+    command,
+    offsets,
+    stiffness,
+    payload_mass,
+    agent_mass,
+    axes,
+    links,
+    coords,
+    contact_kind,
+    force_level,
+    project_velocity,
+    gravity,
+    singular_threshold,
+    max_damping,
+    h,
+    n_substeps,
+    out,
 ):
     for b in prange(q.shape[0]):
         _step_env(
-            b, q, xc, vc, vee, command, offsets, stiffness, payload_mass, agent_mass, axes,
-            links, coords, contact_kind, force_level, project_velocity, gravity,
-            singular_threshold, max_damping, h, n_substeps, out,
+            b,
+            q,
+            xc,
+            vc,
+            vee,
+            command,
+            offsets,
+            stiffness,
+            payload_mass,
+            agent_mass,
+            axes,
+            links,
+            coords,
+            contact_kind,
+            force_level,
+            project_velocity,
+            gravity,
+            singular_threshold,
+            max_damping,
+            h,
+            n_substeps,
+            out,
         )
 
 
 @njit(cache=True)
 def _step_serial(
-    q, xc, vc, vee, command, offsets, stiffness, payload_mass, agent_mass, axes, links,
-    coords, contact_kind, force_level, project_velocity, gravity, singular_threshold,
-    max_damping, h, n_substeps, out,
+    q,
+    xc,
+    vc,
+    vee,
+    command,
+    offsets,
+    stiffness,
+    payload_mass,
+    agent_mass,
+    axes,
+    links,
+    coords,
+    contact_kind,
+    force_level,
+    project_velocity,
+    gravity,
+    singular_threshold,
+    max_damping,
+    h,
+    n_substeps,
+    out,
 ):
     for b in range(q.shape[0]):
         _step_env(
-            b, q, xc, vc, vee, command, offsets, stiffness, payload_mass, agent_mass, axes,
-            links, coords, contact_kind, force_level, project_velocity, gravity,
-            singular_threshold, max_damping, h, n_substeps, out,
+            b,
+            q,
+            xc,
+            vc,
+            vee,
+            command,
+            offsets,
+            stiffness,
+            payload_mass,
+            agent_mass,
+            axes,
+            links,
+            coords,
+            contact_kind,
+            force_level,
+            project_velocity,
+            gravity,
+            singular_threshold,
+            max_damping,
+            h,
+            n_substeps,
+            out,
         )
 
 
 @njit(cache=True)
 def advance_observe(
-    q, xc, vc, vee, command, offsets, stiffness, payload_mass, agent_mass, axes, links,
-    coords, contact_kind, force_level, project_velocity, gravity, singular_threshold,
-    max_damping, h, n_substeps, out,
+    q,
+    xc,
+    vc,
+    vee,
+    command,
+    offsets,
+    stiffness,
+    payload_mass,
+    agent_mass,
+    axes,
+    links,
+    coords,
+    contact_kind,
+    force_level,
+    project_velocity,
+    gravity,
+    singular_threshold,
+    max_damping,
+    h,
+    n_substeps,
+    out,
 ):
     """advance(...) then observe(...) per environment, in one call (one dispatch, one pass
     over memory). `out` is the tuple (out_x, out_elbow, out_velocity, out_deformation,
     out_force, out_condition) of observe's output arrays."""
     if q.shape[0] >= PARALLEL_MIN_ENVS:
         _step_parallel(
-            q, xc, vc, vee, command, offsets, stiffness, payload_mass, agent_mass, axes,
-            links, coords, contact_kind, force_level, project_velocity, gravity,
-            singular_threshold, max_damping, h, n_substeps, out,
+            q,
+            xc,
+            vc,
+            vee,
+            command,
+            offsets,
+            stiffness,
+            payload_mass,
+            agent_mass,
+            axes,
+            links,
+            coords,
+            contact_kind,
+            force_level,
+            project_velocity,
+            gravity,
+            singular_threshold,
+            max_damping,
+            h,
+            n_substeps,
+            out,
         )
     else:
         _step_serial(
-            q, xc, vc, vee, command, offsets, stiffness, payload_mass, agent_mass, axes,
-            links, coords, contact_kind, force_level, project_velocity, gravity,
-            singular_threshold, max_damping, h, n_substeps, out,
+            q,
+            xc,
+            vc,
+            vee,
+            command,
+            offsets,
+            stiffness,
+            payload_mass,
+            agent_mass,
+            axes,
+            links,
+            coords,
+            contact_kind,
+            force_level,
+            project_velocity,
+            gravity,
+            singular_threshold,
+            max_damping,
+            h,
+            n_substeps,
+            out,
         )
