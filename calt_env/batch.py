@@ -12,9 +12,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from calt_env import task_kernel
 from calt_env.config import TransportConfig
 from calt_env.sim import TransportSim
-from calt_env.task import TransportTask
+from calt_env.task import MAX_STEPS, TransportTask
 
 
 @dataclass
@@ -61,17 +62,40 @@ class TransportBatch:
     def step(self, action: np.ndarray) -> BatchStep:
         """Advance every environment under normalized actions (B, N, 3), clipped to [-1, 1].
 
-        A NaN or inf raises ValueError before any integration; a wrong shape too.
+        A NaN or inf raises ValueError before any integration; a wrong shape too. The whole
+        step (physics, observation, reward, termination) is one call of the fused kernel of
+        calt_env/task_kernel.py.
         """
+        sim, cfg = self.sim, self.config
         action = np.asarray(action, dtype=float)
-        expected = (self.n_envs, self.config.n_agents, 3)
+        expected = (self.n_envs, cfg.n_agents, 3)
         if action.shape != expected:
             raise ValueError(f"action: expected shape {expected}, got {action.shape}")
-        if not np.all(np.isfinite(action)):
+        action = np.ascontiguousarray(action)
+        sim.apply_failure()
+        v_d_next = sim.next_desired_velocity()
+        noise = self.task.force_noise(self.rng, expected)
+        clipped, command = np.empty(expected), np.empty(expected)
+        obs = np.empty(expected[:2] + (self.spec.obs_dim,), np.float32)
+        reward = np.empty(expected[:2])
+        reason = np.empty(self.n_envs, np.int64)
+        extra = (sim.velocity_error_integral, sim.attached, sim.desired_velocity(), v_d_next,
+                 sim.time + cfg.dt, noise, float(cfg.dt))  # fmt: skip
+        if not task_kernel.step(
+            action,
+            float(cfg.action_scale),
+            clipped,
+            command,
+            sim.physics_arguments(),
+            sim.state_arrays(),
+            sim.derived_arrays(),
+            extra,
+            self.task.kernel_arguments,
+            (obs, reward, reason),
+        ):
             raise ValueError("action: contains NaN or inf")
-        action = np.clip(action, -1.0, 1.0)
-        self.sim.step(action * self.config.action_scale)
-        obs = self.task.observe(self.sim, self.rng)
-        terminated, truncated, reason = self.task.termination(self.sim)
-        reward = self.task.reward(self.sim, action, terminated)
-        return BatchStep(obs, reward, terminated, truncated, reason, action)
+        sim.advance_clock(v_d_next)
+        terminated = reason > 0
+        truncated = ~terminated & (sim.steps >= cfg.max_steps)
+        reason[truncated] = MAX_STEPS
+        return BatchStep(obs, reward, terminated, truncated, reason, clipped)

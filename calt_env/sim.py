@@ -149,20 +149,37 @@ class TransportSim:
         if not np.all(np.isfinite(command)):
             raise ValueError("command: contains NaN or inf")
 
-        self._apply_failure()
+        self.apply_failure()
         self.velocity_error_integral += self.config.dt * (
             self.ee_velocity - self.desired_velocity()[:, None, :]
         )
 
-        p = self.params
         # In place: q, payload_position, payload_velocity, _v_ee advance; the derived arrays
         # (positions, velocities, deformation, force, condition) are written from the result.
-        kernel.advance_observe(
-            self.q,
-            self.payload_position,
-            self.payload_velocity,
-            self._v_ee,
-            command,
+        kernel.advance_observe(self.state_arrays(), command, self.physics_arguments(),
+                               self.derived_arrays())
+        self.advance_clock()
+
+    def state_arrays(self) -> tuple[np.ndarray, ...]:
+        """(q, payload_position, payload_velocity, _v_ee): the state the kernel integrates."""
+        return self.q, self.payload_position, self.payload_velocity, self._v_ee
+
+    def derived_arrays(self) -> tuple[np.ndarray, ...]:
+        """(ee_position, elbow_position, ee_velocity, deformation, contact_force, condition):
+        what the kernel derives from the state after each step."""
+        return (
+            self.ee_position,
+            self.elbow_position,
+            self.ee_velocity,
+            self.deformation,
+            self.contact_force,
+            self.condition,
+        )
+
+    def physics_arguments(self) -> tuple:
+        """The kernel's per-episode parameters and constants (physics/kernel.py::step_env)."""
+        p = self.params
+        return (
             p.offsets,
             p.stiffness,
             p.payload_mass,
@@ -178,20 +195,24 @@ class TransportSim:
             float(p.max_damping),
             float(self.h),
             int(self.n_substeps),
-            (
-                self.ee_position,
-                self.elbow_position,
-                self.ee_velocity,
-                self.deformation,
-                self.contact_force,
-                self.condition,
-            ),
         )
-        self.time = self.time + self.config.dt
-        self.steps = self.steps + 1
-        self._update_desired_velocity()
 
-    def _apply_failure(self) -> None:
+    def advance_clock(self, v_d_next: np.ndarray | None = None) -> None:
+        """After a step: t += dt, steps += 1, and v_d at the new time (given, or evaluated)."""
+        self.time += self.config.dt
+        self.steps += 1
+        if v_d_next is None:
+            self._update_desired_velocity()
+        else:
+            self._v_d = v_d_next
+
+    def next_desired_velocity(self) -> np.ndarray:
+        """v_d (B, 3) m/s one control step ahead, at t + dt."""
+        return self.config.desired_velocity.evaluate(
+            self.time + self.config.dt, self.schedule_params
+        )
+
+    def apply_failure(self) -> None:
         """From failure_time on, the failing agent lets go: its contact stiffness is zero."""
         cfg = self.config
         if cfg.failure_agent is None:

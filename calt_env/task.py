@@ -10,8 +10,17 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from calt_env import task_kernel
 from calt_env.config import TransportConfig
 from calt_env.sim import TransportSim
+from calt_env.task_kernel import (  # noqa: F401 (re-exported)
+    COLLISION,
+    DEFORMATION,
+    NON_FINITE,
+    OBS_LIMIT,
+    REWARD_FLOOR,
+    ROLL,
+)
 
 # Termination reasons, as codes (B,) and their names; 0 means the episode goes on.
 REASONS = (
@@ -22,11 +31,9 @@ REASONS = (
     "non_finite",
     "max_steps",  # truncation
 )
-DEFORMATION, COLLISION, ROLL, NON_FINITE, MAX_STEPS = 1, 2, 3, 4, 5
-REWARD_FLOOR = -1e6  # rewards are clipped here; only a non-finite state can reach it
-# Observation bound, in SI units, for every field: far beyond any state an episode survives
-# (a force of 1e6 N, a speed of 1e6 m/s); observations saturate there, like a sensor's range.
-OBS_LIMIT = 1e6
+MAX_STEPS = 5
+# The other codes (DEFORMATION ... NON_FINITE), REWARD_FLOOR and OBS_LIMIT are defined next to
+# the kernel that applies them and re-exported here.
 
 
 def observation_space(dim: int):
@@ -95,91 +102,71 @@ class TaskSpec:
 
 
 class TransportTask:
-    """Observation, reward and termination for a TransportSim, all batched (B, N)."""
+    """Observation, reward and termination of a TransportSim, batched (B, N): the arguments
+    of the fused kernel (calt_env/task_kernel.py), which computes all three in one pass.
+
+    Observation: see observation_layout; float32, saturated at +-OBS_LIMIT.
+    Reward per agent: -(w_payload |x_c' - v_d|^2 + w_agent |x_i' - v_d|^2 + w_squeeze
+    |f_i,xy - f_i^d|^2 + w_action |a_i|^2), a_i the normalized action, clipped to
+    [REWARD_FLOOR, 0], minus termination_penalty at a terminating step.
+    Termination (codes of REASONS): a non-finite state, else a deformation over
+    max_deformation of an attached agent, else two quadrotors closer than min_separation,
+    else a roll over max_roll; truncation after max_steps.
+    """
 
     def __init__(self, config: TransportConfig) -> None:
         self.config = config
         self.spec = TaskSpec.from_config(config)
         self.squeeze = self.spec.squeeze_setpoints  # (N, 2)
-        self._pairs = np.triu_indices(config.n_agents, k=1)  # quadrotor pairs (i < j)
+        layout = self.spec.obs_layout
+
+        def start(name: str) -> int:
+            return layout[name].start if name in layout else -1
+
+        offsets = np.array(
+            [start(name)
+            for name in (
+                "velocity",
+                "contact_force",
+                "desired_velocity",
+                "squeeze_setpoint",
+                "configuration",
+                "time",
+                "velocity_error_integral",
+            )],
+            dtype=np.int64,
+        )
+        weights = np.array(
+            [
+                config.w_payload_velocity,
+                config.w_agent_velocity,
+                config.w_squeeze,
+                config.w_action,
+                config.termination_penalty,
+            ],
+            dtype=float,
+        )
+        limits = np.array([config.max_deformation, config.max_roll, config.min_separation])
+        self.has_noise = config.force_noise > 0.0
+        self.kernel_arguments = (
+            np.ascontiguousarray(self.squeeze, dtype=float),
+            offsets,
+            weights,
+            limits,
+            self.has_noise,
+        )
+
+    def force_noise(self, rng: np.random.Generator, shape: tuple[int, ...]) -> np.ndarray:
+        """A force-sensor noise sample (B, N, 3) N, or zeros without drawing when noiseless."""
+        if self.has_noise:
+            return rng.normal(0.0, self.config.force_noise, size=shape)
+        return np.zeros(shape)
 
     def observe(self, sim: TransportSim, rng: np.random.Generator) -> np.ndarray:
-        """Per-agent local observations (B, N, obs_dim) float32; see observation_layout."""
-        cfg, layout = self.config, self.spec.obs_layout
-        B, N = sim.n_envs, cfg.n_agents
-        obs = np.empty((B, N, self.spec.obs_dim), dtype=np.float32)
-        obs[..., layout["velocity"]] = sim.ee_velocity
-        force = sim.contact_force
-        if cfg.force_noise > 0.0:
-            force = force + rng.normal(0.0, cfg.force_noise, size=force.shape)
-        obs[..., layout["contact_force"]] = force
-        obs[..., layout["desired_velocity"]] = sim.desired_velocity()[:, None, :]
-        obs[..., layout["squeeze_setpoint"]] = self.squeeze
-        if cfg.observe_configuration:
-            obs[..., layout["configuration"]] = sim.q
-        if cfg.observe_time:
-            obs[..., layout["time"]] = sim.time[:, None, None]
-        if cfg.observe_velocity_error_integral:
-            obs[..., layout["velocity_error_integral"]] = sim.velocity_error_integral
-        if not np.isfinite(obs).all():  # only after a non-finite state, which terminates
-            np.nan_to_num(obs, copy=False, nan=0.0, posinf=0.0, neginf=0.0)
-        return np.clip(obs, -OBS_LIMIT, OBS_LIMIT, out=obs)
-
-    def reward(
-        self, sim: TransportSim, action: np.ndarray, terminated: np.ndarray | None = None
-    ) -> np.ndarray:
-        """Per-agent reward (B, N): negative weighted squared errors, see TransportConfig.
-
-        -(w_payload |x_c' - v_d|^2 + w_agent |x_i' - v_d|^2 + w_squeeze |f_i,xy - f_i^d|^2
-          + w_action |a_i|^2), with a_i the normalized action, minus termination_penalty in
-        the environments where `terminated` (B,) is True.
-        """
-        cfg = self.config
-        v_d = sim.desired_velocity()  # (B, 3)
-        payload_err = np.sum((sim.payload_velocity - v_d) ** 2, axis=-1)  # (B,)
-        agent_err = np.sum((sim.ee_velocity - v_d[:, None, :]) ** 2, axis=-1)  # (B, N)
-        squeeze_err = np.sum((sim.contact_force[..., :2] - self.squeeze) ** 2, axis=-1)
-        effort = np.sum(np.asarray(action, dtype=float) ** 2, axis=-1)
-        cost = (
-            cfg.w_payload_velocity * payload_err[:, None]
-            + cfg.w_agent_velocity * agent_err
-            + cfg.w_squeeze * squeeze_err
-            + cfg.w_action * effort
-        )
-        with np.errstate(invalid="ignore"):
-            reward = np.clip(-cost, REWARD_FLOOR, 0.0)
-        reward = np.where(np.isfinite(reward), reward, REWARD_FLOOR)
-        if terminated is not None:
-            reward = reward - cfg.termination_penalty * terminated[:, None]
-        return reward
-
-    def termination(self, sim: TransportSim) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(terminated (B,), truncated (B,), reason codes (B,)).
-
-        Where several limits are hit at once, deformation wins over collision, collision over
-        roll, and a non-finite state over them all.
-        """
-        cfg = self.config
-        finite = sim.is_finite()
-        with np.errstate(invalid="ignore"):
-            stretched = np.linalg.norm(sim.deformation, axis=-1) > cfg.max_deformation
-            torn = (stretched & sim.attached).any(axis=1)  # a released agent is not torn
-            rolled = (np.abs(sim.q[..., 5]) > cfg.max_roll).any(axis=1)
-            collided = self._collided(sim.q[..., 0:3])
-        reason = np.zeros(sim.n_envs, dtype=np.int64)
-        for code, hit in ((ROLL, rolled), (COLLISION, collided), (DEFORMATION, torn)):
-            reason = np.where(hit, code, reason)
-        reason = np.where(~finite, NON_FINITE, reason)
-        terminated = reason > 0
-        truncated = ~terminated & (sim.steps >= cfg.max_steps)
-        reason = np.where(truncated, MAX_STEPS, reason)
-        return terminated, truncated, reason
-
-    def _collided(self, p: np.ndarray) -> np.ndarray:
-        """(B,) True where two quadrotor centres (B, N, 3) are closer than min_separation."""
-        N = p.shape[1]
-        if N < 2 or self.config.min_separation <= 0.0:
-            return np.zeros(p.shape[0], dtype=bool)
-        i, j = self._pairs
-        dist = np.linalg.norm(p[:, i] - p[:, j], axis=-1)  # (B, pairs)
-        return (dist < self.config.min_separation).any(axis=1)
+        """Per-agent local observations (B, N, obs_dim) float32 of the current state."""
+        obs = np.empty((sim.n_envs, self.config.n_agents, self.spec.obs_dim), np.float32)
+        arrays = (sim.q, sim.ee_velocity, sim.contact_force, sim.time,
+                  sim.velocity_error_integral)  # fmt: skip
+        noise = self.force_noise(rng, sim.contact_force.shape)
+        task_kernel.observe(arrays, sim.desired_velocity(), noise, self.kernel_arguments, obs)
+        return obs

@@ -121,3 +121,75 @@ def derivatives(state: tuple, command: np.ndarray, p: DynamicsParams) -> tuple:
     else:
         a_ee = np.zeros_like(v_ee)
     return inv.q_dot, v_c, a_c, a_ee
+
+
+# --- the task in numpy: the oracle of the fused task kernel (calt_env/task_kernel.py) -----
+def task_observe(config, sim, noise: np.ndarray) -> np.ndarray:
+    """Observations (B, N, obs_dim) float32 of `sim`'s current state, `noise` (B, N, 3) N
+    added to the force; non-finite entries read 0, the rest saturate at +-OBS_LIMIT."""
+    from calt_env.task import OBS_LIMIT, observation_layout
+
+    layout = observation_layout(config)
+    B, N = sim.n_envs, config.n_agents
+    dim = max(s.stop for s in layout.values())
+    obs = np.empty((B, N, dim))
+    obs[..., layout["velocity"]] = sim.ee_velocity
+    obs[..., layout["contact_force"]] = sim.contact_force + noise
+    obs[..., layout["desired_velocity"]] = sim.desired_velocity()[:, None, :]
+    obs[..., layout["squeeze_setpoint"]] = np.asarray(config.squeeze_setpoints)
+    if config.observe_configuration:
+        obs[..., layout["configuration"]] = sim.q
+    if config.observe_time:
+        obs[..., layout["time"]] = sim.time[:, None, None]
+    if config.observe_velocity_error_integral:
+        obs[..., layout["velocity_error_integral"]] = sim.velocity_error_integral
+    obs = np.where(np.isfinite(obs), np.clip(obs, -OBS_LIMIT, OBS_LIMIT), 0.0)
+    return obs.astype(np.float32)
+
+
+def task_termination(config, sim) -> np.ndarray:
+    """Reason codes (B,) of calt_env.task.REASONS, truncation included."""
+    from calt_env import task
+
+    finite = (
+        np.isfinite(sim.q).all(axis=(1, 2))
+        & np.isfinite(sim.payload_position).all(axis=1)
+        & np.isfinite(sim.payload_velocity).all(axis=1)
+        & np.isfinite(sim._v_ee).all(axis=(1, 2))
+        & np.isfinite(sim.contact_force).all(axis=(1, 2))
+    )
+    with np.errstate(invalid="ignore"):
+        stretched = np.linalg.norm(sim.deformation, axis=-1) > config.max_deformation
+        torn = (stretched & sim.attached).any(axis=1)
+        rolled = (np.abs(sim.q[..., 5]) > config.max_roll).any(axis=1)
+        p = sim.q[..., 0:3]
+        i, j = np.triu_indices(config.n_agents, k=1)
+        dist = np.linalg.norm(p[:, i] - p[:, j], axis=-1)
+        collided = (dist < config.min_separation).any(axis=1) & (config.min_separation > 0)
+    reason = np.zeros(sim.n_envs, dtype=np.int64)
+    for code, hit in ((task.ROLL, rolled), (task.COLLISION, collided), (task.DEFORMATION, torn)):
+        reason = np.where(hit, code, reason)
+    reason = np.where(~finite, task.NON_FINITE, reason)
+    return np.where((reason == 0) & (sim.steps >= config.max_steps), task.MAX_STEPS, reason)
+
+
+def task_reward(config, sim, action: np.ndarray, terminated: np.ndarray) -> np.ndarray:
+    """Per-agent reward (B, N) for the clipped normalized action (B, N, 3)."""
+    from calt_env.task import REWARD_FLOOR
+
+    v_d = sim.desired_velocity()
+    payload_err = np.sum((sim.payload_velocity - v_d) ** 2, axis=-1)
+    agent_err = np.sum((sim.ee_velocity - v_d[:, None, :]) ** 2, axis=-1)
+    squeeze_err = np.sum(
+        (sim.contact_force[..., :2] - np.asarray(config.squeeze_setpoints)) ** 2, axis=-1
+    )
+    cost = (
+        config.w_payload_velocity * payload_err[:, None]
+        + config.w_agent_velocity * agent_err
+        + config.w_squeeze * squeeze_err
+        + config.w_action * np.sum(action**2, axis=-1)
+    )
+    with np.errstate(invalid="ignore"):
+        reward = np.clip(-cost, REWARD_FLOOR, 0.0)
+    reward = np.where(np.isfinite(reward), reward, REWARD_FLOOR)
+    return reward - config.termination_penalty * terminated[:, None]

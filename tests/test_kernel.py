@@ -245,11 +245,12 @@ def test_advance_observe_is_advance_then_observe(B):
     fused = [np.array(a) for a in state]
     out = tuple(np.empty_like(obs[k]) for k in
                 ("x", "elbow", "velocity", "deformation", "force", "condition"))
-    kernel.advance_observe(
-        *fused, command, p.offsets, p.stiffness, p.payload_mass, p.agent_mass, p.arm.axes,
-        p.arm.links, np.asarray(p.coordinates, dtype=np.int64), kernel.STIFFENING, True, True,
-        p.gravity, p.singular_threshold, p.max_damping, 0.005, 3, out,
+    physics = (
+        p.offsets, p.stiffness, p.payload_mass, p.agent_mass, p.arm.axes, p.arm.links,
+        np.asarray(p.coordinates, dtype=np.int64), kernel.STIFFENING, True, True, p.gravity,
+        p.singular_threshold, p.max_damping, 0.005, 3,
     )
+    kernel.advance_observe(tuple(fused), command, physics, out)
     for a, b in zip(fused, got):
         np.testing.assert_array_equal(a, b)
     for a, k in zip(out, ("x", "elbow", "velocity", "deformation", "force", "condition")):

@@ -1000,252 +1000,51 @@ def observe(
 # advance + observe in one call
 # ------------------------------------------------------------------------------------------
 @njit(cache=True)
-def _step_env(
-    b,
-    q,
-    xc,
-    vc,
-    vee,
-    command,
-    offsets,
-    stiffness,
-    payload_mass,
-    agent_mass,
-    axes,
-    links,
-    coords,
-    contact_kind,
-    force_level,
-    project_velocity,
-    gravity,
-    singular_threshold,
-    max_damping,
-    h,
-    n_substeps,
-    out,
-):
+def step_env(b, state, command, physics, derived):
+    """advance then observe environment b, in place.
+
+    state = (q (B, N, 8), xc (B, 3), vc (B, 3), vee (B, N, 3)); command (B, N, 3);
+    physics = (offsets, stiffness, payload_mass, agent_mass, axes, links, coords,
+               contact_kind, force_level, project_velocity, gravity, singular_threshold,
+               max_damping, h, n_substeps), as `advance` takes them;
+    derived = (out_x, out_elbow, out_velocity, out_deformation, out_force, out_condition),
+              as `observe` fills them.
+    """
+    q, xc, vc, vee = state
+    offsets, stiffness, payload_mass, agent_mass, axes, links, coords = physics[:7]
+    contact_kind, force_level, project_velocity, gravity = physics[7:11]
+    thr, md, h, n_substeps = physics[11:]
     _advance_env(
-        b,
-        q,
-        xc,
-        vc,
-        vee,
-        command,
-        offsets,
-        stiffness,
-        payload_mass,
-        agent_mass,
-        axes,
-        links,
-        coords,
-        contact_kind,
-        force_level,
-        project_velocity,
-        gravity,
-        singular_threshold,
-        max_damping,
-        h,
-        n_substeps,
-    )
-    out_x, out_elbow, out_velocity, out_deformation, out_force, out_condition = out
+        b, q, xc, vc, vee, command, offsets, stiffness, payload_mass, agent_mass, axes, links,
+        coords, contact_kind, force_level, project_velocity, gravity, thr, md, h, n_substeps,
+    )  # fmt: skip
+    out_x, out_elbow, out_velocity, out_deformation, out_force, out_condition = derived
     _observe_env(
-        b,
-        q,
-        xc,
-        vee,
-        command,
-        offsets,
-        stiffness,
-        axes,
-        links,
-        coords,
-        contact_kind,
-        force_level,
-        singular_threshold,
-        max_damping,
-        out_x,
-        out_elbow,
-        out_velocity,
-        out_deformation,
-        out_force,
+        b, q, xc, vee, command, offsets, stiffness, axes, links, coords, contact_kind,
+        force_level, thr, md, out_x, out_elbow, out_velocity, out_deformation, out_force,
         out_condition,
-    )
+    )  # fmt: skip
 
 
-@njit(cache=True, parallel=True)
-def _step_parallel(
-    q,
-    xc,
-    vc,
-    vee,
-    command,
-    offsets,
-    stiffness,
-    payload_mass,
-    agent_mass,
-    axes,
-    links,
-    coords,
-    contact_kind,
-    force_level,
-    project_velocity,
-    gravity,
-    singular_threshold,
-    max_damping,
-    h,
-    n_substeps,
-    out,
-):
-    for b in prange(q.shape[0]):
-        _step_env(
-            b,
-            q,
-            xc,
-            vc,
-            vee,
-            command,
-            offsets,
-            stiffness,
-            payload_mass,
-            agent_mass,
-            axes,
-            links,
-            coords,
-            contact_kind,
-            force_level,
-            project_velocity,
-            gravity,
-            singular_threshold,
-            max_damping,
-            h,
-            n_substeps,
-            out,
-        )
+def _make_advance_observe(parallel: bool):
+    @njit(cache=True, parallel=parallel)
+    def advance_observe_envs(state, command, physics, derived):
+        if parallel:  # a closure cell, so numba's cache tells the two builds apart
+            pass
+        for b in prange(command.shape[0]):
+            step_env(b, state, command, physics, derived)
+
+    return advance_observe_envs
 
 
-@njit(cache=True)
-def _step_serial(
-    q,
-    xc,
-    vc,
-    vee,
-    command,
-    offsets,
-    stiffness,
-    payload_mass,
-    agent_mass,
-    axes,
-    links,
-    coords,
-    contact_kind,
-    force_level,
-    project_velocity,
-    gravity,
-    singular_threshold,
-    max_damping,
-    h,
-    n_substeps,
-    out,
-):
-    for b in range(q.shape[0]):
-        _step_env(
-            b,
-            q,
-            xc,
-            vc,
-            vee,
-            command,
-            offsets,
-            stiffness,
-            payload_mass,
-            agent_mass,
-            axes,
-            links,
-            coords,
-            contact_kind,
-            force_level,
-            project_velocity,
-            gravity,
-            singular_threshold,
-            max_damping,
-            h,
-            n_substeps,
-            out,
-        )
+_advance_observe_parallel = _make_advance_observe(True)
+_advance_observe_serial = _make_advance_observe(False)
 
 
-@njit(cache=True)
-def advance_observe(
-    q,
-    xc,
-    vc,
-    vee,
-    command,
-    offsets,
-    stiffness,
-    payload_mass,
-    agent_mass,
-    axes,
-    links,
-    coords,
-    contact_kind,
-    force_level,
-    project_velocity,
-    gravity,
-    singular_threshold,
-    max_damping,
-    h,
-    n_substeps,
-    out,
-):
-    """advance(...) then observe(...) per environment, in one call (one dispatch, one pass
-    over memory). `out` is the tuple (out_x, out_elbow, out_velocity, out_deformation,
-    out_force, out_condition) of observe's output arrays."""
-    if q.shape[0] >= PARALLEL_MIN_ENVS:
-        _step_parallel(
-            q,
-            xc,
-            vc,
-            vee,
-            command,
-            offsets,
-            stiffness,
-            payload_mass,
-            agent_mass,
-            axes,
-            links,
-            coords,
-            contact_kind,
-            force_level,
-            project_velocity,
-            gravity,
-            singular_threshold,
-            max_damping,
-            h,
-            n_substeps,
-            out,
-        )
+def advance_observe(state, command, physics, derived) -> None:
+    """step_env for every environment (one dispatch, one pass over memory), threaded over
+    environments from PARALLEL_MIN_ENVS on."""
+    if command.shape[0] >= PARALLEL_MIN_ENVS:
+        _advance_observe_parallel(state, command, physics, derived)
     else:
-        _step_serial(
-            q,
-            xc,
-            vc,
-            vee,
-            command,
-            offsets,
-            stiffness,
-            payload_mass,
-            agent_mass,
-            axes,
-            links,
-            coords,
-            contact_kind,
-            force_level,
-            project_velocity,
-            gravity,
-            singular_threshold,
-            max_damping,
-            h,
-            n_substeps,
-            out,
-        )
+        _advance_observe_serial(state, command, physics, derived)

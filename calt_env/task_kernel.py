@@ -1,0 +1,211 @@
+"""The fused numba kernel of one task step, for all B environments in one pass.
+
+Per environment b, in this order (calt_env/task.py states the task; tests/reference.py keeps
+a numpy statement of the observation, reward and termination as this kernel's oracle):
+  1. clip the normalized action to [-1, 1] and scale it to the command (m/s or N);
+  2. add dt (x_i' - v_d(t)) to the velocity-error integral (rectangle rule);
+  3. the physics step of calt_env/physics/kernel.py (RK4 sub-steps, then the derived
+     quantities: end-effector position and velocity, deformation, contact force, condition);
+  4. the observation (B, N, obs_dim) float32 at t + dt, saturated at +-OBS_LIMIT (a
+     non-finite entry reads 0);
+  5. the termination reason and the reward (B, N).
+
+One dispatch and one pass over memory replace a dozen numpy passes; at B = 1 the dispatch is
+most of the cost, so the arguments come in a few tuples.
+"""
+
+from __future__ import annotations
+
+import math
+
+from numba import njit, prange
+
+from calt_env.physics import kernel
+
+# Observation bound, in SI units, for every field: far beyond any state an episode survives
+# (a force of 1e6 N, a speed of 1e6 m/s); observations saturate there, like a sensor's range.
+OBS_LIMIT = 1e6
+REWARD_FLOOR = -1e6  # rewards are clipped here; only a non-finite state can reach it
+DEFORMATION, COLLISION, ROLL, NON_FINITE = 1, 2, 3, 4  # codes of calt_env.task.REASONS
+
+
+@njit(cache=True)
+def _saturate(value):
+    """An observation entry: 0 where not finite, else clipped to [-OBS_LIMIT, OBS_LIMIT]."""
+    if not math.isfinite(value):
+        return 0.0
+    return min(max(value, -OBS_LIMIT), OBS_LIMIT)
+
+
+@njit(cache=True)
+def _finite(arr, b):
+    """True where every entry of arr[b] is finite."""
+    flat = arr[b].ravel()
+    for i in range(flat.size):
+        if not math.isfinite(flat[i]):
+            return False
+    return True
+
+
+@njit(cache=True)
+def observe_env(b, sim, v_d, noise, task, obs):
+    """Write the observations of environment b into obs[b] (N, obs_dim).
+
+    sim = (q, velocity, force, time, integral): q (B, N, 8), end-effector velocity and
+    contact force (B, N, 3), t (B,) s, velocity-error integral (B, N, 3); v_d (B, 3) m/s;
+    noise (B, N, 3) N, added to the force when task's has_noise; task as in `step`.
+    """
+    q, velocity, force, time, integral = sim
+    squeeze, layout, has_noise = task[0], task[1], task[4]
+    o_vel, o_force, o_vd, o_sq = layout[0], layout[1], layout[2], layout[3]
+    o_q, o_t, o_int = layout[4], layout[5], layout[6]
+    for n in range(q.shape[1]):
+        for k in range(3):
+            obs[b, n, o_vel + k] = _saturate(velocity[b, n, k])
+            f = force[b, n, k] + noise[b, n, k] if has_noise else force[b, n, k]
+            obs[b, n, o_force + k] = _saturate(f)
+            obs[b, n, o_vd + k] = _saturate(v_d[b, k])
+        obs[b, n, o_sq] = _saturate(squeeze[n, 0])
+        obs[b, n, o_sq + 1] = _saturate(squeeze[n, 1])
+        if o_q >= 0:
+            for k in range(8):
+                obs[b, n, o_q + k] = _saturate(q[b, n, k])
+        if o_t >= 0:
+            obs[b, n, o_t] = _saturate(time[b])
+        if o_int >= 0:
+            for k in range(3):
+                obs[b, n, o_int + k] = _saturate(integral[b, n, k])
+
+
+@njit(cache=True)
+def _reason(b, state, derived, attached, limits):
+    """Termination code of environment b (0 while the episode goes on). A non-finite state
+    wins over a torn payload, that over a collision, that over a roll limit."""
+    q, xc, vc, vee = state[0], state[1], state[2], state[3]
+    deformation, force = derived[3], derived[4]
+    max_deformation, max_roll, min_separation = limits[0], limits[1], limits[2]
+    if not (
+        _finite(q, b) and _finite(xc, b) and _finite(vc, b) and _finite(vee, b)
+        and _finite(force, b)
+    ):
+        return NON_FINITE
+    N = q.shape[1]
+    limit2 = max_deformation * max_deformation
+    for n in range(N):
+        z0, z1, z2 = deformation[b, n, 0], deformation[b, n, 1], deformation[b, n, 2]
+        if attached[b, n] and z0 * z0 + z1 * z1 + z2 * z2 > limit2:
+            return DEFORMATION
+    if min_separation > 0.0:
+        sep2 = min_separation * min_separation
+        for i in range(N):
+            for j in range(i + 1, N):
+                d0 = q[b, i, 0] - q[b, j, 0]
+                d1 = q[b, i, 1] - q[b, j, 1]
+                d2 = q[b, i, 2] - q[b, j, 2]
+                if d0 * d0 + d1 * d1 + d2 * d2 < sep2:
+                    return COLLISION
+    for n in range(N):
+        if abs(q[b, n, 5]) > max_roll:
+            return ROLL
+    return 0
+
+
+@njit(cache=True)
+def _reward_env(b, vc, velocity, force, v_d, action, squeeze, weights, terminated, reward):
+    """reward[b] (N,): -(w_p |x_c' - v_d|^2 + w_a |x_i' - v_d|^2 + w_s |f_i,xy - f_i^d|^2
+    + w_u |a_i|^2) clipped to [REWARD_FLOOR, 0] (REWARD_FLOOR where not finite), minus the
+    termination penalty when `terminated`."""
+    w_payload, w_agent, w_squeeze, w_action = weights[0], weights[1], weights[2], weights[3]
+    penalty = weights[4]
+    e0, e1, e2 = vc[b, 0] - v_d[b, 0], vc[b, 1] - v_d[b, 1], vc[b, 2] - v_d[b, 2]
+    payload_err = e0 * e0 + e1 * e1 + e2 * e2
+    for n in range(velocity.shape[1]):
+        agent_err, effort = 0.0, 0.0
+        for k in range(3):
+            d = velocity[b, n, k] - v_d[b, k]
+            agent_err += d * d
+            effort += action[b, n, k] * action[b, n, k]
+        s0, s1 = force[b, n, 0] - squeeze[n, 0], force[b, n, 1] - squeeze[n, 1]
+        cost = (
+            w_payload * payload_err
+            + w_agent * agent_err
+            + w_squeeze * (s0 * s0 + s1 * s1)
+            + w_action * effort
+        )
+        r = -cost
+        if not r >= REWARD_FLOOR:  # also NaN
+            r = REWARD_FLOOR
+        elif r > 0.0:
+            r = 0.0
+        reward[b, n] = r - penalty if terminated else r
+
+
+def _make_step(parallel: bool):
+    """The step kernel, compiled with or without threads over environments."""
+
+    @njit(cache=True, parallel=parallel)
+    def step_envs(action, scale, clipped, command, physics, state, derived, extra, task, out):
+        if parallel:  # a closure cell, so numba's cache tells the two builds apart
+            pass
+        B, N = action.shape[0], action.shape[1]
+        integral, attached, v_d_now, v_d_next, time_next, noise, dt = extra
+        obs, reward, reason = out
+        velocity, force = derived[2], derived[4]
+        for b in prange(B):
+            for n in range(N):
+                for k in range(3):
+                    a = min(max(action[b, n, k], -1.0), 1.0)
+                    clipped[b, n, k] = a
+                    command[b, n, k] = a * scale
+                    integral[b, n, k] += dt * (velocity[b, n, k] - v_d_now[b, k])
+            kernel.step_env(b, state, command, physics, derived)
+            observe_env(b, (state[0], velocity, force, time_next, integral), v_d_next, noise,
+                        task, obs)
+            code = _reason(b, state, derived, attached, task[3])
+            reason[b] = code
+            _reward_env(b, state[2], velocity, force, v_d_next, clipped, task[0], task[2],
+                        code > 0, reward)
+
+    return step_envs
+
+
+_step_parallel = _make_step(True)
+_step_serial = _make_step(False)
+
+
+@njit(cache=True)
+def _all_finite(arr):
+    flat = arr.ravel()
+    for i in range(flat.size):
+        if not math.isfinite(flat[i]):
+            return False
+    return True
+
+
+def step(action, scale, clipped, command, physics, state, derived, extra, task, out) -> bool:
+    """One task step of every environment, in place. False (and nothing changed) when the
+    action holds a NaN or inf.
+
+    action (B, N, 3) float64 normalized; scale: physical units per unit of action; clipped,
+    command (B, N, 3): outputs, the clipped action and the command it scales to;
+    physics, state, derived: as calt_env.physics.kernel.step_env takes them;
+    extra = (integral (B, N, 3), attached (B, N) bool, v_d(t) (B, 3), v_d(t + dt) (B, 3),
+             t + dt (B,), force noise (B, N, 3), dt);
+    task = (squeeze setpoints (N, 2) N, layout (7,) int64: offsets of velocity, force, v_d,
+            squeeze, configuration, time, integral (-1 when absent), weights (5,): payload,
+            agent, squeeze, action, termination penalty, limits (3,): max_deformation m,
+            max_roll rad, min_separation m, has_noise);
+    out = (obs (B, N, obs_dim) float32, reward (B, N), reason (B,) int64).
+    """
+    if not _all_finite(action):
+        return False
+    run = _step_parallel if action.shape[0] >= kernel.PARALLEL_MIN_ENVS else _step_serial
+    run(action, scale, clipped, command, physics, state, derived, extra, task, out)
+    return True
+
+
+@njit(cache=True)
+def observe(sim, v_d, noise, task, obs):
+    """The observations of every environment (see observe_env) into obs (B, N, obs_dim)."""
+    for b in range(obs.shape[0]):
+        observe_env(b, sim, v_d, noise, task, obs)

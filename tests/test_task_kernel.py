@@ -1,0 +1,103 @@
+"""The fused task step (calt_env/task_kernel.py) against its numpy oracle in tests/reference.py.
+
+TransportBatch.step runs physics, observation, reward and termination in one kernel call.
+The oracle runs the same step as separate parts: TransportSim.step for the physics, then the
+numpy observation, termination and reward of tests/reference.py, with the same noise sample.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from calt_env import scenarios, task
+from calt_env.batch import TransportBatch
+from tests.reference import task_observe, task_reward, task_termination
+
+CASES = {
+    "paper-5.1": {},
+    "ring-limits": dict(scenario="ring", n_agents=3, max_deformation=0.06, min_separation=0.5),
+    "ring-roll": dict(scenario="ring", n_agents=3, max_roll=0.2),
+    "noisy-observe-all": dict(
+        scenario="randomized", force_noise=0.3, observe_configuration=True, observe_time=True,
+        observe_velocity_error_integral=True, max_steps=7,
+    ),
+    "force-failure": dict(
+        scenario="paper-5.1", action_mode="force", failure_agent=1, failure_time=0.05
+    ),
+}
+
+
+def _pair(case: dict, B: int):
+    case = dict(case)
+    config = scenarios.make(case.pop("scenario", "paper-5.1"), **case)
+    fused, oracle = TransportBatch(config, B), TransportBatch(config, B)
+    fused.reset(seed=3)
+    oracle.reset(seed=3)
+    return config, fused, oracle
+
+
+def _oracle_step(config, batch: TransportBatch, action: np.ndarray):
+    """One step the slow way, drawing the same noise sample from the same Generator."""
+    sim = batch.sim
+    clipped = np.clip(action, -1.0, 1.0)
+    sim.step(clipped * config.action_scale)
+    noise = batch.task.force_noise(batch.rng, clipped.shape)
+    obs = task_observe(config, sim, noise)
+    reason = task_termination(config, sim)
+    terminated = (reason > 0) & (reason != task.MAX_STEPS)
+    return obs, task_reward(config, sim, clipped, terminated), reason
+
+
+@pytest.mark.parametrize("B", [1, 6])  # the serial and the threaded build
+@pytest.mark.parametrize("name", sorted(CASES))
+def test_fused_step_matches_the_numpy_task(name, B):
+    config, fused, oracle = _pair(CASES[name], B)
+    rng = np.random.default_rng(11)
+    reasons = set()
+    for k in range(25):
+        action = rng.uniform(-2.0, 2.0, (B, config.n_agents, 3))  # half of it clipped
+        if k == 12:  # a non-finite state in the last environment, in both copies
+            fused.sim.payload_velocity[-1] = np.nan
+            oracle.sim.payload_velocity[-1] = np.nan
+        out = fused.step(action)
+        obs, reward, reason = _oracle_step(config, oracle, action)
+        np.testing.assert_array_equal(out.reason, reason)
+        np.testing.assert_array_equal(out.terminated, (reason > 0) & (reason != task.MAX_STEPS))
+        np.testing.assert_array_equal(out.truncated, reason == task.MAX_STEPS)
+        np.testing.assert_array_equal(out.obs, obs)
+        np.testing.assert_allclose(out.reward, reward, rtol=1e-12, atol=1e-12)
+        np.testing.assert_array_equal(out.action, np.clip(action, -1.0, 1.0))
+        for a, b in zip(fused.sim.state_arrays(), oracle.sim.state_arrays()):
+            np.testing.assert_array_equal(a, b)
+        np.testing.assert_array_equal(
+            fused.sim.velocity_error_integral, oracle.sim.velocity_error_integral
+        )
+        reasons.update(int(r) for r in reason)
+    assert task.NON_FINITE in reasons  # the injected NaN was caught
+    expected = {"ring-limits": {task.DEFORMATION, task.COLLISION}, "ring-roll": {task.ROLL}}
+    assert expected.get(name, set()) <= reasons, reasons  # the tight limits were hit
+
+
+def test_non_finite_action_changes_nothing():
+    config, fused, _ = _pair({}, 3)
+    before = [a.copy() for a in fused.sim.state_arrays()]
+    action = np.zeros((3, config.n_agents, 3))
+    action[2, 1, 0] = np.inf
+    with pytest.raises(ValueError, match="action: contains NaN or inf"):
+        fused.step(action)
+    for a, b in zip(before, fused.sim.state_arrays()):
+        np.testing.assert_array_equal(a, b)
+    assert fused.sim.steps.tolist() == [0, 0, 0]
+
+
+def test_observations_saturate_and_zero_non_finite_entries():
+    config, fused, _ = _pair({"observe_configuration": True}, 1)
+    layout = fused.spec.obs_layout
+    fused.sim.q[0, 0, 0] = 5e7  # beyond OBS_LIMIT
+    fused.sim.q[0, 1, 0] = np.nan
+    obs = fused.task.observe(fused.sim, fused.rng)
+    q_slice = layout["configuration"]
+    assert obs[0, 0, q_slice][0] == np.float32(task.OBS_LIMIT)
+    assert obs[0, 1, q_slice][0] == 0.0
+    assert np.isfinite(obs).all()
