@@ -156,8 +156,9 @@ class TransportSim:
 
         # In place: q, payload_position, payload_velocity, _v_ee advance; the derived arrays
         # (positions, velocities, deformation, force, condition) are written from the result.
-        kernel.advance_observe(self.state_arrays(), command, self.physics_arguments(),
-                               self.derived_arrays())
+        kernel.advance_observe(
+            self.state_arrays(), command, self.physics_arguments(), self.derived_arrays()
+        )
         self.advance_clock()
 
     def state_arrays(self) -> tuple[np.ndarray, ...]:

@@ -124,16 +124,18 @@ class TransportTask:
             return layout[name].start if name in layout else -1
 
         offsets = np.array(
-            [start(name)
-            for name in (
-                "velocity",
-                "contact_force",
-                "desired_velocity",
-                "squeeze_setpoint",
-                "configuration",
-                "time",
-                "velocity_error_integral",
-            )],
+            [
+                start(name)
+                for name in (
+                    "velocity",
+                    "contact_force",
+                    "desired_velocity",
+                    "squeeze_setpoint",
+                    "configuration",
+                    "time",
+                    "velocity_error_integral",
+                )
+            ],
             dtype=np.int64,
         )
         weights = np.array(

@@ -38,13 +38,19 @@ def _saturate(value):
 
 
 @njit(cache=True)
-def _finite(arr, b):
-    """True where every entry of arr[b] is finite."""
-    flat = arr[b].ravel()
-    for i in range(flat.size):
+def _all_finite(arr):
+    """True when every entry of the C-contiguous array is finite."""
+    flat = arr.ravel()
+    for i in range(flat.size):  # noqa: SIM110 (a generator expression would not compile)
         if not math.isfinite(flat[i]):
             return False
     return True
+
+
+@njit(cache=True)
+def _finite(arr, b):
+    """True where every entry of arr[b] is finite."""
+    return _all_finite(arr[b])
 
 
 @njit(cache=True)
@@ -85,7 +91,10 @@ def _reason(b, state, derived, attached, limits):
     deformation, force = derived[3], derived[4]
     max_deformation, max_roll, min_separation = limits[0], limits[1], limits[2]
     if not (
-        _finite(q, b) and _finite(xc, b) and _finite(vc, b) and _finite(vee, b)
+        _finite(q, b)
+        and _finite(xc, b)
+        and _finite(vc, b)
+        and _finite(vee, b)
         and _finite(force, b)
     ):
         return NON_FINITE
@@ -159,27 +168,20 @@ def _make_step(parallel: bool):
                     command[b, n, k] = a * scale
                     integral[b, n, k] += dt * (velocity[b, n, k] - v_d_now[b, k])
             kernel.step_env(b, state, command, physics, derived)
-            observe_env(b, (state[0], velocity, force, time_next, integral), v_d_next, noise,
-                        task, obs)
+            observe_env(
+                b, (state[0], velocity, force, time_next, integral), v_d_next, noise, task, obs
+            )
             code = _reason(b, state, derived, attached, task[3])
             reason[b] = code
-            _reward_env(b, state[2], velocity, force, v_d_next, clipped, task[0], task[2],
-                        code > 0, reward)
+            _reward_env(
+                b, state[2], velocity, force, v_d_next, clipped, task[0], task[2], code > 0, reward
+            )
 
     return step_envs
 
 
 _step_parallel = _make_step(True)
 _step_serial = _make_step(False)
-
-
-@njit(cache=True)
-def _all_finite(arr):
-    flat = arr.ravel()
-    for i in range(flat.size):
-        if not math.isfinite(flat[i]):
-            return False
-    return True
 
 
 def step(action, scale, clipped, command, physics, state, derived, extra, task, out) -> bool:

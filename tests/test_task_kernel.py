@@ -19,8 +19,12 @@ CASES = {
     "ring-limits": dict(scenario="ring", n_agents=3, max_deformation=0.06, min_separation=0.5),
     "ring-roll": dict(scenario="ring", n_agents=3, max_roll=0.2),
     "noisy-observe-all": dict(
-        scenario="randomized", force_noise=0.3, observe_configuration=True, observe_time=True,
-        observe_velocity_error_integral=True, max_steps=7,
+        scenario="randomized",
+        force_noise=0.3,
+        observe_configuration=True,
+        observe_time=True,
+        observe_velocity_error_integral=True,
+        max_steps=7,
     ),
     "force-failure": dict(
         scenario="paper-5.1", action_mode="force", failure_agent=1, failure_time=0.05
