@@ -75,12 +75,13 @@ class TransportBatch:
         sim.apply_failure()
         v_d_next = sim.next_desired_velocity()
         noise = self.task.force_noise(self.rng, expected)
+        B, N = expected[:2]
         clipped, command = np.empty(expected), np.empty(expected)
-        obs = np.empty(expected[:2] + (self.spec.obs_dim,), np.float32)
-        reward = np.empty(expected[:2])
-        reason = np.empty(self.n_envs, np.int64)
-        extra = (sim.velocity_error_integral, sim.attached, sim.desired_velocity(), v_d_next,
-                 sim.time + cfg.dt, noise, float(cfg.dt))  # fmt: skip
+        obs = np.empty((B, N, self.spec.obs_dim), np.float32)
+        reward, reason = np.empty((B, N)), np.empty(B, np.int64)
+        attached = sim.attached.view(np.uint8)  # no bool array enters the kernel
+        extra = (sim.velocity_error_integral, attached, sim.desired_velocity(), v_d_next,
+                 sim.time, sim.steps, noise, float(cfg.dt), int(cfg.max_steps))  # fmt: skip
         if not task_kernel.step(
             action,
             float(cfg.action_scale),
@@ -94,8 +95,7 @@ class TransportBatch:
             (obs, reward, reason),
         ):
             raise ValueError("action: contains NaN or inf")
-        sim.advance_clock(v_d_next)
-        terminated = reason > 0
-        truncated = ~terminated & (sim.steps >= cfg.max_steps)
-        reason[truncated] = MAX_STEPS
+        sim.set_desired_velocity(v_d_next)
+        truncated = reason == MAX_STEPS
+        terminated = (reason > 0) & ~truncated
         return BatchStep(obs, reward, terminated, truncated, reason, clipped)

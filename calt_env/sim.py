@@ -77,6 +77,9 @@ class TransportSim:
         self._contact_kind = kernel.CONTACT_KINDS[config.contact_model]
         horizon = config.max_steps * config.dt
         self.schedule_params = config.desired_velocity.draw(np.random.default_rng(0), B, horizon)
+        self._constant_v_d = None
+        if config.desired_velocity.kind == "constant":
+            self._constant_v_d = config.desired_velocity.evaluate(self.time, self.schedule_params)
         self._update_desired_velocity()
 
     # ------------------------------------------------------------------------------------
@@ -126,11 +129,17 @@ class TransportSim:
 
     def desired_velocity(self) -> np.ndarray:
         """v_d at the current time of each environment, (B, 3) m/s (evaluated once per reset
-        and step, when the time changes)."""
+        and step, when the time changes). Read only: the array may be shared between steps."""
         return self._v_d
 
     def _update_desired_velocity(self) -> None:
-        self._v_d = self.config.desired_velocity.evaluate(self.time, self.schedule_params)
+        self._v_d = self._desired_velocity_at(self.time)
+
+    def _desired_velocity_at(self, time: np.ndarray) -> np.ndarray:
+        """v_d (B, 3) at times (B,); a constant schedule's one array, shared (not copied)."""
+        if self._constant_v_d is not None:
+            return self._constant_v_d
+        return self.config.desired_velocity.evaluate(time, self.schedule_params)
 
     def step(self, command: np.ndarray) -> None:
         """Advance every environment by one control step dt under `command` (B, N, 3).
@@ -198,20 +207,22 @@ class TransportSim:
             int(self.n_substeps),
         )
 
-    def advance_clock(self, v_d_next: np.ndarray | None = None) -> None:
-        """After a step: t += dt, steps += 1, and v_d at the new time (given, or evaluated)."""
+    def advance_clock(self) -> None:
+        """After a step: t += dt, steps += 1, and v_d at the new time."""
         self.time += self.config.dt
         self.steps += 1
-        if v_d_next is None:
-            self._update_desired_velocity()
-        else:
-            self._v_d = v_d_next
+        self._update_desired_velocity()
+
+    def set_desired_velocity(self, v_d: np.ndarray) -> None:
+        """Install v_d (B, 3) at the current time, as computed by next_desired_velocity()
+        before a step that advanced the clock itself (the fused task kernel)."""
+        self._v_d = v_d
 
     def next_desired_velocity(self) -> np.ndarray:
         """v_d (B, 3) m/s one control step ahead, at t + dt."""
-        return self.config.desired_velocity.evaluate(
-            self.time + self.config.dt, self.schedule_params
-        )
+        if self._constant_v_d is not None:
+            return self._constant_v_d
+        return self._desired_velocity_at(self.time + self.config.dt)
 
     def apply_failure(self) -> None:
         """From failure_time on, the failing agent lets go: its contact stiffness is zero."""

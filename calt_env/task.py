@@ -16,6 +16,7 @@ from calt_env.sim import TransportSim
 from calt_env.task_kernel import (  # noqa: F401 (re-exported)
     COLLISION,
     DEFORMATION,
+    MAX_STEPS,
     NON_FINITE,
     OBS_LIMIT,
     REWARD_FLOOR,
@@ -31,8 +32,7 @@ REASONS = (
     "non_finite",
     "max_steps",  # truncation
 )
-MAX_STEPS = 5
-# The other codes (DEFORMATION ... NON_FINITE), REWARD_FLOOR and OBS_LIMIT are defined next to
+# The codes (DEFORMATION ... MAX_STEPS), REWARD_FLOOR and OBS_LIMIT are defined next to
 # the kernel that applies them and re-exported here.
 
 
@@ -101,6 +101,9 @@ class TaskSpec:
         )
 
 
+_NO_NOISE = np.zeros((1, 1, 3))
+
+
 class TransportTask:
     """Observation, reward and termination of a TransportSim, batched (B, N): the arguments
     of the fused kernel (calt_env/task_kernel.py), which computes all three in one pass.
@@ -159,10 +162,11 @@ class TransportTask:
         )
 
     def force_noise(self, rng: np.random.Generator, shape: tuple[int, ...]) -> np.ndarray:
-        """A force-sensor noise sample (B, N, 3) N, or zeros without drawing when noiseless."""
+        """A force-sensor noise sample (B, N, 3) N. Noiseless, nothing is drawn: the kernel
+        ignores the array then, so a shared one of the right rank serves."""
         if self.has_noise:
             return rng.normal(0.0, self.config.force_noise, size=shape)
-        return np.zeros(shape)
+        return _NO_NOISE
 
     def observe(self, sim: TransportSim, rng: np.random.Generator) -> np.ndarray:
         """Per-agent local observations (B, N, obs_dim) float32 of the current state."""

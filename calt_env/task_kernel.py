@@ -6,8 +6,8 @@ a numpy statement of the observation, reward and termination as this kernel's or
   2. add dt (x_i' - v_d(t)) to the velocity-error integral (rectangle rule);
   3. the physics step of calt_env/physics/kernel.py (RK4 sub-steps, then the derived
      quantities: end-effector position and velocity, deformation, contact force, condition);
-  4. the observation (B, N, obs_dim) float32 at t + dt, saturated at +-OBS_LIMIT (a
-     non-finite entry reads 0);
+  4. the clock (t += dt, steps += 1), then the observation (B, N, obs_dim) float32 at
+     t + dt, saturated at +-OBS_LIMIT (a non-finite entry reads 0);
   5. the termination reason and the reward (B, N).
 
 One dispatch and one pass over memory replace a dozen numpy passes; at B = 1 the dispatch is
@@ -26,7 +26,7 @@ from calt_env.physics import kernel
 # (a force of 1e6 N, a speed of 1e6 m/s); observations saturate there, like a sensor's range.
 OBS_LIMIT = 1e6
 REWARD_FLOOR = -1e6  # rewards are clipped here; only a non-finite state can reach it
-DEFORMATION, COLLISION, ROLL, NON_FINITE = 1, 2, 3, 4  # codes of calt_env.task.REASONS
+DEFORMATION, COLLISION, ROLL, NON_FINITE, MAX_STEPS = 1, 2, 3, 4, 5  # of task.REASONS
 
 
 @njit(cache=True)
@@ -157,7 +157,7 @@ def _make_step(parallel: bool):
         if parallel:  # a closure cell, so numba's cache tells the two builds apart
             pass
         B, N = action.shape[0], action.shape[1]
-        integral, attached, v_d_now, v_d_next, time_next, noise, dt = extra
+        integral, attached, v_d_now, v_d_next, time, steps, noise, dt, max_steps = extra
         obs, reward, reason = out
         velocity, force = derived[2], derived[4]
         for b in prange(B):
@@ -168,11 +168,11 @@ def _make_step(parallel: bool):
                     command[b, n, k] = a * scale
                     integral[b, n, k] += dt * (velocity[b, n, k] - v_d_now[b, k])
             kernel.step_env(b, state, command, physics, derived)
-            observe_env(
-                b, (state[0], velocity, force, time_next, integral), v_d_next, noise, task, obs
-            )
+            time[b] += dt
+            steps[b] += 1
+            observe_env(b, (state[0], velocity, force, time, integral), v_d_next, noise, task, obs)
             code = _reason(b, state, derived, attached, task[3])
-            reason[b] = code
+            reason[b] = MAX_STEPS if code == 0 and steps[b] >= max_steps else code
             _reward_env(
                 b, state[2], velocity, force, v_d_next, clipped, task[0], task[2], code > 0, reward
             )
@@ -191,13 +191,17 @@ def step(action, scale, clipped, command, physics, state, derived, extra, task, 
     action (B, N, 3) float64 normalized; scale: physical units per unit of action; clipped,
     command (B, N, 3): outputs, the clipped action and the command it scales to;
     physics, state, derived: as calt_env.physics.kernel.step_env takes them;
-    extra = (integral (B, N, 3), attached (B, N) bool, v_d(t) (B, 3), v_d(t + dt) (B, 3),
-             t + dt (B,), force noise (B, N, 3), dt);
+    extra = (integral (B, N, 3), attached (B, N) uint8 (numba mis-writes bool arrays held in
+             a tuple inside a parallel loop, so no bool array enters this kernel),
+             v_d(t) (B, 3), v_d(t + dt) (B, 3),
+             time (B,) s and steps (B,) int64, both advanced here, force noise (B, N, 3),
+             dt s, max_steps);
     task = (squeeze setpoints (N, 2) N, layout (7,) int64: offsets of velocity, force, v_d,
             squeeze, configuration, time, integral (-1 when absent), weights (5,): payload,
             agent, squeeze, action, termination penalty, limits (3,): max_deformation m,
             max_roll rad, min_separation m, has_noise);
-    out = (obs (B, N, obs_dim) float32, reward (B, N), reason (B,) int64).
+    out = (obs (B, N, obs_dim) float32, reward (B, N), reason (B,) int64: MAX_STEPS when
+           the episode reached max_steps without terminating).
     """
     if not _all_finite(action):
         return False

@@ -105,3 +105,20 @@ def test_observations_saturate_and_zero_non_finite_entries():
     assert obs[0, 0, q_slice][0] == np.float32(task.OBS_LIMIT)
     assert obs[0, 1, q_slice][0] == 0.0
     assert np.isfinite(obs).all()
+
+
+@pytest.mark.parametrize("B", [1, 6])
+def test_a_released_agent_is_never_torn(B):
+    """A deformation over the limit tears the payload only where the agent still holds it."""
+    config, fused, oracle = _pair({"max_deformation": 0.3}, B)
+    for batch in (fused, oracle):
+        batch.sim.attached[:, 0] = False
+        batch.sim.params.stiffness[:, 0] = 0.0
+        batch.sim.attached[1::2, 0] = True  # odd environments: still holding, so torn
+        batch.sim.q[:, 0, 0] += 0.5  # agent 0's end-effector 0.5 m away from its grip point
+    out = fused.step(np.zeros((B, config.n_agents, 3)))
+    _, _, reason = _oracle_step(config, oracle, np.zeros((B, config.n_agents, 3)))
+    expected = np.where(np.arange(B) % 2 == 1, task.DEFORMATION, 0)
+    np.testing.assert_array_equal(out.reason, expected)
+    np.testing.assert_array_equal(reason, expected)
+    np.testing.assert_array_equal(out.terminated, expected > 0)

@@ -113,6 +113,7 @@ class TransportParallelEnv(ParallelEnv):
         self.state_space = observation_space(self._state_dim())
         self._ended = True
         self._renderer = LazyRenderer(self.config, render_mode)
+        self._action_buffer = np.zeros((1, self.config.n_agents, 3))
 
     # --- spaces -------------------------------------------------------------------------
     def observation_space(self, agent: str) -> spaces.Box:
@@ -133,10 +134,15 @@ class TransportParallelEnv(ParallelEnv):
     def step(self, actions: dict[str, Any]) -> tuple[dict, dict, dict, dict, dict]:
         if self._ended:
             raise RuntimeError("step() called with no episode running; call reset() first")
-        out = self.batch.step(validate_actions(actions, self.possible_agents)[None])
+        stacked = self._stack_actions(actions)
+        try:
+            out = self.batch.step(stacked)
+        except ValueError:  # a NaN or inf: name the agent (the fast path did not look)
+            validate_actions(actions, self.possible_agents)
+            raise
         term, trunc = bool(out.terminated[0]), bool(out.truncated[0])
         agents = self.agents
-        rewards = {a: float(r) for a, r in zip(agents, out.reward[0])}
+        rewards = dict(zip(agents, out.reward[0].tolist()))
         terminations = dict.fromkeys(agents, term)
         truncations = dict.fromkeys(agents, trunc)
         infos = self._infos(REASONS[int(out.reason[0])])
@@ -147,6 +153,21 @@ class TransportParallelEnv(ParallelEnv):
         if self.render_mode == "human":
             self.render()
         return observations, rewards, terminations, truncations, infos
+
+    def _stack_actions(self, actions: Any) -> np.ndarray:
+        """actions as (1, N, 3) float64. The common case (a dict of float arrays of shape
+        (3,), one per agent) fills a reused buffer without checks: the step's kernel rejects
+        NaN and inf itself. Anything else goes through validate_actions."""
+        if type(actions) is dict and len(actions) == len(self.possible_agents):
+            buffer = self._action_buffer
+            for i, agent in enumerate(self.possible_agents):
+                value = actions.get(agent)
+                if type(value) is not np.ndarray or value.shape != (3,) or value.dtype.kind != "f":
+                    break
+                buffer[0, i] = value
+            else:
+                return buffer
+        return validate_actions(actions, self.possible_agents)[None]
 
     # --- centralized critic -------------------------------------------------------------
     def _state_dim(self) -> int:
@@ -179,17 +200,20 @@ class TransportParallelEnv(ParallelEnv):
 
     # --- helpers ------------------------------------------------------------------------
     def _per_agent(self, rows: np.ndarray) -> dict[str, np.ndarray]:
-        return {a: rows[i] for i, a in enumerate(self.possible_agents)}
+        return dict(zip(self.possible_agents, rows))
 
     def _infos(self, reason: str | None) -> dict[str, dict]:
+        """Per agent: fresh copies (rows of one copy per field), never views of the state."""
         s = self.sim
+        x, f, z = s.ee_position[0].copy(), s.contact_force[0].copy(), s.deformation[0].copy()
+        payload_velocity, condition = s.payload_velocity[0], s.condition[0].tolist()
         return {
             a: {
-                "end_effector_position": s.ee_position[0, i].copy(),
-                "payload_velocity": s.payload_velocity[0].copy(),
-                "contact_force": s.contact_force[0, i].copy(),
-                "deformation": s.deformation[0, i].copy(),
-                "jacobian_condition": float(s.condition[0, i]),
+                "end_effector_position": x[i],
+                "payload_velocity": payload_velocity.copy(),
+                "contact_force": f[i],
+                "deformation": z[i],
+                "jacobian_condition": condition[i],
                 "termination_reason": reason,
             }
             for i, a in enumerate(self.possible_agents)
