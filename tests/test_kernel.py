@@ -56,12 +56,19 @@ def numpy_observe(q, xc, vee, command, p: DynamicsParams):
     with np.errstate(all="ignore"):
         kin, z, f = contact_state(q, xc, p.offsets, p.stiffness, p.arm, p.contact)
         inv = partial_inverse(
-            kin.J_t, vee if p.force_level else command, p.coordinates, p.singular_threshold,
+            kin.J_t,
+            vee if p.force_level else command,
+            p.coordinates,
+            p.singular_threshold,
             p.max_damping,
         )
     return {
-        "x": kin.x, "elbow": kin.elbow, "velocity": inv.velocity, "deformation": z,
-        "force": f, "condition": inv.condition,
+        "x": kin.x,
+        "elbow": kin.elbow,
+        "velocity": inv.velocity,
+        "deformation": z,
+        "force": f,
+        "condition": inv.condition,
     }
 
 
@@ -70,10 +77,25 @@ def kernel_observe(q, xc, vee, command, p: DynamicsParams):
     out = {k: np.empty((B, N, 3)) for k in ("x", "elbow", "velocity", "deformation", "force")}
     out["condition"] = np.empty((B, N))
     kernel.observe(
-        q, xc, vee, command, p.offsets, p.stiffness, p.arm.axes, p.arm.links,
-        np.asarray(p.coordinates, dtype=np.int64), kernel.CONTACT_KINDS[p.contact.name],
-        p.force_level, p.singular_threshold, p.max_damping, out["x"], out["elbow"],
-        out["velocity"], out["deformation"], out["force"], out["condition"],
+        q,
+        xc,
+        vee,
+        command,
+        p.offsets,
+        p.stiffness,
+        p.arm.axes,
+        p.arm.links,
+        np.asarray(p.coordinates, dtype=np.int64),
+        kernel.CONTACT_KINDS[p.contact.name],
+        p.force_level,
+        p.singular_threshold,
+        p.max_damping,
+        out["x"],
+        out["elbow"],
+        out["velocity"],
+        out["deformation"],
+        out["force"],
+        out["condition"],
     )
     return out
 
@@ -81,10 +103,26 @@ def kernel_observe(q, xc, vee, command, p: DynamicsParams):
 def kernel_advance(state, command, p: DynamicsParams, h: float, n_substeps: int, project: bool):
     q, xc, vc, vee = (np.array(a, dtype=float, order="C") for a in state)
     kernel.advance(
-        q, xc, vc, vee, command, p.offsets, p.stiffness, p.payload_mass, p.agent_mass,
-        p.arm.axes, p.arm.links, np.asarray(p.coordinates, dtype=np.int64),
-        kernel.CONTACT_KINDS[p.contact.name], p.force_level, project, p.gravity,
-        p.singular_threshold, p.max_damping, h, n_substeps,
+        q,
+        xc,
+        vc,
+        vee,
+        command,
+        p.offsets,
+        p.stiffness,
+        p.payload_mass,
+        p.agent_mass,
+        p.arm.axes,
+        p.arm.links,
+        np.asarray(p.coordinates, dtype=np.int64),
+        kernel.CONTACT_KINDS[p.contact.name],
+        p.force_level,
+        project,
+        p.gravity,
+        p.singular_threshold,
+        p.max_damping,
+        h,
+        n_substeps,
     )
     return q, xc, vc, vee
 
@@ -131,10 +169,16 @@ def make_case(rng, B, N, coords, force, contact, arm="random", near=False):
     if contact == "stiffening":
         stiffness = stiffness * 200.0
     p = DynamicsParams(
-        contact=CONTACT_MODELS[contact], arm=geom,
-        payload_mass=rng.uniform(0.3, 1.5, size=B), stiffness=stiffness,
-        agent_mass=rng.uniform(0.8, 1.5, size=N), offsets=offsets, gravity=GRAVITY,
-        force_level=force, coordinates=coords, singular_threshold=THRESHOLD,
+        contact=CONTACT_MODELS[contact],
+        arm=geom,
+        payload_mass=rng.uniform(0.3, 1.5, size=B),
+        stiffness=stiffness,
+        agent_mass=rng.uniform(0.8, 1.5, size=N),
+        offsets=offsets,
+        gravity=GRAVITY,
+        force_level=force,
+        coordinates=coords,
+        singular_threshold=THRESHOLD,
         max_damping=DAMPING,
     )
     vc = rng.normal(0.0, 0.1, size=(B, 3))
@@ -162,7 +206,13 @@ def test_advance_and_observe_match_numpy(coords, force, contact, arm):
     n_near = 0
     for B, N in SHAPES:
         state, command, p = make_case(
-            rng, B, N, coords, force, contact, "random" if arm == "random" else "ring",
+            rng,
+            B,
+            N,
+            coords,
+            force,
+            contact,
+            "random" if arm == "random" else "ring",
             near=arm == "ring-near",
         )
         ref, got = state, state
@@ -225,8 +275,12 @@ def test_exactly_singular(coords):
 
 def test_condition_matches_numpy_cond():
     rng = np.random.default_rng(2)
-    for coords, arm, near in [((0, 1, 5), "random", False), ((0, 1, 5), "ring", True),
-                              ((2, 5, 6), "random", False), ((0, 1, 6), "random", False)]:
+    for coords, arm, near in [
+        ((0, 1, 5), "random", False),
+        ((0, 1, 5), "ring", True),
+        ((2, 5, 6), "random", False),
+        ((0, 1, 6), "random", False),
+    ]:
         state, command, p = make_case(rng, 7, 5, coords, False, "linear", arm, near=near)
         obs = kernel_observe(state[0], state[1], state[3], command, p)
         with np.errstate(all="ignore"):
@@ -243,12 +297,26 @@ def test_advance_observe_is_advance_then_observe(B):
     got = kernel_advance(state, command, p, 0.005, 3, True)
     obs = kernel_observe(got[0], got[1], got[3], command, p)
     fused = [np.array(a) for a in state]
-    out = tuple(np.empty_like(obs[k]) for k in
-                ("x", "elbow", "velocity", "deformation", "force", "condition"))
+    out = tuple(
+        np.empty_like(obs[k])
+        for k in ("x", "elbow", "velocity", "deformation", "force", "condition")
+    )
     physics = (
-        p.offsets, p.stiffness, p.payload_mass, p.agent_mass, p.arm.axes, p.arm.links,
-        np.asarray(p.coordinates, dtype=np.int64), kernel.STIFFENING, True, True, p.gravity,
-        p.singular_threshold, p.max_damping, 0.005, 3,
+        p.offsets,
+        p.stiffness,
+        p.payload_mass,
+        p.agent_mass,
+        p.arm.axes,
+        p.arm.links,
+        np.asarray(p.coordinates, dtype=np.int64),
+        kernel.STIFFENING,
+        True,
+        True,
+        p.gravity,
+        p.singular_threshold,
+        p.max_damping,
+        0.005,
+        3,
     )
     kernel.advance_observe(tuple(fused), command, physics, out)
     for a, b in zip(fused, got):
@@ -276,8 +344,12 @@ def test_nan_state_propagates_like_numpy():
 # ------------------------------------------------------------------------------------------
 @pytest.mark.parametrize(
     "overrides",
-    [{}, {"action_mode": "force"}, {"action_mode": "force", "inverse_coordinates": (0, 1, 5)},
-     {"contact_model": "stiffening", "stiffness": 2e4}],
+    [
+        {},
+        {"action_mode": "force"},
+        {"action_mode": "force", "inverse_coordinates": (0, 1, 5)},
+        {"contact_model": "stiffening", "stiffness": 2e4},
+    ],
     ids=["velocity", "force", "force-projected", "stiffening"],
 )
 def test_matches_transport_sim(overrides):
@@ -294,16 +366,33 @@ def test_matches_transport_sim(overrides):
         command = rng.uniform(-0.3, 0.3, size=sim.q.shape[:2] + (3,)) * scale
         sim.step(command)
         kernel.advance(
-            *state, command, p.offsets, p.stiffness, p.payload_mass, p.agent_mass, p.arm.axes,
-            p.arm.links, coords, kernel.CONTACT_KINDS[cfg.contact_model], p.force_level,
-            sim._project_velocity, p.gravity, p.singular_threshold, p.max_damping, sim.h,
+            *state,
+            command,
+            p.offsets,
+            p.stiffness,
+            p.payload_mass,
+            p.agent_mass,
+            p.arm.axes,
+            p.arm.links,
+            coords,
+            kernel.CONTACT_KINDS[cfg.contact_model],
+            p.force_level,
+            sim._project_velocity,
+            p.gravity,
+            p.singular_threshold,
+            p.max_damping,
+            sim.h,
             sim.n_substeps,
         )
         for a, b in zip(state, (sim.q, sim.payload_position, sim.payload_velocity, sim._v_ee)):
             assert_close(a, b)
         obs = kernel_observe(state[0], state[1], state[3], command, p)
-        for name, ref in [("x", sim.ee_position), ("elbow", sim.elbow_position),
-                          ("velocity", sim.ee_velocity), ("deformation", sim.deformation),
-                          ("force", sim.contact_force)]:
+        for name, ref in [
+            ("x", sim.ee_position),
+            ("elbow", sim.elbow_position),
+            ("velocity", sim.ee_velocity),
+            ("deformation", sim.deformation),
+            ("force", sim.contact_force),
+        ]:
             assert_close(obs[name], ref, what=name)
         assert_condition_close(obs["condition"], sim.condition)
