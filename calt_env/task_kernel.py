@@ -16,7 +16,9 @@ most of the cost, so the arguments come in a few tuples.
 
 from __future__ import annotations
 
+import hashlib
 import math
+from pathlib import Path
 
 from numba import njit, prange
 
@@ -149,12 +151,24 @@ def _reward_env(b, vc, velocity, force, v_d, action, squeeze, weights, terminate
         reward[b, n] = r - penalty if terminated else r
 
 
+def _source_key(module) -> int:
+    """A number that changes with the module's source file."""
+    return int(hashlib.sha256(Path(module.__file__).read_bytes()).hexdigest()[:15], 16)
+
+
+# numba's cache checks only the calling function's own file, so a kernel cached here would
+# keep running the old physics after physics/kernel.py changes. Its source key is therefore
+# a closure variable of the step kernel: numba keys the cache on closure variables too.
+_PHYSICS_SOURCE = _source_key(kernel)
+
+
 def _make_step(parallel: bool):
     """The step kernel, compiled with or without threads over environments."""
+    physics_source = _PHYSICS_SOURCE
 
     @njit(cache=True, parallel=parallel)
     def step_envs(action, scale, clipped, command, physics, state, derived, extra, task, out):
-        if parallel:  # a closure cell, so numba's cache tells the two builds apart
+        if parallel or physics_source == 0:  # closure cells: part of numba's cache key
             pass
         B, N = action.shape[0], action.shape[1]
         integral, attached, v_d_now, v_d_next, time, steps, noise, dt, max_steps = extra
