@@ -4,7 +4,7 @@
 
 Measures, in this one process:
   1. a single PettingZoo ParallelEnv step() for N = 2, 4, 8 ("ring"), both action modes;
-  2. agent-steps/s of TransportBatch.step and of calt_env.make_vec_env for
+  2. agent-steps/s of the physics, of TransportBatch.step and of calt_env.make_vec_env for
      B in (1, 64, 1024, 4096, 16384) and N in (2, 4, 8) ("ring", velocity mode);
   3. the same shapes on VMAS's "transport" scenario on CPU, and one env of MPE2's
      simple_spread (optional: skipped with a message when vmas / mpe2 are not installed);
@@ -68,6 +68,23 @@ def batch_rate(B: int, N: int, budget: float) -> float:
     batch.reset(0)
     action = np.random.default_rng(0).uniform(-0.05, 0.05, (B, N, 3))
     return rate(lambda: batch.step(action), B * N, budget)
+
+
+def sim_rate(B: int, N: int, budget: float) -> float:
+    """agent-steps/s of the physics alone (TransportSim.step: the RK4 kernel)."""
+    from calt_env.batch import TransportBatch
+
+    batch = TransportBatch(calt_env.scenarios.make("ring", n_agents=N, max_steps=10**9), B)
+    batch.reset(0)
+    command = np.random.default_rng(0).uniform(-0.05, 0.05, (B, N, 3))
+    return rate(lambda: batch.sim.step(command), B * N, budget)
+
+
+def info_floor_rate(B: int, N: int, budget: float) -> float:
+    """agent-steps/s if a VecEnv step did nothing but build the B * N empty info dicts that
+    SB3's VecEnv.step_wait must return: a ceiling for any SB3 VecEnv of this many entries."""
+    n = B * N
+    return rate(lambda: [{} for _ in range(n)], n, budget)
 
 
 def vec_env_rate(B: int, N: int, budget: float) -> float:
@@ -199,18 +216,29 @@ def main(argv: list[str] | None = None) -> None:
     lines += [
         "### Batched simulation, agent-steps/s (ring, velocity mode)",
         "",
-        "| B | N | TransportBatch | make_vec_env | VMAS transport | vec / VMAS |",
-        "| --- | --- | --- | --- | --- | --- |",
+        "Physics: TransportSim.step alone. TransportBatch: the fused task step (physics,"
+        " observation, reward, termination). Info floor: building the B x N empty info dicts"
+        " an SB3 VecEnv returns, and nothing else.",
+        "",
+        "| B | N | physics | TransportBatch | make_vec_env | VMAS transport | vec / VMAS"
+        " | info floor / VMAS |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     for N in AGENTS:
         for B in BATCHES:
+            physics = sim_rate(B, N, budget)
             ours = batch_rate(B, N, budget)
             vec = vec_env_rate(B, N, budget)
+            floor = info_floor_rate(B, N, budget)
             peer = vmas_rate(B, N, budget)
             curves[N].append((B, vec))
             peer_text = f"{peer:,.0f}" if peer else "not installed"
             ratio = f"{vec / peer:.2f}x" if peer else "-"
-            lines.append(f"| {B} | {N} | {ours:,.0f} | {vec:,.0f} | {peer_text} | {ratio} |")
+            floor_ratio = f"{floor / peer:.1f}x" if peer else "-"
+            lines.append(
+                f"| {B} | {N} | {physics:,.0f} | {ours:,.0f} | {vec:,.0f} | {peer_text} | {ratio}"
+                f" | {floor_ratio} |"
+            )
             print(lines[-1], flush=True)
     lines.append("")
 
