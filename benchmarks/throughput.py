@@ -29,16 +29,25 @@ BATCHES = (1, 64, 1024, 4096, 16384)
 AGENTS = (2, 4, 8)
 
 
+WINDOWS = 3  # timing windows per measurement; the fastest is reported, for every env alike
+
+
 def rate(fn, work: float, budget: float) -> float:
-    """work / second of fn(), called repeatedly for about `budget` s (after one warm-up)."""
+    """work / second of fn(): the best of WINDOWS windows of about budget / WINDOWS s each,
+    after one warm-up call. On a shared 2-core machine a neighbour's burst slows single
+    windows by up to 2x; the best window is the figure that repeats from run to run."""
     fn()
-    calls, start = 0, time.perf_counter()
-    while True:
-        fn()
-        calls += 1
-        elapsed = time.perf_counter() - start
-        if elapsed >= budget:
-            return work * calls / elapsed
+    best = 0.0
+    for _ in range(WINDOWS):
+        calls, start = 0, time.perf_counter()
+        while True:
+            fn()
+            calls += 1
+            elapsed = time.perf_counter() - start
+            if elapsed >= budget / WINDOWS:
+                break
+        best = max(best, work * calls / elapsed)
+    return best
 
 
 def parallel_env_rate(n_agents: int, mode: str, budget: float) -> float:
