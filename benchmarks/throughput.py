@@ -201,6 +201,10 @@ def main(argv: list[str] | None = None) -> None:
         "",
     ]
 
+    header_end = len(lines)  # the targets table goes here once everything is measured
+    parallel_n2: list[float] = []
+    vec_4096_4 = floor_4096_4 = vmas_4096_4 = None
+    share = None
     mpe = mpe2_rate(budget)
     lines += [
         "### One ParallelEnv step (ring scenario)",
@@ -211,6 +215,8 @@ def main(argv: list[str] | None = None) -> None:
     for N in AGENTS:
         for mode in ("velocity", "force"):
             r = parallel_env_rate(N, mode, budget)
+            if N == 2:
+                parallel_n2.append(r)
             ratio = f"{r / mpe:.2f}x" if mpe else "mpe2 not installed"
             lines.append(f"| {N} | {mode} | {r:,.0f} | {ratio} |")
     lines += [
@@ -241,6 +247,8 @@ def main(argv: list[str] | None = None) -> None:
             floor = info_floor_rate(B, N, budget)
             peer = vmas_rate(B, N, budget)
             curves[N].append((B, vec))
+            if (B, N) == (4096, 4):
+                vec_4096_4, floor_4096_4, vmas_4096_4 = vec, floor, peer
             peer_text = f"{peer:,.0f}" if peer else "not installed"
             ratio = f"{vec / peer:.2f}x" if peer else "-"
             floor_ratio = f"{floor / peer:.1f}x" if peer else "-"
@@ -264,6 +272,12 @@ def main(argv: list[str] | None = None) -> None:
             lines.append(f"| SuperSuit concat_vec_envs | {theirs:,.0f} | {theirs / ours:.2f}x |")
         lines += ["", f"Environment share of PPO wall time on make_vec_env: {share:.1%}.", ""]
 
+    lines[header_end:header_end] = _targets(
+        min(parallel_n2) / mpe if mpe else None,
+        vec_4096_4 / vmas_4096_4 if vmas_4096_4 and vec_4096_4 else None,
+        floor_4096_4 / vmas_4096_4 if vmas_4096_4 and floor_4096_4 else None,
+        share,
+    )
     if args.write:
         plot = args.write.parent / "throughput_scaling.png"
         _plot(curves, plot)
@@ -273,6 +287,47 @@ def main(argv: list[str] | None = None) -> None:
     print(report)
     if args.write:
         write_section(args.write, START, END, report)
+
+
+def _targets(
+    parallel: float | None, vec: float | None, floor: float | None, share: float | None
+) -> list[str]:
+    """The issue's three targets against this run's ratios (None: not measured)."""
+
+    def row(target: str, value: float | None, text: str, ok: bool) -> str:
+        verdict = "not measured" if value is None else ("met" if ok else "not met")
+        return f"| {target} | {text if value is not None else '-'} | {verdict} |"
+
+    floor_note = "-"
+    if floor is not None and floor < 10:
+        floor_note = "below 10x: no SB3 VecEnv of 16,384 entries meets the target here"
+    return [
+        "### Targets (issue 5), from this run",
+        "",
+        "| target | this run | verdict |",
+        "| --- | --- | --- |",
+        row(
+            "ParallelEnv step, N = 2 (slower mode), >= 10x MPE2 simple_spread",
+            parallel,
+            f"{parallel or 0:.1f}x",
+            (parallel or 0) >= 10,
+        ),
+        row(
+            "make_vec_env ring B = 4096, N = 4, >= 10x VMAS transport",
+            vec,
+            f"{vec or 0:.2f}x",
+            (vec or 0) >= 10,
+        ),
+        f"| the info-dict floor at B = 4096, N = 4, against VMAS | "
+        f"{f'{floor:.1f}x' if floor is not None else '-'} | {floor_note} |",
+        row(
+            "environment share of PPO wall time < 5 %",
+            share,
+            f"{share or 0:.1%}",
+            share is not None and share < 0.05,
+        ),
+        "",
+    ]
 
 
 def _plot(curves: dict[int, list[tuple[int, float]]], path: Path) -> None:

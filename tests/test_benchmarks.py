@@ -1,0 +1,23 @@
+"""The throughput benchmark's own logic: its timing helper and its verdicts on the targets."""
+
+from benchmarks.throughput import _targets, rate
+
+
+def test_rate_reports_work_per_second_of_the_fastest_window():
+    calls = []
+    per_call = rate(lambda: calls.append(1), 1.0, 0.03)
+    assert per_call > 1e4  # appending to a list is far faster than 100 us
+    assert len(calls) > 3  # one warm-up, then calls in every window
+
+
+def test_target_verdicts():
+    rows = _targets(parallel=13.0, vec=0.5, floor=5.2, share=0.022)
+    table = [r for r in rows if r.startswith("| ") and "target |" not in r and "---" not in r]
+    assert [r.rsplit("|", 2)[-2].strip() for r in table] == [
+        "met",
+        "not met",
+        "below 10x: no SB3 VecEnv of 16,384 entries meets the target here",
+        "met",
+    ]
+    missing = _targets(parallel=None, vec=None, floor=None, share=None)
+    assert sum("not measured" in r for r in missing) == 3
