@@ -118,7 +118,10 @@ def vmas_rate(B: int, N: int, budget: float) -> float | None:
         "transport", num_envs=B, device="cpu", continuous_actions=True, n_agents=N, seed=0
     )
     env.reset()
-    actions = [torch.zeros(B, 2) for _ in range(N)]
+    # The same protocol as ours: one pre-drawn random action, uniform in 5 % of the range
+    # around 0. (Zero actions flatter VMAS about 3x here: its agents then never move.)
+    generator = torch.Generator().manual_seed(0)
+    actions = [(torch.rand(B, 2, generator=generator) * 2.0 - 1.0) * 0.05 for _ in range(N)]
     return rate(lambda: env.step(actions), B * N, budget)
 
 
