@@ -4,7 +4,7 @@
 
 Measures, in this one process:
   1. a single PettingZoo ParallelEnv step() for N = 2, 4, 8 ("ring"), both action modes;
-  2. agent-steps/s of the physics, of TransportBatch.step and of calt_env.make_vec_env for
+  2. agent-steps/s of TransportBatch.step and of calt_env.make_vec_env for
      B in (1, 64, 1024, 4096, 16384) and N in (2, 4, 8) ("ring", velocity mode);
   3. the same shapes on VMAS's "transport" scenario on CPU, and one env of MPE2's
      simple_spread (optional: skipped with a message when vmas / mpe2 are not installed);
@@ -50,43 +50,62 @@ def rate(fn, work: float, budget: float) -> float:
     return best
 
 
+# Every env, ours and the peers, steps under the same protocol: a pool of POOL random actions
+# drawn uniformly over the whole action space before timing, cycled, with ended episodes
+# reset as the env's API does it. (A random policy is what RL training starts from. Small or
+# zero actions flatter every env: VMAS transport ran 3x faster under zero actions here, as
+# its agents never touched the package, and ours 1.6x, as the arms never approached their
+# singularity.)
+POOL = 16
+
+
+def _cycle(pool: list):
+    """A function returning the pool's items in turn, forever."""
+    index = [0]
+
+    def next_item():
+        index[0] = (index[0] + 1) % len(pool)
+        return pool[index[0]]
+
+    return next_item
+
+
 def parallel_env_rate(n_agents: int, mode: str, budget: float) -> float:
-    """env-steps/s of one ParallelEnv under pre-drawn random actions."""
+    """env-steps/s of one ParallelEnv; a new episode starts when one ends."""
     env = calt_env.parallel_env("ring", n_agents=n_agents, action_mode=mode, max_steps=10**9)
     env.reset(seed=0)
     rng = np.random.default_rng(0)
-    actions = [
-        {a: rng.uniform(-0.05, 0.05, 3).astype(np.float32) for a in env.possible_agents}
-        for _ in range(64)
-    ]
-    k = [0]
+    actions = _cycle(
+        [
+            {a: rng.uniform(-1.0, 1.0, 3).astype(np.float32) for a in env.possible_agents}
+            for _ in range(POOL)
+        ]
+    )
 
     def step():
-        if not env.agents:  # an episode ended (a random force can tear the load loose)
+        if not env.agents:
             env.reset()
-        env.step(actions[k[0] % 64])
-        k[0] += 1
+        env.step(actions())
 
     return rate(step, 1.0, budget)
 
 
 def batch_rate(B: int, N: int, budget: float) -> float:
+    """agent-steps/s of TransportBatch.step, ended environments reset by autoreset()."""
     from calt_env.batch import TransportBatch
 
     batch = TransportBatch(calt_env.scenarios.make("ring", n_agents=N, max_steps=10**9), B)
     batch.reset(0)
-    action = np.random.default_rng(0).uniform(-0.05, 0.05, (B, N, 3))
-    return rate(lambda: batch.step(action), B * N, budget)
+    rng = np.random.default_rng(0)
+    actions = _cycle([rng.uniform(-1.0, 1.0, (B, N, 3)) for _ in range(POOL)])
 
+    def step():
+        out = batch.step(actions())
+        ended = out.terminated | out.truncated
+        if ended.any():
+            batch.autoreset(out, ended)
 
-def sim_rate(B: int, N: int, budget: float) -> float:
-    """agent-steps/s of the physics alone (TransportSim.step: the RK4 kernel)."""
-    from calt_env.batch import TransportBatch
-
-    batch = TransportBatch(calt_env.scenarios.make("ring", n_agents=N, max_steps=10**9), B)
-    batch.reset(0)
-    command = np.random.default_rng(0).uniform(-0.05, 0.05, (B, N, 3))
-    return rate(lambda: batch.sim.step(command), B * N, budget)
+    return rate(step, B * N, budget)
 
 
 def info_floor_rate(B: int, N: int, budget: float) -> float:
@@ -97,18 +116,22 @@ def info_floor_rate(B: int, N: int, budget: float) -> float:
 
 
 def vec_env_rate(B: int, N: int, budget: float) -> float:
+    """agent-steps/s of make_vec_env's step (it auto-resets ended environments itself)."""
     venv = calt_env.make_vec_env("ring", n_envs=B, seed=0, n_agents=N)
     venv.reset()
-    action = np.random.default_rng(0).uniform(-0.05, 0.05, (B * N, 3)).astype(np.float32)
+    rng = np.random.default_rng(0)
+    actions = _cycle([rng.uniform(-1.0, 1.0, (B * N, 3)).astype(np.float32) for _ in range(POOL)])
 
     def step():
-        venv.step_async(action)
+        venv.step_async(actions())
         venv.step_wait()
 
     return rate(step, B * N, budget)
 
 
 def vmas_rate(B: int, N: int, budget: float) -> float | None:
+    """agent-steps/s of VMAS transport on CPU (its step does not reset; its episodes end
+    only when the package reaches the goal)."""
     try:
         import torch
         import vmas
@@ -118,22 +141,31 @@ def vmas_rate(B: int, N: int, budget: float) -> float | None:
         "transport", num_envs=B, device="cpu", continuous_actions=True, n_agents=N, seed=0
     )
     env.reset()
-    # The same protocol as ours: one pre-drawn random action, uniform in 5 % of the range
-    # around 0. (Zero actions flatter VMAS about 3x here: its agents then never move.)
-    generator = torch.Generator().manual_seed(0)
-    actions = [(torch.rand(B, 2, generator=generator) * 2.0 - 1.0) * 0.05 for _ in range(N)]
-    return rate(lambda: env.step(actions), B * N, budget)
+    torch.manual_seed(0)
+    actions = _cycle([[env.get_random_action(agent) for agent in env.agents] for _ in range(POOL)])
+    return rate(lambda: env.step(actions()), B * N, budget)
 
 
 def mpe2_rate(budget: float) -> float | None:
+    """env-steps/s of one MPE2 simple_spread env; a new episode starts when one ends."""
     try:
         from mpe2 import simple_spread_v3
     except ImportError:
         return None
     env = simple_spread_v3.parallel_env(continuous_actions=True, max_cycles=10**9)
     env.reset(seed=0)
-    action = {a: env.action_space(a).sample() for a in env.possible_agents}
-    return rate(lambda: env.step(action), 1.0, budget)
+    for i, agent in enumerate(env.possible_agents):
+        env.action_space(agent).seed(i)
+    actions = _cycle(
+        [{a: env.action_space(a).sample() for a in env.possible_agents} for _ in range(POOL)]
+    )
+
+    def step():
+        if not env.agents:
+            env.reset()
+        env.step(actions())
+
+    return rate(step, 1.0, budget)
 
 
 def ppo_rates(timesteps: int) -> tuple[float, float | None, float]:
@@ -234,17 +266,16 @@ def main(argv: list[str] | None = None) -> None:
     lines += [
         "### Batched simulation, agent-steps/s (ring, velocity mode)",
         "",
-        "Physics: TransportSim.step alone. TransportBatch: the fused task step (physics,"
-        " observation, reward, termination). Info floor: building the B x N empty info dicts"
-        " an SB3 VecEnv returns, and nothing else.",
+        "TransportBatch: the fused task step (physics, observation, reward, termination) with"
+        " autoreset(). Info floor: building the B x N empty info dicts an SB3 VecEnv returns,"
+        f" and nothing else. Every env steps under a pool of {POOL} uniformly random actions.",
         "",
-        "| B | N | physics | TransportBatch | make_vec_env | VMAS transport | vec / VMAS"
+        "| B | N | TransportBatch | make_vec_env | VMAS transport | vec / VMAS"
         " | info floor / VMAS |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- |",
+        "| --- | --- | --- | --- | --- | --- | --- |",
     ]
     for N in AGENTS:
         for B in BATCHES:
-            physics = sim_rate(B, N, budget)
             ours = batch_rate(B, N, budget)
             vec = vec_env_rate(B, N, budget)
             floor = info_floor_rate(B, N, budget)
@@ -256,8 +287,7 @@ def main(argv: list[str] | None = None) -> None:
             ratio = f"{vec / peer:.2f}x" if peer else "-"
             floor_ratio = f"{floor / peer:.1f}x" if peer else "-"
             lines.append(
-                f"| {B} | {N} | {physics:,.0f} | {ours:,.0f} | {vec:,.0f} | {peer_text} | {ratio}"
-                f" | {floor_ratio} |"
+                f"| {B} | {N} | {ours:,.0f} | {vec:,.0f} | {peer_text} | {ratio} | {floor_ratio} |"
             )
             print(lines[-1], flush=True)
     lines.append("")
