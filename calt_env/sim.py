@@ -73,8 +73,10 @@ class TransportSim:
             1,
             2,
         }
-        self._coords = np.asarray(config.coordinates, dtype=np.int64)
-        self._contact_kind = kernel.CONTACT_KINDS[config.contact_model]
+        # Its arrays are the ones reset() and apply_failure() write in place.
+        self._physics_arguments = self.params.kernel_arguments(
+            self._project_velocity, self.h, self.n_substeps
+        )
         horizon = config.max_steps * config.dt
         self.schedule_params = config.desired_velocity.draw(np.random.default_rng(0), B, horizon)
         self._constant_v_d = None
@@ -187,25 +189,8 @@ class TransportSim:
         )
 
     def physics_arguments(self) -> tuple:
-        """The kernel's per-episode parameters and constants (physics/kernel.py::step_env)."""
-        p = self.params
-        return (
-            p.offsets,
-            p.stiffness,
-            p.payload_mass,
-            p.agent_mass,
-            p.arm.axes,
-            p.arm.links,
-            self._coords,
-            self._contact_kind,
-            bool(p.force_level),
-            bool(self._project_velocity),
-            float(p.gravity),
-            float(p.singular_threshold),
-            float(p.max_damping),
-            float(self.h),
-            int(self.n_substeps),
-        )
+        """The kernel's per-episode parameters and constants (physics/kernel.py's `physics`)."""
+        return self._physics_arguments
 
     def advance_clock(self) -> None:
         """After a step: t += dt, steps += 1, and v_d at the new time."""
@@ -247,21 +232,15 @@ class TransportSim:
         p = self.params
         n, N = q.shape[:2]
         out = tuple(np.empty((n, N, 3)) for _ in range(5)) + (np.empty((n, N)),)
+        state = tuple(
+            np.ascontiguousarray(a) for a in (q, x_c, self.payload_velocity[idx], self._v_ee[idx])
+        )
+        physics = (np.ascontiguousarray(offsets), np.ascontiguousarray(p.stiffness[idx]))
         kernel.observe(
-            np.ascontiguousarray(q),
-            np.ascontiguousarray(x_c),
-            np.ascontiguousarray(self._v_ee[idx]),
+            state,
             np.ascontiguousarray(command, dtype=float),
-            np.ascontiguousarray(offsets),
-            np.ascontiguousarray(p.stiffness[idx]),
-            p.arm.axes,
-            p.arm.links,
-            self._coords,
-            self._contact_kind,
-            bool(p.force_level),
-            float(p.singular_threshold),
-            float(p.max_damping),
-            *out,
+            physics + self._physics_arguments[2:],
+            out,
         )
         return out
 

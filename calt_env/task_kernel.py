@@ -204,7 +204,7 @@ def step(action, scale, clipped, command, physics, state, derived, extra, task, 
 
     action (B, N, 3) float64 normalized; scale: physical units per unit of action; clipped,
     command (B, N, 3): outputs, the clipped action and the command it scales to;
-    physics, state, derived: as calt_env.physics.kernel.step_env takes them;
+    physics, state, derived: the tuples of calt_env.physics.kernel;
     extra = (integral (B, N, 3), attached (B, N) uint8 (numba 0.68 mis-writes bool arrays in
              a tuple inside a parallel loop, so no bool array enters this kernel),
              v_d(t) (B, 3), v_d(t + dt) (B, 3),

@@ -76,54 +76,15 @@ def kernel_observe(q, xc, vee, command, p: DynamicsParams):
     B, N = q.shape[:2]
     out = {k: np.empty((B, N, 3)) for k in ("x", "elbow", "velocity", "deformation", "force")}
     out["condition"] = np.empty((B, N))
-    kernel.observe(
-        q,
-        xc,
-        vee,
-        command,
-        p.offsets,
-        p.stiffness,
-        p.arm.axes,
-        p.arm.links,
-        np.asarray(p.coordinates, dtype=np.int64),
-        kernel.CONTACT_KINDS[p.contact.name],
-        p.force_level,
-        p.singular_threshold,
-        p.max_damping,
-        out["x"],
-        out["elbow"],
-        out["velocity"],
-        out["deformation"],
-        out["force"],
-        out["condition"],
-    )
+    state = (q, xc, np.zeros_like(xc), vee)
+    derived = tuple(out[k] for k in ("x", "elbow", "velocity", "deformation", "force"))
+    kernel.observe(state, command, p.kernel_arguments(False, 0.0, 1), derived + (out["condition"],))
     return out
 
 
 def kernel_advance(state, command, p: DynamicsParams, h: float, n_substeps: int, project: bool):
     q, xc, vc, vee = (np.array(a, dtype=float, order="C") for a in state)
-    kernel.advance(
-        q,
-        xc,
-        vc,
-        vee,
-        command,
-        p.offsets,
-        p.stiffness,
-        p.payload_mass,
-        p.agent_mass,
-        p.arm.axes,
-        p.arm.links,
-        np.asarray(p.coordinates, dtype=np.int64),
-        kernel.CONTACT_KINDS[p.contact.name],
-        p.force_level,
-        project,
-        p.gravity,
-        p.singular_threshold,
-        p.max_damping,
-        h,
-        n_substeps,
-    )
+    kernel.advance((q, xc, vc, vee), command, p.kernel_arguments(project, h, n_substeps))
     return q, xc, vc, vee
 
 
@@ -301,23 +262,7 @@ def test_advance_observe_is_advance_then_observe(B):
         np.empty_like(obs[k])
         for k in ("x", "elbow", "velocity", "deformation", "force", "condition")
     )
-    physics = (
-        p.offsets,
-        p.stiffness,
-        p.payload_mass,
-        p.agent_mass,
-        p.arm.axes,
-        p.arm.links,
-        np.asarray(p.coordinates, dtype=np.int64),
-        kernel.STIFFENING,
-        True,
-        True,
-        p.gravity,
-        p.singular_threshold,
-        p.max_damping,
-        0.005,
-        3,
-    )
+    physics = p.kernel_arguments(True, 0.005, 3)
     kernel.advance_observe(tuple(fused), command, physics, out)
     for a, b in zip(fused, got):
         np.testing.assert_array_equal(a, b)
@@ -359,31 +304,12 @@ def test_matches_transport_sim(overrides):
     rng = np.random.default_rng(4)
     sim.reset(rng)
     p = sim.params
-    coords = np.asarray(p.coordinates, dtype=np.int64)
     state = [a.copy() for a in (sim.q, sim.payload_position, sim.payload_velocity, sim._v_ee)]
     scale = cfg.action_scale
     for _ in range(6):
         command = rng.uniform(-0.3, 0.3, size=sim.q.shape[:2] + (3,)) * scale
         sim.step(command)
-        kernel.advance(
-            *state,
-            command,
-            p.offsets,
-            p.stiffness,
-            p.payload_mass,
-            p.agent_mass,
-            p.arm.axes,
-            p.arm.links,
-            coords,
-            kernel.CONTACT_KINDS[cfg.contact_model],
-            p.force_level,
-            sim._project_velocity,
-            p.gravity,
-            p.singular_threshold,
-            p.max_damping,
-            sim.h,
-            sim.n_substeps,
-        )
+        kernel.advance(tuple(state), command, sim.physics_arguments())
         for a, b in zip(state, (sim.q, sim.payload_position, sim.payload_velocity, sim._v_ee)):
             assert_close(a, b)
         obs = kernel_observe(state[0], state[1], state[3], command, p)

@@ -35,3 +35,26 @@ class DynamicsParams:
     coordinates: tuple[int, int, int]
     singular_threshold: float
     max_damping: float
+
+    def kernel_arguments(self, project_velocity: bool, h: float, n_substeps: int) -> tuple:
+        """The `physics` tuple of physics/kernel.py: these parameters, the sub-step h (s) and
+        count, and whether force mode projects vee onto the realizable velocity."""
+        from calt_env.physics.kernel import CONTACT_KINDS
+
+        return (
+            self.offsets,
+            self.stiffness,
+            self.payload_mass,
+            self.agent_mass,
+            self.arm.axes,
+            self.arm.links,
+            np.asarray(self.coordinates, dtype=np.int64),
+            CONTACT_KINDS[self.contact.name],
+            bool(self.force_level),
+            bool(project_velocity),
+            float(self.gravity),
+            float(self.singular_threshold),
+            float(self.max_damping),
+            float(h),
+            int(n_substeps),
+        )

@@ -571,183 +571,6 @@ def _advance_env(
     vc[b, 0], vc[b, 1], vc[b, 2] = u0, u1, u2
 
 
-@njit(cache=True, parallel=True)
-def _advance_parallel(
-    q,
-    xc,
-    vc,
-    vee,
-    command,
-    offsets,
-    stiffness,
-    payload_mass,
-    agent_mass,
-    axes,
-    links,
-    coords,
-    contact_kind,
-    force_level,
-    project_velocity,
-    gravity,
-    singular_threshold,
-    max_damping,
-    h,
-    n_substeps,
-):
-    for b in prange(q.shape[0]):
-        _advance_env(
-            b,
-            q,
-            xc,
-            vc,
-            vee,
-            command,
-            offsets,
-            stiffness,
-            payload_mass,
-            agent_mass,
-            axes,
-            links,
-            coords,
-            contact_kind,
-            force_level,
-            project_velocity,
-            gravity,
-            singular_threshold,
-            max_damping,
-            h,
-            n_substeps,
-        )
-
-
-@njit(cache=True)
-def _advance_serial(
-    q,
-    xc,
-    vc,
-    vee,
-    command,
-    offsets,
-    stiffness,
-    payload_mass,
-    agent_mass,
-    axes,
-    links,
-    coords,
-    contact_kind,
-    force_level,
-    project_velocity,
-    gravity,
-    singular_threshold,
-    max_damping,
-    h,
-    n_substeps,
-):
-    for b in range(q.shape[0]):
-        _advance_env(
-            b,
-            q,
-            xc,
-            vc,
-            vee,
-            command,
-            offsets,
-            stiffness,
-            payload_mass,
-            agent_mass,
-            axes,
-            links,
-            coords,
-            contact_kind,
-            force_level,
-            project_velocity,
-            gravity,
-            singular_threshold,
-            max_damping,
-            h,
-            n_substeps,
-        )
-
-
-@njit(cache=True)
-def advance(
-    q,
-    xc,
-    vc,
-    vee,
-    command,
-    offsets,
-    stiffness,
-    payload_mass,
-    agent_mass,
-    axes,
-    links,
-    coords,
-    contact_kind,
-    force_level,
-    project_velocity,
-    gravity,
-    singular_threshold,
-    max_damping,
-    h,
-    n_substeps,
-):
-    """In place: n_substeps RK4 steps of h seconds of the coupled ODE, as TransportSim.step.
-
-    q (B, N, 8), xc, vc (B, 3), vee (B, N, 3) are updated; command (B, N, 3) is held;
-    offsets (B, N, 3), stiffness (B, N), payload_mass (B,), agent_mass (N,), axes (N, 2, 3)
-    unit, links (N, 2, 3), coords int64 (3,), contact_kind 0 linear / 1 stiffening.
-    force_level: command is a force and vee is integrated; project_velocity: after each
-    sub-step vee <- J_s J_s^+ vee. Parallel over B (numba threads) from PARALLEL_MIN_ENVS.
-    """
-    if q.shape[0] >= PARALLEL_MIN_ENVS:
-        _advance_parallel(
-            q,
-            xc,
-            vc,
-            vee,
-            command,
-            offsets,
-            stiffness,
-            payload_mass,
-            agent_mass,
-            axes,
-            links,
-            coords,
-            contact_kind,
-            force_level,
-            project_velocity,
-            gravity,
-            singular_threshold,
-            max_damping,
-            h,
-            n_substeps,
-        )
-    else:
-        _advance_serial(
-            q,
-            xc,
-            vc,
-            vee,
-            command,
-            offsets,
-            stiffness,
-            payload_mass,
-            agent_mass,
-            axes,
-            links,
-            coords,
-            contact_kind,
-            force_level,
-            project_velocity,
-            gravity,
-            singular_threshold,
-            max_damping,
-            h,
-            n_substeps,
-        )
-
-
 # ------------------------------------------------------------------------------------------
 # observe
 # ------------------------------------------------------------------------------------------
@@ -827,189 +650,25 @@ def _observe_env(
         out_force[b, n, 2] = kf * z2
 
 
-@njit(cache=True, parallel=True)
-def _observe_parallel(
-    q,
-    xc,
-    vee,
-    command,
-    offsets,
-    stiffness,
-    axes,
-    links,
-    coords,
-    contact_kind,
-    force_level,
-    singular_threshold,
-    max_damping,
-    out_x,
-    out_elbow,
-    out_velocity,
-    out_deformation,
-    out_force,
-    out_condition,
-):
-    for b in prange(q.shape[0]):
-        _observe_env(
-            b,
-            q,
-            xc,
-            vee,
-            command,
-            offsets,
-            stiffness,
-            axes,
-            links,
-            coords,
-            contact_kind,
-            force_level,
-            singular_threshold,
-            max_damping,
-            out_x,
-            out_elbow,
-            out_velocity,
-            out_deformation,
-            out_force,
-            out_condition,
-        )
-
-
-@njit(cache=True)
-def _observe_serial(
-    q,
-    xc,
-    vee,
-    command,
-    offsets,
-    stiffness,
-    axes,
-    links,
-    coords,
-    contact_kind,
-    force_level,
-    singular_threshold,
-    max_damping,
-    out_x,
-    out_elbow,
-    out_velocity,
-    out_deformation,
-    out_force,
-    out_condition,
-):
-    for b in range(q.shape[0]):
-        _observe_env(
-            b,
-            q,
-            xc,
-            vee,
-            command,
-            offsets,
-            stiffness,
-            axes,
-            links,
-            coords,
-            contact_kind,
-            force_level,
-            singular_threshold,
-            max_damping,
-            out_x,
-            out_elbow,
-            out_velocity,
-            out_deformation,
-            out_force,
-            out_condition,
-        )
-
-
-@njit(cache=True)
-def observe(
-    q,
-    xc,
-    vee,
-    command,
-    offsets,
-    stiffness,
-    axes,
-    links,
-    coords,
-    contact_kind,
-    force_level,
-    singular_threshold,
-    max_damping,
-    out_x,
-    out_elbow,
-    out_velocity,
-    out_deformation,
-    out_force,
-    out_condition,
-):
-    """What TransportSim._observe stores, for all B environments, into the out_* arrays.
-
-    out_x, out_elbow: end-effector (42) and elbow positions (B, N, 3); out_velocity: the
-    velocity J_s J_s^+ v realized from v = vee (force_level) or command; out_deformation:
-    z = x - (xc + offsets); out_force: the contact force on the payload, f = grad P(z);
-    out_condition (B, N): condition number of J_s, capped at CONDITION_CAP.
-    """
-    if q.shape[0] >= PARALLEL_MIN_ENVS:
-        _observe_parallel(
-            q,
-            xc,
-            vee,
-            command,
-            offsets,
-            stiffness,
-            axes,
-            links,
-            coords,
-            contact_kind,
-            force_level,
-            singular_threshold,
-            max_damping,
-            out_x,
-            out_elbow,
-            out_velocity,
-            out_deformation,
-            out_force,
-            out_condition,
-        )
-    else:
-        _observe_serial(
-            q,
-            xc,
-            vee,
-            command,
-            offsets,
-            stiffness,
-            axes,
-            links,
-            coords,
-            contact_kind,
-            force_level,
-            singular_threshold,
-            max_damping,
-            out_x,
-            out_elbow,
-            out_velocity,
-            out_deformation,
-            out_force,
-            out_condition,
-        )
-
-
 # ------------------------------------------------------------------------------------------
-# advance + observe in one call
+# The entry points: advance, observe, and both in one pass, over all B environments
 # ------------------------------------------------------------------------------------------
+# Arguments come in tuples:
+#   state = (q (B, N, 8), xc (B, 3), vc (B, 3), vee (B, N, 3)), updated in place by advance;
+#   command (B, N, 3), held over the step (an end-effector velocity, or a force);
+#   physics = (offsets (B, N, 3), stiffness (B, N), payload_mass (B,), agent_mass (N,),
+#              axes (N, 2, 3) unit, links (N, 2, 3), coords int64 (3,), contact_kind 0 linear
+#              / 1 stiffening, force_level: command is a force and vee is integrated,
+#              project_velocity: after each sub-step vee <- J_s J_s^+ vee, gravity,
+#              singular_threshold, max_damping, h s, n_substeps);
+#   derived = (out_x, out_elbow (B, N, 3): end-effector (42) and elbow positions;
+#              out_velocity: J_s J_s^+ v realized from v = vee (force_level) or command;
+#              out_deformation: z = x - (xc + offsets); out_force: the contact force on the
+#              payload, f = grad P(z); out_condition (B, N): condition number of J_s, capped
+#              at CONDITION_CAP), written by observe.
 @njit(cache=True)
-def step_env(b, state, command, physics, derived):
-    """advance then observe environment b, in place.
-
-    state = (q (B, N, 8), xc (B, 3), vc (B, 3), vee (B, N, 3)); command (B, N, 3);
-    physics = (offsets, stiffness, payload_mass, agent_mass, axes, links, coords,
-               contact_kind, force_level, project_velocity, gravity, singular_threshold,
-               max_damping, h, n_substeps), as `advance` takes them;
-    derived = (out_x, out_elbow, out_velocity, out_deformation, out_force, out_condition),
-              as `observe` fills them.
-    """
+def advance_env(b, state, command, physics):
+    """n_substeps RK4 steps of h seconds of environment b's coupled ODE, in place."""
     q, xc, vc, vee = state
     offsets, stiffness, payload_mass, agent_mass, axes, links, coords = physics[:7]
     contact_kind, force_level, project_velocity, gravity = physics[7:11]
@@ -1018,6 +677,20 @@ def step_env(b, state, command, physics, derived):
         b, q, xc, vc, vee, command, offsets, stiffness, payload_mass, agent_mass, axes, links,
         coords, contact_kind, force_level, project_velocity, gravity, thr, md, h, n_substeps,
     )  # fmt: skip
+
+
+@njit(cache=True)
+def observe_env(b, state, command, physics, derived):
+    """The derived quantities of environment b from its state, into `derived`."""
+    q, xc, vee = state[0], state[1], state[3]
+    offsets, stiffness, axes, links, coords = (
+        physics[0],
+        physics[1],
+        physics[4],
+        physics[5],
+        physics[6],
+    )
+    contact_kind, force_level, thr, md = physics[7], physics[8], physics[11], physics[12]
     out_x, out_elbow, out_velocity, out_deformation, out_force, out_condition = derived
     _observe_env(
         b, q, xc, vee, command, offsets, stiffness, axes, links, coords, contact_kind,
@@ -1026,25 +699,59 @@ def step_env(b, state, command, physics, derived):
     )  # fmt: skip
 
 
-def _make_advance_observe(parallel: bool):
+@njit(cache=True)
+def step_env(b, state, command, physics, derived):
+    """advance_env then observe_env for environment b: the simulation's step."""
+    advance_env(b, state, command, physics)
+    observe_env(b, state, command, physics, derived)
+
+
+def _make_loops(parallel: bool):
+    """The three loops over environments, compiled with or without numba's threads."""
+
     @njit(cache=True, parallel=parallel)
-    def advance_observe_envs(state, command, physics, derived):
+    def advance_envs(state, command, physics):
         if parallel:  # a closure cell, so numba's cache tells the two builds apart
+            pass
+        for b in prange(command.shape[0]):
+            advance_env(b, state, command, physics)
+
+    @njit(cache=True, parallel=parallel)
+    def observe_envs(state, command, physics, derived):
+        if parallel:
+            pass
+        for b in prange(command.shape[0]):
+            observe_env(b, state, command, physics, derived)
+
+    @njit(cache=True, parallel=parallel)
+    def step_envs(state, command, physics, derived):
+        if parallel:
             pass
         for b in prange(command.shape[0]):
             step_env(b, state, command, physics, derived)
 
-    return advance_observe_envs
+    return advance_envs, observe_envs, step_envs
 
 
-_advance_observe_parallel = _make_advance_observe(True)
-_advance_observe_serial = _make_advance_observe(False)
+_THREADED, _SERIAL = _make_loops(True), _make_loops(False)
+
+
+def _loops(n_envs: int):
+    """Threads over environments from PARALLEL_MIN_ENVS on (below, launching costs more)."""
+    return _THREADED if n_envs >= PARALLEL_MIN_ENVS else _SERIAL
+
+
+def advance(state, command, physics) -> None:
+    """In place: n_substeps RK4 steps of the coupled ODE for every environment."""
+    _loops(command.shape[0])[0](state, command, physics)
+
+
+def observe(state, command, physics, derived) -> None:
+    """What TransportSim._observe stores, for every environment, into `derived`."""
+    _loops(command.shape[0])[1](state, command, physics, derived)
 
 
 def advance_observe(state, command, physics, derived) -> None:
-    """step_env for every environment (one dispatch, one pass over memory), threaded over
-    environments from PARALLEL_MIN_ENVS on."""
-    if command.shape[0] >= PARALLEL_MIN_ENVS:
-        _advance_observe_parallel(state, command, physics, derived)
-    else:
-        _advance_observe_serial(state, command, physics, derived)
+    """advance then observe per environment, in one call (one dispatch, one pass over
+    memory): TransportSim.step."""
+    _loops(command.shape[0])[2](state, command, physics, derived)
