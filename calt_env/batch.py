@@ -72,6 +72,8 @@ class TransportBatch:
         if action.shape != expected:
             raise ValueError(f"action: expected shape {expected}, got {action.shape}")
         action = np.ascontiguousarray(action)
+        if not task_kernel.all_finite(action):  # before anything draws or changes
+            raise ValueError("action: contains NaN or inf")
         sim.apply_failure()
         v_d_next = sim.next_desired_velocity()
         noise = self.task.force_noise(self.rng, expected)
@@ -80,9 +82,9 @@ class TransportBatch:
         obs = np.empty((B, N, self.spec.obs_dim), np.float32)
         reward, reason = np.empty((B, N)), np.empty(B, np.int64)
         attached = sim.attached.view(np.uint8)  # no bool array enters the kernel
-        extra = (sim.velocity_error_integral, attached, sim.desired_velocity(), v_d_next,
+        extra = (sim.velocity_error_integral, attached, sim.desired_velocity_buffer(), v_d_next,
                  sim.time, sim.steps, noise, float(cfg.dt), int(cfg.max_steps))  # fmt: skip
-        if not task_kernel.step(
+        task_kernel.step(
             action,
             float(cfg.action_scale),
             clipped,
@@ -93,8 +95,7 @@ class TransportBatch:
             extra,
             self.task.kernel_arguments,
             (obs, reward, reason),
-        ):
-            raise ValueError("action: contains NaN or inf")
+        )
         sim.set_desired_velocity(v_d_next)
         truncated = reason == MAX_STEPS
         terminated = (reason > 0) & ~truncated

@@ -26,6 +26,7 @@ class TransportSim:
       condition (B, N): condition number of J_s; time (B,) s; steps (B,) control steps.
     Per-episode parameters: payload_mass (B,) kg, stiffness (B, N), offsets (B, N, 3) m,
     schedule_params (B, S, 3) for the desired-velocity schedule.
+    Every array is updated in place (time and steps too): copy what is to be kept.
     """
 
     def __init__(self, config: TransportConfig, n_envs: int = 1) -> None:
@@ -132,6 +133,13 @@ class TransportSim:
     def desired_velocity(self) -> np.ndarray:
         """v_d at the current time of each environment, (B, 3) m/s (evaluated once per reset
         and step, when the time changes). Read only: the array may be shared between steps."""
+        view = self._v_d.view()
+        view.flags.writeable = False
+        return view
+
+    def desired_velocity_buffer(self) -> np.ndarray:
+        """The writable (B, 3) array behind desired_velocity(), for the kernels (numba compiles
+        a read-only array as another type). Not to be modified."""
         return self._v_d
 
     def _update_desired_velocity(self) -> None:
@@ -161,9 +169,7 @@ class TransportSim:
             raise ValueError("command: contains NaN or inf")
 
         self.apply_failure()
-        self.velocity_error_integral += self.config.dt * (
-            self.ee_velocity - self.desired_velocity()[:, None, :]
-        )
+        self.velocity_error_integral += self.config.dt * (self.ee_velocity - self._v_d[:, None, :])
 
         # In place: q, payload_position, payload_velocity, _v_ee advance; the derived arrays
         # (positions, velocities, deformation, force, condition) are written from the result.

@@ -174,5 +174,6 @@ class TransportTask:
         arrays = (sim.q, sim.ee_velocity, sim.contact_force, sim.time,
                   sim.velocity_error_integral)  # fmt: skip
         noise = self.force_noise(rng, sim.contact_force.shape)
-        task_kernel.observe(arrays, sim.desired_velocity(), noise, self.kernel_arguments, obs)
+        v_d = sim.desired_velocity_buffer()
+        task_kernel.observe(arrays, v_d, noise, self.kernel_arguments, obs)
         return obs

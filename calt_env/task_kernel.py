@@ -40,7 +40,7 @@ def _saturate(value):
 
 
 @njit(cache=True)
-def _all_finite(arr):
+def all_finite(arr):
     """True when every entry of the C-contiguous array is finite."""
     flat = arr.ravel()
     for i in range(flat.size):  # noqa: SIM110 (a generator expression would not compile)
@@ -52,7 +52,7 @@ def _all_finite(arr):
 @njit(cache=True)
 def _finite(arr, b):
     """True where every entry of arr[b] is finite."""
-    return _all_finite(arr[b])
+    return all_finite(arr[b])
 
 
 @njit(cache=True)
@@ -198,9 +198,9 @@ _step_parallel = _make_step(True)
 _step_serial = _make_step(False)
 
 
-def step(action, scale, clipped, command, physics, state, derived, extra, task, out) -> bool:
-    """One task step of every environment, in place. False (and nothing changed) when the
-    action holds a NaN or inf.
+def step(action, scale, clipped, command, physics, state, derived, extra, task, out) -> None:
+    """One task step of every environment, in place. The caller has checked that the action
+    is finite (all_finite), before anything else could change or draw.
 
     action (B, N, 3) float64 normalized; scale: physical units per unit of action; clipped,
     command (B, N, 3): outputs, the clipped action and the command it scales to;
@@ -217,11 +217,8 @@ def step(action, scale, clipped, command, physics, state, derived, extra, task, 
     out = (obs (B, N, obs_dim) float32, reward (B, N), reason (B,) int64: MAX_STEPS when
            the episode reached max_steps without terminating).
     """
-    if not _all_finite(action):
-        return False
     run = _step_parallel if action.shape[0] >= kernel.PARALLEL_MIN_ENVS else _step_serial
     run(action, scale, clipped, command, physics, state, derived, extra, task, out)
-    return True
 
 
 @njit(cache=True)

@@ -20,6 +20,10 @@ def _snapshot(env):
         "payload_velocity": s.payload_velocity.copy(),
         "contact_force": s.contact_force.copy(),
         "ee_velocity": s.ee_velocity.copy(),
+        "attached": s.attached.copy(),
+        "stiffness": s.params.stiffness.copy(),
+        "velocity_error_integral": s.velocity_error_integral.copy(),
+        "rng": str(env.batch.rng.bit_generator.state),
     }
 
 
@@ -41,11 +45,19 @@ def _started(mode="velocity", scenario="paper-5.1", **kw):
 
 
 # --- bad action values -----------------------------------------------------------------------
+# Sensor noise draws from the Generator and a failing agent lets go at the step's start: a
+# rejected step must do neither.
+SIDE_EFFECTS = [{}, {"force_noise": 0.3}, {"failure_agent": 1, "failure_time": 0.0}]
+
+
 @pytest.mark.parametrize("mode", MODES)
 @pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
 @pytest.mark.parametrize("which", [0, 1])
-def test_non_finite_action_rejected_before_integration(mode, bad, which):
-    env = _started(mode)
+@pytest.mark.parametrize("extra", SIDE_EFFECTS, ids=["plain", "noise", "failure"])
+def test_non_finite_action_rejected_before_integration(mode, bad, which, extra):
+    env = _started(mode, **extra)
+    env.sim.attached[:] = True  # undo the first step's failure, so a second one would show
+    env.sim.params.stiffness[:] = np.asarray(env.config.stiffness)
     before = _snapshot(env)
     actions = _valid(env)
     agent = env.possible_agents[which]
@@ -55,7 +67,9 @@ def test_non_finite_action_rejected_before_integration(mode, bad, which):
     _assert_unchanged(env, before)
     assert env.agents == env.possible_agents
     # the env is still usable and the rejected step left no trace
-    ref = _started(mode)
+    ref = _started(mode, **extra)
+    ref.sim.attached[:] = True
+    ref.sim.params.stiffness[:] = np.asarray(ref.config.stiffness)
     obs, rew, *_ = env.step(_valid(env))
     obs_ref, rew_ref, *_ = ref.step(_valid(ref))
     for a in env.possible_agents:

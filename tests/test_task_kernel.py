@@ -99,10 +99,12 @@ def test_observations_saturate_and_zero_non_finite_entries():
     config, fused, _ = _pair({"observe_configuration": True}, 1)
     layout = fused.spec.obs_layout
     fused.sim.q[0, 0, 0] = 5e7  # beyond OBS_LIMIT
+    fused.sim.q[0, 0, 1] = -1e39  # beyond float32's range: saturates too, never reads inf
     fused.sim.q[0, 1, 0] = np.nan
     obs = fused.task.observe(fused.sim, fused.rng)
     q_slice = layout["configuration"]
     assert obs[0, 0, q_slice][0] == np.float32(task.OBS_LIMIT)
+    assert obs[0, 0, q_slice][1] == -np.float32(task.OBS_LIMIT)
     assert obs[0, 1, q_slice][0] == 0.0
     assert np.isfinite(obs).all()
 
@@ -122,3 +124,13 @@ def test_a_released_agent_is_never_torn(B):
     np.testing.assert_array_equal(out.reason, expected)
     np.testing.assert_array_equal(reason, expected)
     np.testing.assert_array_equal(out.terminated, expected > 0)
+
+
+def test_desired_velocity_is_read_only():
+    """The constant schedule's v_d is one array for the whole run: users get a read-only view."""
+    _, fused, _ = _pair({}, 2)
+    v_d = fused.sim.desired_velocity()
+    with pytest.raises(ValueError, match="read-only"):
+        v_d += 1.0
+    fused.step(np.zeros((2, 2, 3)))
+    np.testing.assert_array_equal(fused.sim.desired_velocity(), [[0.2, 0.0, 0.0]] * 2)

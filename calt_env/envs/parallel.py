@@ -137,9 +137,12 @@ class TransportParallelEnv(ParallelEnv):
         stacked = self._stack_actions(actions)
         try:
             out = self.batch.step(stacked)
-        except ValueError:  # a NaN or inf: name the agent (the fast path did not look)
-            validate_actions(actions, self.possible_agents)
-            raise
+        except ValueError as exc:  # a NaN or inf: name the agent (the fast path did not look)
+            try:
+                validate_actions(actions, self.possible_agents)
+            except ValueError as named:
+                raise named from None
+            raise exc
         term, trunc = bool(out.terminated[0]), bool(out.truncated[0])
         agents = self.agents
         rewards = dict(zip(agents, out.reward[0].tolist()))

@@ -17,11 +17,13 @@ from calt_env.physics.contact import ContactModel
 from calt_env.physics.manipulator import ArmGeometry
 
 
-@dataclass
+@dataclass(frozen=True)
 class DynamicsParams:
     """Per-episode physical parameters of a batch.
 
     payload_mass (B,) kg; stiffness (B, N); agent_mass (N,) kg; offsets r_i (B, N, 3) m.
+    Frozen: the arrays are written in place (at reset, at an agent's failure), never
+    replaced, because the kernel's argument tuple holds them.
     """
 
     contact: ContactModel
