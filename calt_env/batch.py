@@ -56,8 +56,9 @@ class TransportBatch:
         """Reset the environments where ended (B,) is True; observations (B, N, obs_dim) of
         every environment: fresh ones where reset, the step's own elsewhere (so a running
         environment keeps the sensor-noise sample its step drew)."""
-        fresh = self.reset(mask=ended)
-        return np.where(ended[:, None, None], fresh, out.obs)
+        rows = np.flatnonzero(ended)
+        self.sim.reset(self.rng, ended)
+        return self.task.observe(self.sim, self.rng, rows, out=out.obs.copy())
 
     def step(self, action: np.ndarray) -> BatchStep:
         """Advance every environment under normalized actions (B, N, 3), clipped to [-1, 1].

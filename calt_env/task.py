@@ -168,12 +168,22 @@ class TransportTask:
             return rng.normal(0.0, self.config.force_noise, size=shape)
         return _NO_NOISE
 
-    def observe(self, sim: TransportSim, rng: np.random.Generator) -> np.ndarray:
-        """Per-agent local observations (B, N, obs_dim) float32 of the current state."""
-        obs = np.empty((sim.n_envs, self.config.n_agents, self.spec.obs_dim), np.float32)
+    def observe(
+        self,
+        sim: TransportSim,
+        rng: np.random.Generator,
+        rows: np.ndarray | None = None,
+        out: np.ndarray | None = None,
+    ) -> np.ndarray:
+        """Per-agent local observations (B, N, obs_dim) float32 of the current state: of every
+        environment, or only of `rows` (n,) written into `out` (B, N, obs_dim), whose other
+        rows stay as they are. Sensor noise is drawn for the observed rows only."""
+        B, N = sim.n_envs, self.config.n_agents
+        obs = np.empty((B, N, self.spec.obs_dim), np.float32) if out is None else out
+        rows = np.arange(B) if rows is None else np.asarray(rows, dtype=np.int64)
         arrays = (sim.q, sim.ee_velocity, sim.contact_force, sim.time,
                   sim.velocity_error_integral)  # fmt: skip
-        noise = self.force_noise(rng, sim.contact_force.shape)
+        noise = self.force_noise(rng, (rows.size, N, 3))
         v_d = sim.desired_velocity_buffer()
-        task_kernel.observe(arrays, v_d, noise, self.kernel_arguments, obs)
+        task_kernel.observe(rows, arrays, v_d, noise, self.kernel_arguments, obs)
         return obs

@@ -56,12 +56,12 @@ def _finite(arr, b):
 
 
 @njit(cache=True)
-def observe_env(b, sim, v_d, noise, task, obs):
+def observe_env(b, row, sim, v_d, noise, task, obs):
     """Write the observations of environment b into obs[b] (N, obs_dim).
 
     sim = (q, velocity, force, time, integral): q (B, N, 8), end-effector velocity and
     contact force (B, N, 3), t (B,) s, velocity-error integral (B, N, 3); v_d (B, 3) m/s;
-    noise (B, N, 3) N, added to the force when task's has_noise; task as in `step`.
+    noise[row] (N, 3) N is added to the force when task's has_noise; task as in `step`.
     """
     q, velocity, force, time, integral = sim
     squeeze, layout, has_noise = task[0], task[1], task[4]
@@ -70,7 +70,7 @@ def observe_env(b, sim, v_d, noise, task, obs):
     for n in range(q.shape[1]):
         for k in range(3):
             obs[b, n, o_vel + k] = _saturate(velocity[b, n, k])
-            f = force[b, n, k] + noise[b, n, k] if has_noise else force[b, n, k]
+            f = force[b, n, k] + noise[row, n, k] if has_noise else force[b, n, k]
             obs[b, n, o_force + k] = _saturate(f)
             obs[b, n, o_vd + k] = _saturate(v_d[b, k])
         obs[b, n, o_sq] = _saturate(squeeze[n, 0])
@@ -184,7 +184,8 @@ def _make_step(parallel: bool):
             kernel.step_env(b, state, command, physics, derived)
             time[b] += dt
             steps[b] += 1
-            observe_env(b, (state[0], velocity, force, time, integral), v_d_next, noise, task, obs)
+            sim = (state[0], velocity, force, time, integral)
+            observe_env(b, b, sim, v_d_next, noise, task, obs)
             code = _reason(b, state, derived, attached, task[3])
             reason[b] = MAX_STEPS if code == 0 and steps[b] >= max_steps else code
             _reward_env(
@@ -222,7 +223,7 @@ def step(action, scale, clipped, command, physics, state, derived, extra, task, 
 
 
 @njit(cache=True)
-def observe(sim, v_d, noise, task, obs):
-    """The observations of every environment (see observe_env) into obs (B, N, obs_dim)."""
-    for b in range(obs.shape[0]):
-        observe_env(b, sim, v_d, noise, task, obs)
+def observe(rows, sim, v_d, noise, task, obs):
+    """The observations of environments rows (n,) int64 into obs[rows], noise (n, N, 3)."""
+    for i in range(rows.size):
+        observe_env(rows[i], i, sim, v_d, noise, task, obs)

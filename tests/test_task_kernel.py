@@ -134,3 +134,33 @@ def test_desired_velocity_is_read_only():
         v_d += 1.0
     fused.step(np.zeros((2, 2, 3)))
     np.testing.assert_array_equal(fused.sim.desired_velocity(), [[0.2, 0.0, 0.0]] * 2)
+
+
+@pytest.mark.parametrize("B", [1, 6])
+def test_autoreset_observes_only_the_reset_environments(B):
+    """autoreset: fresh observations (with their own noise draw) where an episode ended, the
+    step's own observations, untouched, everywhere else."""
+    case = dict(CASES["noisy-observe-all"], max_steps=3)
+    config, fused, oracle = _pair(case, B)
+    rng = np.random.default_rng(5)
+    for _ in range(2):  # steps 1, 2: nothing ends; step 3: every environment truncates
+        action = rng.uniform(-0.2, 0.2, (B, config.n_agents, 3))
+        fused.step(action)
+        _oracle_step(config, oracle, action)
+    fused.sim.steps[1::2] = 0  # the odd environments are not done at the next step
+    oracle.sim.steps[1::2] = 0
+    action = rng.uniform(-0.2, 0.2, (B, config.n_agents, 3))
+    out = fused.step(action)
+    step_obs, _, reason = _oracle_step(config, oracle, action)
+    ended = out.truncated | out.terminated
+    np.testing.assert_array_equal(ended, reason > 0)
+    assert ended.any()
+    obs = fused.autoreset(out, ended)
+    oracle.sim.reset(oracle.rng, ended)
+    rows = np.flatnonzero(ended)
+    noise = np.zeros((B, config.n_agents, 3))
+    noise[rows] = oracle.task.force_noise(oracle.rng, (rows.size, config.n_agents, 3))
+    fresh = task_observe(config, oracle.sim, noise)
+    np.testing.assert_array_equal(obs[ended], fresh[ended])
+    np.testing.assert_array_equal(obs[~ended], step_obs[~ended])
+    np.testing.assert_array_equal(out.obs, step_obs)  # the step's own array is not modified
