@@ -334,6 +334,8 @@ def _targets(
     floor_note = "-"
     if floor is not None and floor < 10:
         floor_note = "below 10x: no SB3 VecEnv of 16,384 entries meets the target here"
+    elif floor is not None:
+        floor_note = f"the dicts alone take {10 / floor:.0%} of the time a 10x step may take"
     return [
         "### Targets (issue 5), from this run",
         "",

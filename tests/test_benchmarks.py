@@ -19,5 +19,7 @@ def test_target_verdicts():
         "below 10x: no SB3 VecEnv of 16,384 entries meets the target here",
         "met",
     ]
+    near = _targets(parallel=13.0, vec=0.8, floor=12.5, share=0.02)
+    assert "the dicts alone take 80% of the time a 10x step may take" in "".join(near)
     missing = _targets(parallel=None, vec=None, floor=None, share=None)
     assert sum("not measured" in r for r in missing) == 3
