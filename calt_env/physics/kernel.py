@@ -281,8 +281,19 @@ def _damped(J, v0, v1, v2, thr, max_damping):
     """Damped least-squares rates (`manipulator._damped_rates`) by a one-sided Jacobi SVD.
 
     Returns (rates 3-tuple, sigma_min, sigma_max)."""
-    w0, w1, w2 = (J[0], J[3], J[6]), (J[1], J[4], J[7]), (J[2], J[5], J[8])
-    e0, e1, e2 = (1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0)
+    identity = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
+    rates, s_min, s_max, _ = _damped_from(J, v0, v1, v2, thr, max_damping, identity)
+    return rates, s_min, s_max
+
+
+@njit(cache=True)
+def _damped_from(J, v0, v1, v2, thr, max_damping, V):
+    """_damped with the Jacobi iteration started from the orthogonal V = (e0, e1, e2)
+    (columns): from the previous RK4 stage's V it needs a sweep or two instead of three to
+    five. Any start converges to an SVD of J, and the damped rates do not depend on which.
+    Returns (rates, sigma_min, sigma_max, the final V)."""
+    e0, e1, e2 = V
+    w0, w1, w2 = _apply(J, e0), _apply(J, e1), _apply(J, e2)
     for _ in range(_JACOBI_SWEEPS):
         r01, w0, w1, e0, e1 = _jacobi_rotation(w0, w1, e0, e1)
         r02, w0, w2, e0, e2 = _jacobi_rotation(w0, w2, e0, e2)
@@ -299,7 +310,7 @@ def _damped(J, v0, v1, v2, thr, max_damping):
         e0[1] * g0 + e1[1] * g1 + e2[1] * g2,
         e0[2] * g0 + e1[2] * g1 + e2[2] * g2,
     )
-    return rates, min(s0, s1, s2), max(s0, s1, s2)
+    return rates, min(s0, s1, s2), max(s0, s1, s2), (e0, e1, e2)
 
 
 @njit(cache=True)
@@ -309,14 +320,6 @@ def _gain(w, v0, v1, v2, thr, md2):
     ratio = min(sigma / thr, 1.0)
     lam2 = md2 * (1.0 - ratio * ratio)  # 0 for sigma >= thr; > 0 where sigma = 0
     return (w[0] * v0 + w[1] * v1 + w[2] * v2) / (sigma * sigma + lam2), sigma
-
-
-@njit(cache=True)
-def _rates(J, v0, v1, v2, limit2, thr, max_damping):
-    """J_s^+ v: the exact inverse unless sigma_min(J_s) < 1.1 thr, then damped."""
-    if _is_near(J, limit2):
-        return _damped(J, v0, v1, v2, thr, max_damping)[0]
-    return _solve3(J, v0, v1, v2)
 
 
 @njit(cache=True)
@@ -335,7 +338,8 @@ def _apply(J, r):
 # Columns of the per-environment scratch array (N, _NCOL).
 _YC, _SC, _AC, _SV, _AV, _X, _JS = 0, 3, 6, 9, 12, 15, 18  # 3, 3, 3, 3, 3, 3, 9 wide
 _CS, _RM, _BD, _QA = 27, 37, 46, 58  # trig of q[3:8] (cos, sin), R, _arm, q: 10, 9, 12, 8
-_NCOL = 66
+_VW = 66  # V of the agent's last damped inverse (3 columns), the next one's start: 9
+_NCOL = 75
 
 
 @njit(cache=True)
@@ -400,6 +404,8 @@ def _advance_env(
             s[n, _RM + i] = R[i]
         for k in range(3):
             s[n, _YC + k] = q[b, n, coords[k]]
+        for i in range(9):  # V = I at each control step, so a step never depends on the last
+            s[n, _VW + i] = 1.0 if i % 4 == 0 else 0.0
     half, sixth = 0.5 * h, h / 6.0
     x0, x1, x2 = xc[b, 0], xc[b, 1], xc[b, 2]  # y: payload
     u0, u1, u2 = vc[b, 0], vc[b, 1], vc[b, 2]
@@ -502,8 +508,27 @@ def _advance_env(
                         c1,
                         c2,
                     )
+                # --- the velocity to realize: vee (projection stage, force level) or the
+                # command; rates J_s^+ v, damped near a singularity
+                if stage == 4:
+                    v0, v1, v2 = vee[b, n, 0], vee[b, n, 1], vee[b, n, 2]
+                elif force_level:
+                    v0, v1, v2 = s[n, _SV], s[n, _SV + 1], s[n, _SV + 2]
+                else:
+                    v0, v1, v2 = command[b, n, 0], command[b, n, 1], command[b, n, 2]
+                if _is_near(J, limit2):
+                    o = _VW
+                    V = (
+                        (s[n, o], s[n, o + 1], s[n, o + 2]),
+                        (s[n, o + 3], s[n, o + 4], s[n, o + 5]),
+                        (s[n, o + 6], s[n, o + 7], s[n, o + 8]),
+                    )
+                    r, _, _, V = _damped_from(J, v0, v1, v2, thr, md, V)
+                    for i in range(3):
+                        s[n, o + i], s[n, o + 3 + i], s[n, o + 6 + i] = V[0][i], V[1][i], V[2][i]
+                else:
+                    r = _solve3(J, v0, v1, v2)
                 if stage == 4:  # the projection; keep x, J_s for the next first stage
-                    r = _rates(J, vee[b, n, 0], vee[b, n, 1], vee[b, n, 2], limit2, thr, md)
                     v = _apply(J, r)
                     for k in range(3):
                         vee[b, n, k] = v[k]
@@ -524,7 +549,6 @@ def _advance_env(
                 f2 += g2
                 # --- rates q' = J_s^+ v, and in force mode m_i v_ee' = F_i - f_i (8)
                 if force_level:
-                    r = _rates(J, s[n, _SV], s[n, _SV + 1], s[n, _SV + 2], limit2, thr, md)
                     m = agent_mass[n]
                     for k in range(3):
                         d = (command[b, n, k] - (g0 if k == 0 else g1 if k == 1 else g2)) / m
@@ -536,9 +560,6 @@ def _advance_env(
                             s[n, _SV + k] = vee[b, n, k] + step * d
                         else:
                             vee[b, n, k] = vee[b, n, k] + sixth * s[n, _AV + k]
-                else:
-                    u = (command[b, n, 0], command[b, n, 1], command[b, n, 2])
-                    r = _rates(J, u[0], u[1], u[2], limit2, thr, md)
                 for k in range(3):
                     if stage == 0:
                         s[n, _AC + k] = r[k]
