@@ -179,8 +179,16 @@ class TransportTask:
         environment, or only of `rows` (n,) written into `out` (B, N, obs_dim), whose other
         rows stay as they are. Sensor noise is drawn for the observed rows only."""
         B, N = sim.n_envs, self.config.n_agents
+        if rows is None:
+            rows = np.arange(B)
+        else:
+            rows = np.asarray(rows, dtype=np.int64)
+            shape = (B, N, self.spec.obs_dim)
+            if out is None or out.shape != shape:
+                raise ValueError(f"out: observing some rows needs out of shape {shape}")
+            if rows.size and not (rows.min() >= 0 and rows.max() < B):
+                raise ValueError(f"rows: must lie in [0, {B}), got {rows.min()}..{rows.max()}")
         obs = np.empty((B, N, self.spec.obs_dim), np.float32) if out is None else out
-        rows = np.arange(B) if rows is None else np.asarray(rows, dtype=np.int64)
         arrays = (sim.q, sim.ee_velocity, sim.contact_force, sim.time,
                   sim.velocity_error_integral)  # fmt: skip
         noise = self.force_noise(rng, (rows.size, N, 3))

@@ -164,3 +164,15 @@ def test_autoreset_observes_only_the_reset_environments(B):
     np.testing.assert_array_equal(obs[ended], fresh[ended])
     np.testing.assert_array_equal(obs[~ended], step_obs[~ended])
     np.testing.assert_array_equal(out.obs, step_obs)  # the step's own array is not modified
+
+
+def test_observing_some_rows_checks_its_arguments():
+    _, fused, _ = _pair({}, 3)
+    task_, sim = fused.task, fused.sim
+    with pytest.raises(ValueError, match="out"):
+        task_.observe(sim, fused.rng, rows=[0])
+    out = np.zeros((3, 2, fused.spec.obs_dim), np.float32)
+    with pytest.raises(ValueError, match="rows"):
+        task_.observe(sim, fused.rng, rows=[3], out=out)
+    task_.observe(sim, fused.rng, rows=[1], out=out)
+    assert not out[0].any() and out[1].any() and not out[2].any()
