@@ -143,12 +143,14 @@ class TransportSim:
         return self._v_d
 
     def _update_desired_velocity(self) -> None:
-        self._v_d = self._desired_velocity_at(self.time)
+        self._v_d = self._desired_velocity_ahead(0)
 
-    def _desired_velocity_at(self, time: np.ndarray) -> np.ndarray:
-        """v_d (B, 3) at times (B,); a constant schedule's one array, shared (not copied)."""
+    def _desired_velocity_ahead(self, steps: int) -> np.ndarray:
+        """v_d (B, 3) `steps` control steps after each environment's current time; a constant
+        schedule's one array, shared (not copied)."""
         if self._constant_v_d is not None:
             return self._constant_v_d
+        time = self.time + steps * self.config.dt if steps else self.time
         return self.config.desired_velocity.evaluate(time, self.schedule_params)
 
     def step(self, command: np.ndarray) -> None:
@@ -211,9 +213,7 @@ class TransportSim:
 
     def next_desired_velocity(self) -> np.ndarray:
         """v_d (B, 3) m/s one control step ahead, at t + dt."""
-        if self._constant_v_d is not None:
-            return self._constant_v_d
-        return self._desired_velocity_at(self.time + self.config.dt)
+        return self._desired_velocity_ahead(1)
 
     def apply_failure(self) -> None:
         """From failure_time on, the failing agent lets go: its contact stiffness is zero."""

@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from calt_env.physics.contact import ContactModel
+from calt_env.physics.kernel import CONTACT_KINDS
 from calt_env.physics.manipulator import ArmGeometry
 
 
@@ -41,8 +42,6 @@ class DynamicsParams:
     def kernel_arguments(self, project_velocity: bool, h: float, n_substeps: int) -> tuple:
         """The `physics` tuple of physics/kernel.py: these parameters, the sub-step h (s) and
         count, and whether force mode projects vee onto the realizable velocity."""
-        from calt_env.physics.kernel import CONTACT_KINDS
-
         return (
             self.offsets,
             self.stiffness,
