@@ -38,6 +38,8 @@ import math
 import numpy as np
 from numba import njit, prange
 
+from calt_env.physics import threads
+
 CONDITION_CAP = 1e16  # as manipulator.CONDITION_CAP
 _TWO_THIRDS_PI = 2.0 * np.pi / 3.0  # as in _gram_eigenvalues
 _JACOBI_TOL = 1e-15  # columns count as orthogonal when |w_p . w_q| <= tol |w_p| |w_q|
@@ -757,22 +759,26 @@ def _make_loops(parallel: bool):
 _THREADED, _SERIAL = _make_loops(True), _make_loops(False)
 
 
-def _loops(n_envs: int):
-    """Threads over environments from PARALLEL_MIN_ENVS on (below, launching costs more)."""
-    return _THREADED if n_envs >= PARALLEL_MIN_ENVS else _SERIAL
+def _run(index: int, n_envs: int, *args) -> None:
+    """Loop `index` of _make_loops over environments: threaded from PARALLEL_MIN_ENVS on (below,
+    launching costs more), one threaded caller at a time (calt_env.physics.threads)."""
+    if n_envs >= PARALLEL_MIN_ENVS:
+        threads.call(_THREADED[index], _SERIAL[index], *args)
+    else:
+        _SERIAL[index](*args)
 
 
 def advance(state, command, physics) -> None:
     """In place: n_substeps RK4 steps of the coupled ODE for every environment."""
-    _loops(command.shape[0])[0](state, command, physics)
+    _run(0, command.shape[0], state, command, physics)
 
 
 def observe(state, command, physics, derived) -> None:
     """What TransportSim._observe stores, for every environment, into `derived`."""
-    _loops(command.shape[0])[1](state, command, physics, derived)
+    _run(1, command.shape[0], state, command, physics, derived)
 
 
 def advance_observe(state, command, physics, derived) -> None:
     """advance then observe per environment, in one call (one dispatch, one pass over
     memory): TransportSim.step."""
-    _loops(command.shape[0])[2](state, command, physics, derived)
+    _run(2, command.shape[0], state, command, physics, derived)

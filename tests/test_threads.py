@@ -1,0 +1,124 @@
+"""numba's threading layer (calt_env/physics/threads.py): no env API changes the caller's
+thread settings, a process that stepped a batched env can fork, concurrent Python threads do
+not abort, and a seeded PPO run is reproducible in one process."""
+
+from __future__ import annotations
+
+import multiprocessing
+import threading
+
+import numpy as np
+import pytest
+import torch
+from threadpoolctl import threadpool_info
+
+import calt_env
+from baselines import AdaptiveController
+from calt_env import scenarios
+from calt_env.batch import TransportBatch
+from calt_env.evaluation import rollout
+from calt_env.physics import threads
+
+
+def _thread_settings() -> tuple:
+    pools = sorted((p["internal_api"], p["num_threads"]) for p in threadpool_info())
+    return torch.get_num_threads(), torch.get_num_interop_threads(), tuple(pools)
+
+
+def _every_api() -> None:
+    """Reset and step every front end, batched (threaded kernel) and single."""
+    B = 8
+    batch = TransportBatch(scenarios.make("ring", n_agents=4), n_envs=B)
+    batch.reset(0)
+    out = batch.step(np.zeros((B, 4, 3)))
+    out.terminated[:3] = True
+    batch.autoreset(out, out.terminated)
+    rollout(AdaptiveController(), "paper-5.1", seed=0, n_envs=B, duration=0.1)
+    venv = calt_env.make_vec_env("paper-5.1", n_envs=B, seed=0)
+    venv.reset()
+    venv.step(np.zeros((2 * B, 3), np.float32))
+    vec = calt_env.make_gym_vec("calt_env/CooperativeTransport-v0", B)
+    vec.reset(seed=0)
+    vec.step(np.zeros(vec.action_space.shape, np.float32))
+    env = calt_env.parallel_env("paper-5.1")
+    env.reset(seed=0)
+    env.step({a: np.zeros(3, np.float32) for a in env.agents})
+    gym_env = calt_env.make_gym("calt_env/CooperativeTransport-v0")
+    gym_env.reset(seed=0)
+    gym_env.step(np.zeros(gym_env.action_space.shape, np.float32))
+
+
+def test_layer_is_workqueue():
+    _every_api()
+    import numba
+
+    assert numba.threading_layer() == threads.LAYER == "workqueue"
+
+
+@pytest.mark.parametrize("n_threads", [1, 2])
+def test_no_api_changes_thread_settings(n_threads):
+    before_torch = torch.get_num_threads()
+    try:
+        torch.set_num_threads(n_threads)
+        before = _thread_settings()
+        _every_api()
+        assert _thread_settings() == before
+    finally:
+        torch.set_num_threads(before_torch)
+
+
+def _batched_rollout(seed: int) -> float:
+    record = rollout(AdaptiveController(), "paper-5.1", seed=seed, n_envs=8, duration=0.2)
+    return float(record.payload_velocity[-1, :, 0].mean())
+
+
+def test_forked_pool_runs_batched_rollouts():
+    """After a threaded kernel ran here, a fork-based Pool still runs batched rollouts (under
+    numba's omp layer the child was killed, or the pool hung)."""
+    expected = [_batched_rollout(s) for s in (0, 1)]  # runs the threaded kernel here first
+    context = multiprocessing.get_context("fork")
+    with context.Pool(2) as pool:
+        result = pool.map_async(_batched_rollout, [0, 1]).get(timeout=120)
+    assert result == expected
+
+
+def test_concurrent_threads_share_the_kernel():
+    """Two Python threads stepping batched envs at once: one uses the thread pool, the other
+    the serial build (workqueue would abort the process on a concurrent launch)."""
+    batches = [TransportBatch(scenarios.make("paper-5.1"), n_envs=16) for _ in range(2)]
+    reference = TransportBatch(scenarios.make("paper-5.1"), n_envs=16)
+    for b in (*batches, reference):
+        b.reset(3)
+    action = np.full((16, 2, 3), 0.05)
+    errors = []
+
+    def run(batch) -> None:
+        try:
+            for _ in range(100):
+                batch.step(action)
+        except Exception as exc:  # noqa: BLE001 (reported below)
+            errors.append(exc)
+
+    workers = [threading.Thread(target=run, args=(b,)) for b in batches]
+    for w in workers:
+        w.start()
+    for w in workers:
+        w.join(timeout=120)
+    run(reference)
+    assert not errors
+    for b in batches:
+        np.testing.assert_array_equal(b.sim.q, reference.sim.q)
+
+
+def test_seeded_ppo_is_bit_identical_in_one_process():
+    from stable_baselines3 import PPO
+
+    def trained() -> list[np.ndarray]:
+        venv = calt_env.make_vec_env("paper-5.1", n_envs=4, seed=3)
+        model = PPO("MlpPolicy", venv, n_steps=64, batch_size=128, n_epochs=2, seed=3)
+        model.learn(1024)
+        return [p.detach().numpy().copy() for p in model.policy.parameters()]
+
+    first, second = trained(), trained()
+    for a, b in zip(first, second, strict=True):
+        np.testing.assert_array_equal(a, b)
