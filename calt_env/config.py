@@ -123,8 +123,10 @@ class TransportConfig:
     w_agent_velocity: float = 0.5  # per (m/s)^2 of |x_i' - v_d|^2
     w_squeeze: float = 0.1  # per N^2 of |f_i,xy - f_i,xy^d|^2
     w_action: float = 0.01  # per unit^2 of the normalized action
-    # Subtracted from every agent's reward at a terminating step. The per-step rewards are
-    # negative, so without it ending an episode early (e.g. by rolling over) would pay.
+    # The cost of one agent-step is clipped here: every reward lies in [-max_step_cost, 0].
+    max_step_cost: float = 10.0
+    # At a terminating step k of max_steps T every agent pays max_step_cost (T - k + 1), what
+    # the rest of the episode could cost at most, plus this: ending early never pays.
     termination_penalty: float = 100.0
     # --- episode end ----------------------------------------------------------------------
     max_deformation: float = 0.25  # m: beyond it the payload is torn loose
@@ -227,6 +229,7 @@ class TransportConfig:
             "termination_penalty",
         ):
             _positive(name, getattr(self, name), allow_zero=True)
+        _positive("max_step_cost", self.max_step_cost)
         if self.failure_agent is not None and (
             not isinstance(self.failure_agent, (int, np.integer))
             or isinstance(self.failure_agent, bool)

@@ -19,7 +19,6 @@ from calt_env.task_kernel import (  # noqa: F401 (re-exported)
     MAX_STEPS,
     NON_FINITE,
     OBS_LIMIT,
-    REWARD_FLOOR,
     ROLL,
 )
 
@@ -32,7 +31,7 @@ REASONS = (
     "non_finite",
     "max_steps",  # truncation
 )
-# The codes (DEFORMATION ... MAX_STEPS), REWARD_FLOOR and OBS_LIMIT are defined next to
+# The codes (DEFORMATION ... MAX_STEPS) and OBS_LIMIT are defined next to
 # the kernel that applies them and re-exported here.
 
 
@@ -111,7 +110,9 @@ class TransportTask:
     Observation: see observation_layout; float32, saturated at +-OBS_LIMIT.
     Reward per agent: -(w_payload |x_c' - v_d|^2 + w_agent |x_i' - v_d|^2 + w_squeeze
     |f_i,xy - f_i^d|^2 + w_action |a_i|^2), a_i the normalized action, clipped to
-    [REWARD_FLOOR, 0], minus termination_penalty at a terminating step.
+    [-max_step_cost, 0]. A terminating step at step k of max_steps T also costs
+    max_step_cost (T - k + 1) + termination_penalty: at least what the rest of the episode
+    could cost at the reward floor, so no policy gains by ending an episode.
     Termination (codes of REASONS): a non-finite state, else a deformation over
     max_deformation of an attached agent, else two quadrotors closer than min_separation,
     else a roll over max_roll; truncation after max_steps.
@@ -148,6 +149,7 @@ class TransportTask:
                 config.w_squeeze,
                 config.w_action,
                 config.termination_penalty,
+                config.max_step_cost,
             ],
             dtype=float,
         )

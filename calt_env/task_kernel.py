@@ -8,7 +8,8 @@ a numpy statement of the observation, reward and termination as this kernel's or
      quantities: end-effector position and velocity, deformation, contact force, condition);
   4. the clock (t += dt, steps += 1), then the observation (B, N, obs_dim) float32 at
      t + dt, saturated at +-OBS_LIMIT (a non-finite entry reads 0);
-  5. the termination reason and the reward (B, N).
+  5. the termination reason and the reward (B, N): the step cost clipped at max_step_cost,
+     and at a terminating step the cost of every step the episode had left at that cap.
 
 One dispatch and one pass over memory replace a dozen numpy passes; at B = 1 the dispatch is
 most of the cost, so the arguments come in a few tuples.
@@ -22,12 +23,11 @@ from pathlib import Path
 
 from numba import njit, prange
 
-from calt_env.physics import kernel
+from calt_env.physics import kernel, threads
 
 # Observation bound, in SI units, for every field: far beyond any state an episode survives
 # (a force of 1e6 N, a speed of 1e6 m/s); observations saturate there, like a sensor's range.
 OBS_LIMIT = 1e6
-REWARD_FLOOR = -1e6  # rewards are clipped here; only a non-finite state can reach it
 DEFORMATION, COLLISION, ROLL, NON_FINITE, MAX_STEPS = 1, 2, 3, 4, 5  # of task.REASONS
 
 
@@ -122,14 +122,17 @@ def _reason(b, state, derived, attached, limits):
 
 
 @njit(cache=True)
-def _reward_env(b, vc, velocity, force, v_d, action, squeeze, weights, terminated, reward):
-    """reward[b] (N,): -(w_p |x_c' - v_d|^2 + w_a |x_i' - v_d|^2 + w_s |f_i,xy - f_i^d|^2
-    + w_u |a_i|^2) clipped to [REWARD_FLOOR, 0] (REWARD_FLOOR where not finite), minus the
-    termination penalty when `terminated`."""
+def _reward_env(b, vc, velocity, force, v_d, action, squeeze, weights, code, steps_left, reward):
+    """reward[b] (N,): -min(c, max_step_cost), c = w_p |x_c' - v_d|^2 + w_a |x_i' - v_d|^2
+    + w_s |f_i,xy - f_i^d|^2 + w_u |a_i|^2 (-max_step_cost where c is not finite). At a
+    terminating step (code > 0) every agent also pays max_step_cost for each of the
+    steps_left steps the episode would still have had, this one included, plus the
+    termination penalty: more than any continuation could cost, so ending early never pays."""
     w_payload, w_agent, w_squeeze, w_action = weights[0], weights[1], weights[2], weights[3]
-    penalty = weights[4]
+    penalty, max_cost = weights[4], weights[5]
     e0, e1, e2 = vc[b, 0] - v_d[b, 0], vc[b, 1] - v_d[b, 1], vc[b, 2] - v_d[b, 2]
     payload_err = e0 * e0 + e1 * e1 + e2 * e2
+    end = max_cost * steps_left + penalty if code > 0 else 0.0
     for n in range(velocity.shape[1]):
         agent_err, effort = 0.0, 0.0
         for k in range(3):
@@ -143,12 +146,9 @@ def _reward_env(b, vc, velocity, force, v_d, action, squeeze, weights, terminate
             + w_squeeze * (s0 * s0 + s1 * s1)
             + w_action * effort
         )
-        r = -cost
-        if not r >= REWARD_FLOOR:  # also NaN
-            r = REWARD_FLOOR
-        elif r > 0.0:
-            r = 0.0
-        reward[b, n] = r - penalty if terminated else r
+        if not cost <= max_cost:  # also NaN
+            cost = max_cost
+        reward[b, n] = -cost - end
 
 
 def _source_key(module) -> int:
@@ -188,9 +188,11 @@ def _make_step(parallel: bool):
             observe_env(b, b, sim, v_d_next, noise, task, obs)
             code = _reason(b, state, derived, attached, task[3])
             reason[b] = MAX_STEPS if code == 0 and steps[b] >= max_steps else code
+            steps_left = max(max_steps - steps[b] + 1, 1)
             _reward_env(
-                b, state[2], velocity, force, v_d_next, clipped, task[0], task[2], code > 0, reward
-            )
+                b, state[2], velocity, force, v_d_next, clipped, task[0], task[2], code,
+                steps_left, reward,
+            )  # fmt: skip
 
     return step_envs
 
@@ -212,14 +214,17 @@ def step(action, scale, clipped, command, physics, state, derived, extra, task, 
              time (B,) s and steps (B,) int64, both advanced here, force noise (B, N, 3),
              dt s, max_steps);
     task = (squeeze setpoints (N, 2) N, layout (7,) int64: offsets of velocity, force, v_d,
-            squeeze, configuration, time, integral (-1 when absent), weights (5,): payload,
-            agent, squeeze, action, termination penalty, limits (3,): max_deformation m,
-            max_roll rad, min_separation m, has_noise);
+            squeeze, configuration, time, integral (-1 when absent), weights (6,): payload,
+            agent, squeeze, action, termination penalty, max_step_cost, limits (3,):
+            max_deformation m, max_roll rad, min_separation m, has_noise);
     out = (obs (B, N, obs_dim) float32, reward (B, N), reason (B,) int64: MAX_STEPS when
            the episode reached max_steps without terminating).
     """
-    run = _step_parallel if action.shape[0] >= kernel.PARALLEL_MIN_ENVS else _step_serial
-    run(action, scale, clipped, command, physics, state, derived, extra, task, out)
+    args = (action, scale, clipped, command, physics, state, derived, extra, task, out)
+    if action.shape[0] >= kernel.PARALLEL_MIN_ENVS:
+        threads.call(_step_parallel, _step_serial, *args)
+    else:
+        _step_serial(*args)
 
 
 @njit(cache=True)

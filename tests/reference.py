@@ -174,9 +174,8 @@ def task_termination(config, sim) -> np.ndarray:
 
 
 def task_reward(config, sim, action: np.ndarray, terminated: np.ndarray) -> np.ndarray:
-    """Per-agent reward (B, N) for the clipped normalized action (B, N, 3)."""
-    from calt_env.task import REWARD_FLOOR
-
+    """Per-agent reward (B, N) for the clipped normalized action (B, N, 3), after the clock
+    has advanced (sim.steps counts the step being rewarded)."""
     v_d = sim.desired_velocity()
     payload_err = np.sum((sim.payload_velocity - v_d) ** 2, axis=-1)
     agent_err = np.sum((sim.ee_velocity - v_d[:, None, :]) ** 2, axis=-1)
@@ -189,7 +188,9 @@ def task_reward(config, sim, action: np.ndarray, terminated: np.ndarray) -> np.n
         + config.w_squeeze * squeeze_err
         + config.w_action * np.sum(action**2, axis=-1)
     )
+    cap = config.max_step_cost
     with np.errstate(invalid="ignore"):
-        reward = np.clip(-cost, REWARD_FLOOR, 0.0)
-    reward = np.where(np.isfinite(reward), reward, REWARD_FLOOR)
-    return reward - config.termination_penalty * terminated[:, None]
+        cost = np.where(cost <= cap, cost, cap)  # NaN too
+    steps_left = np.maximum(config.max_steps - sim.steps + 1, 1)
+    end = cap * steps_left + config.termination_penalty
+    return -cost - np.where(terminated, end, 0.0)[:, None]
