@@ -101,6 +101,16 @@ def rollout(
     )
 
 
+def episode_masses(
+    scenario: str | TransportConfig, seed: int, n_envs: int, **overrides: Any
+) -> np.ndarray:
+    """The payload masses (B,) kg that rollout(scenario, seed=seed, n_envs=n_envs) draws, for
+    an oracle that is given the true mass."""
+    batch = TransportBatch(scenarios.make(scenario, **overrides), n_envs=n_envs)
+    batch.reset(seed)
+    return batch.sim.params.payload_mass.copy()
+
+
 _FIELDS = {
     "payload_position": ("payload_position", (3,)),
     "payload_velocity": ("payload_velocity", (3,)),
@@ -142,21 +152,33 @@ def _expand(mask: np.ndarray, like: np.ndarray) -> np.ndarray:
 
 
 # --- metrics -----------------------------------------------------------------------------
-VELOCITY_BAND = 0.02  # settling band: 2 % of |v_d|
-VELOCITY_FLOOR = 1e-3  # m/s, the band's floor where v_d is (near) zero
+# Velocity settling band: max(VELOCITY_BAND |v_d|, VELOCITY_FLOOR). 5 % and 1 cm/s are what a
+# learned policy can reach and the reward can see: at v_d = 0.2 m/s a band of 2 % (4 mm/s)
+# moved the known-mass law from always to never settled under a bias that changed its return
+# by 0.7 %.
+VELOCITY_BAND = 0.05
+VELOCITY_FLOOR = 0.01  # m/s
 MASS_BAND = 0.01  # settling band: 1 % of M_c
+STEADY_STATE_SHARE = 0.25  # the steady-state error averages the last quarter of the horizon
 
 
-def metrics(record: RolloutRecord) -> dict[str, np.ndarray]:
+def metrics(
+    record: RolloutRecord,
+    velocity_band: float = VELOCITY_BAND,
+    velocity_floor: float = VELOCITY_FLOOR,
+) -> dict[str, np.ndarray]:
     """Per-environment metrics (B,), over the samples where the episode was running.
 
     payload_velocity_rmse, agent_velocity_rmse (m/s): RMS of |x' - v_d|;
+    steady_state_velocity_error (m/s): mean |x_c' - v_d| over the live samples of the last
+    quarter of the horizon (NaN for an episode that ended before it);
     squeeze_force_rmse (N): RMS of |f_i,xy - f_i,xy^d|; weight_error (N): |sum_i f_iz - M_c g|
     at the last live sample; velocity_settling_time (s): the first time after which
-    |x_c' - v_d| stays within 2 % of |v_d| (inf if never); mass_settling_time (s): the same
-    for |sum Mhat - M_c| within 1 % of M_c; final_mass_error: |sum Mhat - M_c| / M_c at the
-    end (NaN without estimates); success: 1 if the episode was not terminated; return: sum
-    over time of the agents' mean reward.
+    |x_c' - v_d| stays within max(velocity_band |v_d|, velocity_floor) (default 5 % and
+    0.01 m/s; inf if never); mass_settling_time (s): the same for |sum Mhat - M_c| within 1 %
+    of M_c; final_mass_error: |sum Mhat - M_c| / M_c at the end (NaN without estimates);
+    success: 1 if the episode was not terminated; return: sum over time of the agents' mean
+    reward.
     """
     r = record
     live = r.alive  # (T, B)
@@ -175,12 +197,10 @@ def metrics(record: RolloutRecord) -> dict[str, np.ndarray]:
         "velocity_settling_time": settling_time(
             r.time,
             v_err,
-            VELOCITY_BAND
-            * np.maximum(
-                np.linalg.norm(r.desired_velocity, axis=-1), VELOCITY_FLOOR / VELOCITY_BAND
-            ),
+            np.maximum(velocity_band * np.linalg.norm(r.desired_velocity, axis=-1), velocity_floor),
             live,
         ),
+        "steady_state_velocity_error": _tail_mean(r.time, v_err, live),
         "success": np.array(
             [reason in (None, "max_steps") for reason in r.termination_reason], dtype=float
         ),
@@ -206,6 +226,16 @@ def summarize(per_env: dict[str, np.ndarray]) -> dict[str, float]:
     settle = per_env["velocity_settling_time"]
     out["settled_fraction"] = float(np.isfinite(settle).mean())
     return out
+
+
+def _tail_mean(time: np.ndarray, err: np.ndarray, live: np.ndarray) -> np.ndarray:
+    """Mean of err (T, B) over the live samples of the last STEADY_STATE_SHARE of the
+    horizon time (T,); NaN where none is live."""
+    tail = (time >= time[-1] * (1.0 - STEADY_STATE_SHARE))[:, None] & live
+    count = tail.sum(axis=0)
+    total = np.where(tail, err, 0.0).sum(axis=0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(count > 0, total / np.maximum(count, 1), np.nan)
 
 
 def _rms(err: np.ndarray, live: np.ndarray) -> np.ndarray:

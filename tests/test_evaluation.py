@@ -229,6 +229,26 @@ def test_termination_reasons(overrides, reason):
 
 
 # --- metrics on hand-built records ------------------------------------------------------------
+# The synthetic expectations below were worked out for a 2 % band with a 1 mm/s floor.
+PAPER_BAND = {"velocity_band": 0.02, "velocity_floor": 1e-3}
+
+
+def test_default_band_and_steady_state_error():
+    """Default band max(5 % |v_d|, 0.01 m/s): env 0's error (v_d = 0.2 m/s, band 0.01) is
+    last above it at k = 2 (0.05), so it settles at 0.3 s. The steady-state error averages
+    the last quarter of the 1 s horizon (t >= 0.75 s: k = 8, 9, 10); env 1 ended at k = 5,
+    before that quarter, so it has none."""
+    rec = synthetic_record()
+    rec.payload_velocity[8:, 0, 1] = [0.003, 0.006, 0.009]
+    m = metrics(rec)
+    assert m["velocity_settling_time"][0] == pytest.approx(0.3)
+    assert m["steady_state_velocity_error"][0] == pytest.approx(0.006)
+    assert math.isnan(m["steady_state_velocity_error"][1])
+    # a 1 % band with a 1 cm/s floor leaves the same band at 0.2 m/s; 2 % and 1 mm/s do not
+    assert metrics(rec, velocity_band=0.01)["velocity_settling_time"][0] == pytest.approx(0.3)
+    assert metrics(rec, **PAPER_BAND)["velocity_settling_time"][0] > 0.3
+
+
 def synthetic_record() -> RolloutRecord:
     """T = 11 samples (dt = 0.1 s), B = 2, N = 2. Env 0 runs to the horizon with v_d =
     (0.2, 0, 0); env 1 has v_d = 0 and is terminated after sample 5 (alive for k < 6); its
@@ -290,7 +310,7 @@ def synthetic_record() -> RolloutRecord:
 
 
 def test_metrics_on_a_synthetic_record():
-    m = metrics(synthetic_record())
+    m = metrics(synthetic_record(), **PAPER_BAND)
     e0 = np.array([0.2, 0.1, 0.05, 0.01, 0.003, 0.005, 0.002, 0.001, 0.0, 0.0, 0.0])
     e1 = np.array([0.01, 0.0005, 0.0, 0.0, 0.0, 0.0])
     np.testing.assert_allclose(
@@ -331,7 +351,7 @@ def test_settling_time_edge_cases():
     rec.payload_velocity[-1, 1, 1] = 0.0011  # ... except at the last sample
     rec.mass_estimates[:] = 0.25
     rec.mass_estimates[:, 1] = 0.5
-    m = metrics(rec)
+    m = metrics(rec, **PAPER_BAND)
     np.testing.assert_array_equal(m["velocity_settling_time"], [0.0, np.inf])
     np.testing.assert_array_equal(m["mass_settling_time"], [0.0, 0.0])
     np.testing.assert_array_equal(m["success"], [1.0, 1.0])  # "max_steps" is a success
@@ -340,7 +360,7 @@ def test_settling_time_edge_cases():
 def test_metrics_without_estimates_and_summarize():
     rec = synthetic_record()
     rec.mass_estimates = None
-    m = metrics(rec)
+    m = metrics(rec, **PAPER_BAND)
     assert np.all(np.isnan(m["mass_settling_time"])) and np.all(np.isnan(m["final_mass_error"]))
     s = summarize(m)
     assert s["velocity_settling_time"] == pytest.approx(0.6)  # the settled one only
