@@ -14,6 +14,11 @@ DEFAULT_VELOCITY_GAIN = 0.1  # K_i, m/(s N): Sec. 6
 # 6 kg agents, k = 100 N/m, 0.5 kg). k is unknown to the controller, so this is a rule of
 # thumb; 80 keeps most of that decay while the estimates adapt faster than at 120.
 DEFAULT_FORCE_GAIN = 80.0
+# Gains tried by tune_gain_on_reward: a log grid around each level's default.
+GAIN_GRID = {
+    "velocity": tuple(np.geomspace(0.02, 2.0, 21)),  # K_i, m/(s N)
+    "force": tuple(np.geomspace(10.0, 800.0, 21)),  # Gamma_i, N s/m
+}
 
 
 class KnownMassController:
@@ -56,3 +61,25 @@ def _gain(gain, spec: TaskSpec):
     if np.any(gain <= 0.0) or not np.all(np.isfinite(gain)):
         raise ValueError(f"gain: must be finite and > 0, got {gain!r}")
     return gain
+
+
+def tune_gain_on_reward(
+    scenario, seed: int, episodes: int = 32, grid: tuple[float, ...] | None = None, **overrides
+) -> tuple[float, dict[float, float]]:
+    """The gain of KnownMassController with the highest mean return on `episodes` seeded
+    episodes of the scenario (a reference tuned on the benchmark's own reward, as a learner
+    would be), and every gain's mean return. Tune on validation episodes, never on the test
+    episodes a table reports. grid: gains to try (default GAIN_GRID of the action mode).
+    Returns (best gain, {gain: mean return})."""
+    from calt_env import scenarios
+    from calt_env.evaluation import episode_masses, metrics, rollout
+
+    config = scenarios.make(scenario, **overrides)
+    masses = episode_masses(config, seed, episodes)
+    grid = GAIN_GRID[config.action_mode] if grid is None else grid
+    returns = {}
+    for gain in grid:
+        record = rollout(KnownMassController(masses, gain=gain), config, seed=seed, n_envs=episodes)
+        returns[float(gain)] = float(metrics(record)["return"].mean())
+    best = max(returns, key=returns.__getitem__)
+    return best, returns
