@@ -1,163 +1,426 @@
-"""The RL-versus-baseline benchmark: one command trains, evaluates and writes the table.
+"""The RL benchmark: learners against the paper's adaptive law, over seeds, with intervals.
 
-    python -m train.benchmark [--timesteps 300000] [--episodes 100] [--runs runs/benchmark]
-        [--models benchmarks/models] [--doc docs/benchmarks.md] [--only a,b]
+    python -m train.benchmark [--workers 2] [--only a,b] [--learners none,integral]
+        [--seeds 5] [--scale 1.0] [--reuse] [--quick]
 
-For each setting it trains PPO without memory and with memory (the velocity-error integral
-observation), evaluates them with the AdaptiveController, the KnownMassController oracle and
-the zero policy on the same seeded episodes, and writes the table (between this command's
-markers in --doc), the learning curves (PNG beside the doc), and the trained models with
-their run.json (small: kept in --models so the table can be re-evaluated without training).
+The protocol (train/protocol.py):
+  * settings (a)-(d), each drawing every episode's initial condition (and in (b) the mass);
+  * learners: PPO memoryless, PPO with the velocity-error integral observation, RecurrentPPO;
+    hyperparameters from train/hyperparameters.json (python -m train.tune) where tuned, else
+    train.ppo.PPOSettings' defaults;
+  * TRAIN_SEEDS training runs per (setting, learner); the final policy of each is scored on
+    the TEST_SEED held-out episodes, the same ones every scripted controller is scored on;
+    learning curves and the tuned reference's gain use the VALIDATION_SEED episodes;
+  * scores normalized (0: zero policy, 1: the true-mass law with its gain tuned on the
+    reward); IQM with stratified-bootstrap 95 % intervals over training seeds, and the
+    probability of improvement over the adaptive law (train/stats.py, rliable).
+It writes a section of --doc (between its markers), learning curves (PNG beside it), and the
+trained models with their run.json under --models. `--quick` runs the same pipeline tiny.
 """
 
 from __future__ import annotations
 
 import argparse
 import csv
+import functools
 import json
+import math
+import os
 import shutil
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import Any
+
+import numpy as np
 
 from benchmarks.report import write_section
-from train.evaluate import COLUMNS, baseline_policies, evaluate_policies
-from train.policies import ModelPolicy
-from train.ppo import EVAL_SEED, env_overrides, load, train
-
-# (key, title, scenario, overrides). (b) uses the quadrotor-altitude inverse: with the
-# paper's (x, y, roll) the arm cannot reach far enough down for heavy payloads, for any
-# controller (docs/paper.md, "A limit of the kinematic level").
-SETTINGS = (
-    ("a", "paper-5.1, fixed mass 0.5 kg", "paper-5.1", {}),
-    (
-        "b",
-        "unknown mass 0.2-2 kg (paper-5.1, altitude inverse)",
-        "paper-5.1",
-        {"payload_mass": (0.2, 2.0), "inverse_coordinates": (0, 1, 2)},
-    ),
-    ("c", "the 5.2 turn", "paper-5.2", {}),
-    ("d", "N = 4 ring", "ring", {"n_agents": 4}),
+from train.protocol import (
+    LEARNERS,
+    RECURRENT_SHARE,
+    SETTINGS,
+    TEST_EPISODES,
+    TEST_SEED,
+    TRAIN_SEEDS,
+    VALIDATION_SEED,
+    Setting,
+    tuned_hyperparameters,
 )
-VARIANTS = (("none", "PPO, memoryless"), ("integral", "PPO, with memory (error integral)"))
+
 START, END = "<!-- rl-benchmark:start -->", "<!-- rl-benchmark:end -->"
+ADAPTIVE, ZERO, PAPER_REF, TUNED_REF = "adaptive", "zero", "known_mass", "known_mass_tuned"
+# Per-episode metrics kept for every policy (calt_env.evaluation.metrics).
+KEPT = (
+    "return",
+    "success",
+    "steady_state_velocity_error",
+    "payload_velocity_rmse",
+    "velocity_settling_time",
+)
+QUICK = dict(seeds=2, episodes=4, eval_episodes=2, timesteps=1024, n_envs=2, n_steps=32)
 
 
-def run_setting(key: str, scenario: str, overrides: dict, args) -> tuple[dict, dict]:
-    """Train both variants of one setting; return (results by row, run.json by variant)."""
-    results, runs = {}, {}
-    for memory, label in VARIANTS:
-        run_dir = args.runs / f"{key}_{memory}"
-        if args.reuse and (run_dir / "model.zip").exists():
-            run = json.loads((run_dir / "run.json").read_text())
-        else:
-            run = train(
-                scenario,
-                args.timesteps,
-                args.n_envs,
-                args.seed,
-                run_dir,
-                memory,
-                overrides,
-                n_steps=args.n_steps,
-                eval_freq=args.eval_freq,
-                eval_episodes=args.eval_episodes,
-                progress_bar=False,
-            )
-        model, normalizer, run = load(run_dir)
-        row = evaluate_policies(
-            {label: ModelPolicy(model, normalizer)},
-            scenario,
-            env_overrides(overrides, memory),
-            EVAL_SEED,
-            args.episodes,
-        )
-        row[label].update(wall_clock_s=run["wall_clock_s"], timesteps=run["timesteps"])
-        results.update(row)
-        runs[memory] = run
-        keep = args.models / f"{key}_{memory}"
-        keep.mkdir(parents=True, exist_ok=True)
-        for name in ("model.zip", "vecnormalize.pkl", "run.json", "eval.csv"):
-            shutil.copy(run_dir / name, keep / name)
-    base_kw = env_overrides(overrides, "none")
-    results.update(
-        evaluate_policies(
-            baseline_policies(scenario, base_kw, EVAL_SEED, args.episodes),
-            scenario,
-            base_kw,
-            EVAL_SEED,
-            args.episodes,
-        )
+@dataclass(frozen=True)
+class Job:
+    """One training run and its held-out evaluation."""
+
+    setting: str
+    learner: str
+    seed: int
+    timesteps: int
+    run_dir: str
+    hyperparameters: dict
+    eval_freq: int
+    eval_episodes: int
+    test_episodes: int
+    reuse: bool
+
+
+def run_job(job: Job) -> dict[str, Any]:
+    """Train (or reuse) one run and score its final policy on the held-out episodes; runs in
+    a worker process with one torch and one numba thread."""
+    import torch
+
+    from calt_env.evaluation import metrics, rollout
+    from train.ppo import load_policy, train
+
+    torch.set_num_threads(1)
+    run_dir = Path(job.run_dir)
+    result_path = run_dir / "result.json"
+    if job.reuse and result_path.exists():
+        return json.loads(result_path.read_text())
+    setting = SETTINGS[job.setting]
+    start = time.perf_counter()
+    train(
+        setting.scenario,
+        job.timesteps,
+        job.seed,
+        run_dir,
+        job.learner,
+        setting.overrides,
+        job.hyperparameters,
+        eval_freq=job.eval_freq,
+        eval_episodes=job.eval_episodes,
+        progress_bar=False,
     )
-    return results, runs
-
-
-def table(results: dict[str, dict]) -> str:
-    cols = COLUMNS + (
-        ("wall_clock_s", "training (s)", "{:.0f}"),
-        ("timesteps", "timesteps", "{:,.0f}"),
+    policy = load_policy(run_dir)
+    record = rollout(
+        policy, setting.scenario, seed=TEST_SEED, n_envs=job.test_episodes, **policy.env_overrides
     )
+    per_episode = metrics(record)
+    result = {
+        "job": asdict(job),
+        "run": policy.run,
+        "wall_clock_s": round(time.perf_counter() - start, 1),
+        "episodes": {k: [_finite_or_none(v) for v in per_episode[k]] for k in KEPT},
+    }
+    result_path.write_text(json.dumps(result))
+    return result
+
+
+def _finite_or_none(value: float) -> float | None:
+    return float(value) if math.isfinite(value) else None
+
+
+def baseline_rows(setting: Setting, seed: int, episodes: int) -> dict[str, dict[str, Any]]:
+    """Per-episode metrics of the scripted policies on the `seed` episodes, and the gain the
+    tuned reference found on the validation episodes."""
+    from baselines import AdaptiveController, KnownMassController, ZeroPolicy
+    from baselines.known_mass import DEFAULT_FORCE_GAIN, DEFAULT_VELOCITY_GAIN
+    from calt_env import scenarios
+    from calt_env.evaluation import episode_masses, metrics, rollout
+
+    config = scenarios.make(setting.scenario, **setting.overrides)
+    gain = tuned_gain(setting.key)
+    paper_gain = DEFAULT_VELOCITY_GAIN if config.action_mode == "velocity" else DEFAULT_FORCE_GAIN
+    masses = episode_masses(config, seed, episodes)
+    policies = {
+        ZERO: (ZeroPolicy(), "zero action"),
+        ADAPTIVE: (AdaptiveController(), "adaptive law (paper, Sec. 3)"),
+        PAPER_REF: (
+            KnownMassController(masses),
+            f"true-mass law, paper gain K = {paper_gain:g}",
+        ),
+        TUNED_REF: (
+            KnownMassController(masses, gain=gain),
+            f"true-mass law, gain tuned on reward (K = {gain:.3g})",
+        ),
+    }
+    rows = {}
+    for name, (policy, label) in policies.items():
+        m = metrics(rollout(policy, config, seed=seed, n_envs=episodes))
+        rows[name] = {
+            "label": label,
+            "episodes": {k: [_finite_or_none(v) for v in m[k]] for k in KEPT},
+        }
+    rows[TUNED_REF]["gain"] = gain
+    return rows
+
+
+@functools.cache
+def tuned_gain(key: str) -> float:
+    """The true-mass law's gain with the best mean return on 32 validation episodes."""
+    from baselines.known_mass import tune_gain_on_reward
+
+    setting = SETTINGS[key]
+    return tune_gain_on_reward(setting.scenario, VALIDATION_SEED, 32, **setting.overrides)[0]
+
+
+def validation_scale(setting: Setting, episodes: int) -> tuple[float, float]:
+    """Mean validation return of the zero policy and of the tuned reference on the
+    `episodes` validation episodes the learning curves are evaluated on."""
+    rows = baseline_rows(setting, VALIDATION_SEED, episodes)
+    return _mean(rows[ZERO]["episodes"]["return"]), _mean(rows[TUNED_REF]["episodes"]["return"])
+
+
+def _mean(values: list[float | None]) -> float:
+    finite = [v for v in values if v is not None]
+    return float(np.mean(finite)) if finite else float("nan")
+
+
+def summarize_episodes(episodes: dict[str, list]) -> dict[str, float]:
+    """Means over episodes (settling time over the settled ones, with the settled share)."""
+    out = {k: _mean(v) for k, v in episodes.items()}
+    settle = episodes["velocity_settling_time"]
+    out["settled_fraction"] = sum(v is not None for v in settle) / len(settle)
+    return out
+
+
+def _fmt_ci(point: float, low: float, high: float, digits: int = 2) -> str:
+    return f"{point:.{digits}f} [{low:.{digits}f}, {high:.{digits}f}]"
+
+
+def setting_section(
+    setting: Setting, baselines: dict, results: dict[str, list[dict]], curve_png: str
+) -> tuple[str, dict[str, np.ndarray]]:
+    """The markdown of one setting and its score columns {policy: (runs,)}."""
+    from train.stats import iqm_with_ci, normalized_score, probability_of_improvement
+
+    zero = _mean(baselines[ZERO]["episodes"]["return"])
+    reference = _mean(baselines[TUNED_REF]["episodes"]["return"])
+    scores: dict[str, np.ndarray] = {}
+    rows: list[tuple[str, str, dict[str, float], int]] = []
+    for name, row in baselines.items():
+        summary = summarize_episodes(row["episodes"])
+        scores[name] = normalized_score(np.array([summary["return"]]), zero, reference)
+        rows.append((name, row["label"], summary, 1))
+    for learner, runs in results.items():
+        summaries = [summarize_episodes(r["episodes"]) for r in runs]
+        returns = np.array([s["return"] for s in summaries])
+        scores[learner] = normalized_score(returns, zero, reference)
+        pooled = {k: [v for r in runs for v in r["episodes"][k]] for k in KEPT}
+        summary = summarize_episodes(pooled)
+        summary["worst_success"] = min(s["success"] for s in summaries)
+        rows.append((learner, LEARNERS[learner], summary, len(runs)))
+    iqm = iqm_with_ci({k: v[:, None] for k, v in scores.items()})
     lines = [
-        "| policy | " + " | ".join(t for _, t, _ in cols) + " |",
-        "|" + " --- |" * (len(cols) + 1),
+        f"### ({setting.key}) {setting.title}",
+        "",
+        f"`{setting.scenario}` with `{_overrides_text(setting.overrides)}`. Agent-steps per "
+        "training run: "
+        + ", ".join(f"{LEARNERS[k]} {runs[0]['run']['timesteps']:,}" for k, runs in results.items())
+        + ".",
+        "",
+        "| policy | runs | score IQM [95 % CI] | return | success (worst run) | "
+        "steady-state error (m/s) | settled | settling (s) | P(better than adaptive) [95 % CI] |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
-    for name, summary in results.items():
-        cells = [fmt.format(summary[k]) if k in summary else "-" for k, _, fmt in cols]
-        lines.append(f"| {name} | " + " | ".join(cells) + " |")
-    return "\n".join(lines)
+    adaptive = scores[ADAPTIVE][:, None]
+    for name, label, s, n_runs in rows:
+        point, low, high = iqm[name]
+        worst = f" ({s['worst_success']:.0%})" if "worst_success" in s else ""
+        if name in results:
+            poi = _fmt_ci(*probability_of_improvement(scores[name][:, None], adaptive))
+        else:
+            poi = "-"
+        settle = (
+            "-" if math.isnan(s["velocity_settling_time"]) else f"{s['velocity_settling_time']:.2f}"
+        )
+        lines.append(
+            f"| {label} | {n_runs} | {_fmt_ci(point, low, high)} | {s['return']:.2f} | "
+            f"{s['success']:.0%}{worst} | {s['steady_state_velocity_error']:.4f} | "
+            f"{s['settled_fraction']:.0%} | {settle} | {poi} |"
+        )
+    lines += ["", f"![learning curves]({curve_png})", ""]
+    return "\n".join(lines), scores
 
 
-def plot_curves(key: str, title: str, results: dict, args, path: Path) -> None:
-    """Evaluation return against timesteps for both variants, with the baselines as lines."""
+def _overrides_text(overrides: dict) -> str:
+    return ", ".join(f"{k}={v}" for k, v in overrides.items()) or "no overrides"
+
+
+def aggregate_section(all_scores: dict[str, dict[str, np.ndarray]], learners: list[str]) -> str:
+    """IQM over every (seed, setting) score, and P(better than adaptive) over settings."""
+    from train.stats import iqm_with_ci, probability_of_improvement
+
+    keys = sorted(all_scores)
+    matrices = {}
+    for name in [*learners, ADAPTIVE, PAPER_REF]:
+        columns = [all_scores[k][name] for k in keys]
+        runs = min(len(c) for c in columns)
+        matrices[name] = np.stack([c[:runs] for c in columns], axis=1)  # (runs, settings)
+    iqm = iqm_with_ci(matrices)
+    lines = [
+        f"### All settings ({', '.join(keys)})",
+        "",
+        "| policy | score IQM [95 % CI] | P(better than adaptive) [95 % CI] |",
+        "| --- | --- | --- |",
+    ]
+    for name, matrix in matrices.items():
+        poi = "-"
+        if name in learners:
+            poi = _fmt_ci(*probability_of_improvement(matrix, matrices[ADAPTIVE]))
+        label = LEARNERS.get(
+            name, {ADAPTIVE: "adaptive law", PAPER_REF: "true-mass law, paper gain"}.get(name, name)
+        )
+        lines.append(f"| {label} | {_fmt_ci(*iqm[name])} | {poi} |")
+    return "\n".join(lines) + "\n"
+
+
+def plot_curves(
+    setting: Setting, results: dict[str, list[dict]], scale: tuple[float, float], path: Path
+) -> None:
+    """Validation score against agent-steps: IQM over seeds with its 95 % CI band."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
+
+    from train.stats import iqm_curve_with_ci, normalized_score
 
     fig = Figure(figsize=(6.4, 4.0), dpi=100, layout="constrained")
     FigureCanvasAgg(fig)
     ax = fig.add_subplot()
-    for memory, label in VARIANTS:
-        with (args.runs / f"{key}_{memory}" / "eval.csv").open() as f:
-            rows = list(csv.DictReader(f))
-        ax.plot(
-            [float(r["timesteps"]) for r in rows],
-            [float(r["return"]) for r in rows],
-            marker="o",
-            label=label,
-        )
-    for name in ("AdaptiveController", "KnownMassController", "zero"):
-        ax.axhline(
-            results[name]["return"],
-            ls="--",
-            lw=1,
-            label=name,
-            color={
-                "AdaptiveController": "tab:green",
-                "KnownMassController": "k",
-                "zero": "tab:gray",
-            }[name],
-        )
-    ax.set_xlabel("timesteps (agent-steps)")
-    ax.set_ylabel("evaluation return per agent")
-    ax.set_yscale("symlog")
-    ax.set_title(f"({key}) {title}")
+    for learner, runs in results.items():
+        curves = [_read_curve(Path(r["job"]["run_dir"]) / "eval.csv") for r in runs]
+        grid = np.unique(np.concatenate([c[0] for c in curves]))
+        values = np.stack([np.interp(grid, steps, ret) for steps, ret in curves])
+        score = normalized_score(values, *scale)
+        mid, low, high = iqm_curve_with_ci(score)
+        (line,) = ax.plot(grid, mid, label=f"{LEARNERS[learner]} ({len(runs)} seeds)")
+        ax.fill_between(grid, low, high, color=line.get_color(), alpha=0.25)
+    ax.axhline(1.0, color="k", ls="--", lw=1, label="true-mass law, tuned gain (1)")
+    ax.axhline(0.0, color="tab:gray", ls="--", lw=1, label="zero action (0)")
+    ax.set_xlabel("agent-steps")
+    ax.set_ylabel("validation score (IQM, 95 % CI)")
+    ax.set_ylim(-1.0, 1.2)
+    ax.set_title(f"({setting.key}) {setting.title}")
     ax.legend(fontsize=7)
     fig.savefig(path)
 
 
-def write_doc(sections: list[str], args) -> None:
+def _read_curve(path: Path) -> tuple[np.ndarray, np.ndarray]:
+    with path.open() as f:
+        rows = list(csv.DictReader(f))
+    return (
+        np.array([float(r["timesteps"]) for r in rows]),
+        np.array([float(r["return"]) for r in rows]),
+    )
+
+
+def plan(args) -> list[Job]:
+    """Every (setting, learner, seed) job of this invocation, the longest first."""
+    jobs = []
+    for key in args.only:
+        setting = SETTINGS[key]
+        for learner in args.learners:
+            share = RECURRENT_SHARE if learner == "recurrent" else 1.0
+            timesteps = args.timesteps or max(1, int(setting.timesteps * args.scale * share))
+            hp = tuned_hyperparameters(key, learner)
+            if args.quick:
+                hp.update(n_envs=QUICK["n_envs"], n_steps=QUICK["n_steps"])
+            for seed in TRAIN_SEEDS[: args.seeds]:
+                jobs.append(
+                    Job(
+                        setting=key,
+                        learner=learner,
+                        seed=seed,
+                        timesteps=timesteps,
+                        run_dir=str(args.runs / f"{key}_{learner}_s{seed}"),
+                        hyperparameters=hp,
+                        eval_freq=max(1, timesteps // args.curve_points),
+                        eval_episodes=args.eval_episodes,
+                        test_episodes=args.episodes,
+                        reuse=args.reuse,
+                    )
+                )
+    cost = {"recurrent": 3.0}
+    return sorted(jobs, key=lambda j: -j.timesteps * cost.get(j.learner, 1.0))
+
+
+def run_jobs(jobs: list[Job], workers: int) -> list[dict]:
+    """Run the jobs on `workers` spawned processes (fork is avoided on purpose: torch's
+    OpenMP state must not be inherited); print a line per finished job."""
+    import multiprocessing
+
+    done = []
+    start = time.perf_counter()
+    context = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
+        futures = {pool.submit(run_job, job): job for job in jobs}
+        for future in as_completed(futures):
+            job = futures[future]
+            result = future.result()
+            done.append(result)
+            ret = _mean(result["episodes"]["return"])
+            success = _mean(result["episodes"]["success"])
+            print(
+                f"[{len(done)}/{len(jobs)} {time.perf_counter() - start:7.0f} s] "
+                f"({job.setting}) {job.learner:9s} seed {job.seed}: test return {ret:9.2f}, "
+                f"success {success:.0%}, {result['wall_clock_s']:.0f} s",
+                flush=True,
+            )
+    return done
+
+
+def keep_models(results: list[dict], models: Path) -> None:
+    """Copy each run's model, statistics, run.json, eval.csv and result.json to `models`."""
+    for result in results:
+        src = Path(result["job"]["run_dir"])
+        dst = models / src.name
+        dst.mkdir(parents=True, exist_ok=True)
+        for name in ("model.zip", "vecnormalize.pkl", "run.json", "eval.csv", "result.json"):
+            shutil.copy(src / name, dst / name)
+
+
+def write_doc(args, sections: list[str], wall: float, total_steps: int) -> None:
+    quick = " --quick" if args.quick else ""
+    options = (
+        f"--workers {args.workers} --only {','.join(args.only)} --learners "
+        f"{','.join(args.learners)} --seeds {args.seeds} --scale {args.scale:g}{quick}"
+    )
     body = "\n".join(
         [
             START,
             "## RL against the paper's adaptive controller",
             "",
-            "Generated by `python -m train.benchmark` (options recorded below); every number",
-            "comes from that run on this machine. Each row is evaluated on the same "
-            f"{args.episodes} seeded episodes (seed {EVAL_SEED}); PPO shares one policy across the",
-            "agents (decentralized execution, local observations) and was trained with",
-            f"`python -m train.ppo --timesteps {args.timesteps} --n-envs {args.n_envs} --seed "
-            f"{args.seed} --n-steps {args.n_steps}` (plus `--memory integral` for the memory rows",
-            "and the setting's `--set` overrides; run.json beside each model lists them).",
-            f"Models: `{args.models}/<setting>_<memory>/`. Velocity RMSE is the payload's;",
-            "settling is to 2 % of |v_d| and averages the episodes that settled; return is per",
-            "agent. Training wall-clock is as measured, with whatever else the machine ran then.",
+            f"Generated by `python -m train.benchmark {options}` on this machine "
+            f"({os.cpu_count()} cores, {args.workers} training processes with 1 thread each): "
+            f"{total_steps:,} agent-steps of training in all, wall time {wall / 60:.0f} min "
+            "(the machine ran other work at the same time).",
+            "",
+            f"- **Seeds.** Training seeds {list(TRAIN_SEEDS[: args.seeds])}; learning curves and "
+            f"the tuned reference's gain use the validation episodes (seed {VALIDATION_SEED}, "
+            f"{args.eval_episodes} episodes); every row is scored on the same {args.episodes} "
+            f"held-out test episodes (seed {TEST_SEED}). Each setting draws every episode's "
+            "initial positions, angles and payload offset (and in (b) the mass), so the test "
+            "episodes all differ.",
+            "- **Score.** Normalized return: 0 is the zero action, 1 the true-mass law with its "
+            "gain tuned on the reward (a stronger reference than the paper's gain). Return is "
+            "per agent and episode. A termination costs the rest of the episode at the reward "
+            "floor, so ending early never pays.",
+            "- **Statistics** (train/stats.py, rliable): the IQM over training seeds of each "
+            "seed's mean score on the test episodes, with a stratified-bootstrap 95 % interval; "
+            "P(better than adaptive) is the probability that a training seed scores above the "
+            "(deterministic) adaptive law, with its bootstrap interval. Scripted rows are one "
+            "run; their interval is a point.",
+            "- **Metrics.** Steady-state error: mean |x_c' - v_d| over the last quarter of the "
+            "episode. Settled: the share of episodes whose payload velocity enters and stays in "
+            "max(5 % |v_d|, 0.01 m/s); settling averages those that settled. Success: no "
+            "termination.",
+            "- **Learners.** PPO (SB3) with one policy shared by the agents, local observations; "
+            "hyperparameters: `train/hyperparameters.json` where tuned (python -m train.tune), "
+            "else train.ppo.PPOSettings' defaults; each run's run.json lists them "
+            f"(`{args.models}/<setting>_<learner>_s<seed>/`).",
             "",
             *sections,
             END,
@@ -166,37 +429,77 @@ def write_doc(sections: list[str], args) -> None:
     write_section(args.doc, START, END, body)
 
 
-def main(argv: list[str] | None = None) -> None:
+def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(
         prog="python -m train.benchmark",
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    parser.add_argument("--timesteps", type=int, default=300_000)
-    parser.add_argument("--n-envs", type=int, default=16)
-    parser.add_argument("--n-steps", type=int, default=64)
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--episodes", type=int, default=100)
-    parser.add_argument("--eval-freq", type=int, default=50_000)
-    parser.add_argument("--eval-episodes", type=int, default=32)
+    parser.add_argument("--only", default="a,b,c,d", help="settings (default %(default)s)")
+    parser.add_argument(
+        "--learners", default=",".join(LEARNERS), help="learners (default %(default)s)"
+    )
+    parser.add_argument("--seeds", type=int, default=len(TRAIN_SEEDS), help="training seeds")
+    parser.add_argument("--scale", type=float, default=1.0, help="factor on every budget")
+    parser.add_argument("--timesteps", type=int, default=0, help="one budget for every run")
+    parser.add_argument("--workers", type=int, default=2, help="training processes")
+    parser.add_argument("--episodes", type=int, default=TEST_EPISODES, help="test episodes")
+    parser.add_argument("--eval-episodes", type=int, default=32, help="validation episodes")
+    parser.add_argument("--curve-points", type=int, default=10, help="evaluations per run")
     parser.add_argument("--runs", type=Path, default=Path("runs/benchmark"))
     parser.add_argument("--models", type=Path, default=Path("benchmarks/models"))
     parser.add_argument("--doc", type=Path, default=Path("docs/benchmarks.md"))
-    parser.add_argument("--only", default="", help="comma-separated setting keys (a,b,c,d)")
-    parser.add_argument("--reuse", action="store_true", help="reuse trained runs in --runs")
+    parser.add_argument("--reuse", action="store_true", help="reuse finished runs in --runs")
+    parser.add_argument("--quick", action="store_true", help="the same pipeline, tiny")
     args = parser.parse_args(argv)
-    only = set(filter(None, args.only.split(",")))
-    sections = []
-    for key, title, scenario, overrides in SETTINGS:
-        if only and key not in only:
-            continue
-        results, _ = run_setting(key, scenario, overrides, args)
+    args.only = [k for k in args.only.split(",") if k]
+    args.learners = [k for k in args.learners.split(",") if k]
+    for key in args.only:
+        if key not in SETTINGS:
+            parser.error(f"--only: unknown setting {key!r}; known: {','.join(SETTINGS)}")
+    for learner in args.learners:
+        if learner not in LEARNERS:
+            parser.error(f"--learners: unknown learner {learner!r}; known: {','.join(LEARNERS)}")
+    if not 1 <= args.seeds <= len(TRAIN_SEEDS):
+        parser.error(f"--seeds: must lie in 1..{len(TRAIN_SEEDS)}, got {args.seeds}")
+    if args.quick:
+        args.seeds = min(args.seeds, QUICK["seeds"])
+        args.episodes, args.eval_episodes = QUICK["episodes"], QUICK["eval_episodes"]
+        args.timesteps = args.timesteps or QUICK["timesteps"]
+        args.curve_points = 2
+    return args
+
+
+def main(argv: list[str] | None = None) -> None:
+    args = parse_args(argv)
+    start = time.perf_counter()
+    jobs = plan(args)
+    print(f"train.benchmark: {len(jobs)} training runs on {args.workers} processes", flush=True)
+    results = run_jobs(jobs, args.workers)
+    keep_models(results, args.models)
+    sections, all_scores = [], {}
+    for key in args.only:
+        setting = SETTINGS[key]
+        by_learner = {
+            learner: sorted(
+                (
+                    r
+                    for r in results
+                    if r["job"]["setting"] == key and r["job"]["learner"] == learner
+                ),
+                key=lambda r: r["job"]["seed"],
+            )
+            for learner in args.learners
+        }
+        baselines = baseline_rows(setting, TEST_SEED, args.episodes)
         curve = args.doc.parent / f"learning_curve_{key}.png"
-        plot_curves(key, title, results, args, curve)
-        text = f"### ({key}) {title}\n\n{table(results)}\n\n![learning curve]({curve.name})\n"
+        plot_curves(setting, by_learner, validation_scale(setting, args.eval_episodes), curve)
+        text, all_scores[key] = setting_section(setting, baselines, by_learner, curve.name)
         print(text, flush=True)
         sections.append(text)
-    write_doc(sections, args)
+    sections.append(aggregate_section(all_scores, args.learners))
+    total = sum(r["run"]["timesteps"] for r in results)
+    write_doc(args, sections, time.perf_counter() - start, total)
 
 
 if __name__ == "__main__":

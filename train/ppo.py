@@ -1,7 +1,8 @@
 """Train SB3 PPO with one policy shared by every agent, on the batched per-agent VecEnv.
 
-    python -m train.ppo --scenario paper-5.1 --timesteps 200000 --n-envs 16 --seed 0 \
-        --out runs/paper-5.1 [--memory none|integral|recurrent] [--set payload_mass=(0.2,2.0)]
+    python -m train.ppo --scenario paper-5.1 --timesteps 500000 --seed 0 --out runs/a
+    python -m train.ppo --setting b --memory integral --seed 0 --out runs/b
+    python -m train.ppo --out runs/m --set "payload_mass=(0.2, 2.0)" --learning-rate 1e-4
 
 Writes into --out: model.zip, vecnormalize.pkl (the observation statistics the model needs),
 run.json (everything needed to rebuild the env and rerun), eval.csv (the learning curve:
@@ -12,6 +13,8 @@ Timesteps count agent-steps (entries of the VecEnv). torch uses 1 thread by defa
 Memory: an unknown mass needs integral action, which a memoryless policy lacks.
   --memory integral  observes int (x_i' - v_d) dt (observe_velocity_error_integral=True);
   --memory recurrent RecurrentPPO (sb3-contrib) with an LSTM policy.
+A trained run acts again with train.ppo.load_policy(run_dir) (model + its VecNormalize
+statistics; PPO.load alone would act on unnormalized observations).
 """
 
 from __future__ import annotations
@@ -21,13 +24,63 @@ import ast
 import csv
 import json
 import time
+from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from train.protocol import TEST_SEED, VALIDATION_SEED
+
 MEMORY = ("none", "integral", "recurrent")
-EVAL_SEED = 10_000  # evaluation episodes never share seeds with training
+EVAL_SEED = TEST_SEED  # the held-out episodes: never used while training or tuning
+
+
+@dataclass
+class PPOSettings:
+    """PPO's hyperparameters (SB3 names). The defaults were measured to beat SB3's on this
+    task: with a fixed learning rate and log_std 0 the policy's std collapsed while the clip
+    fraction climbed and the return degraded with more budget (docs/benchmarks.md)."""
+
+    n_envs: int = field(default=16, metadata={"help": "environments (x N agents = entries)"})
+    n_steps: int = field(default=256, metadata={"help": "rollout steps per entry and update"})
+    batch_size: int = field(default=1024, metadata={"help": "minibatch size (agent-steps)"})
+    n_epochs: int = field(default=10, metadata={"help": "passes over each rollout"})
+    learning_rate: float = field(default=3e-4, metadata={"help": "initial learning rate"})
+    lr_schedule: str = field(
+        default="linear", metadata={"help": "'linear' (decays to 0) or 'constant'"}
+    )
+    gamma: float = field(default=0.99, metadata={"help": "discount"})
+    gae_lambda: float = field(default=0.95, metadata={"help": "GAE lambda"})
+    clip_range: float = field(default=0.2, metadata={"help": "PPO clip range"})
+    ent_coef: float = field(default=0.0, metadata={"help": "entropy bonus"})
+    vf_coef: float = field(default=0.5, metadata={"help": "value-loss weight"})
+    max_grad_norm: float = field(default=0.5, metadata={"help": "gradient clip"})
+    log_std_init: float = field(default=-2.0, metadata={"help": "initial log std of actions"})
+    net_width: int = field(default=64, metadata={"help": "units per hidden layer"})
+    net_depth: int = field(default=2, metadata={"help": "hidden layers (actor and critic)"})
+    lstm_hidden_size: int = field(default=64, metadata={"help": "LSTM units (recurrent)"})
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if f.type in ("int", int) and (not isinstance(value, int) or value < 1):
+                raise ValueError(f"{f.name}: must be an integer >= 1, got {value!r}")
+        if self.lr_schedule not in ("linear", "constant"):
+            raise ValueError(f"lr_schedule: 'linear' or 'constant', got {self.lr_schedule!r}")
+        for name in ("learning_rate", "clip_range", "max_grad_norm"):
+            if not getattr(self, name) > 0.0:
+                raise ValueError(f"{name}: must be > 0, got {getattr(self, name)!r}")
+        if not (0.0 < self.gamma <= 1.0 and 0.0 < self.gae_lambda <= 1.0):
+            raise ValueError("gamma, gae_lambda: must lie in (0, 1]")
+
+    @classmethod
+    def from_dict(cls, values: dict[str, Any]) -> PPOSettings:
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(values) - known)
+        if unknown:
+            raise ValueError(f"unknown PPO setting(s) {unknown}; known: {sorted(known)}")
+        return cls(**values)
 
 
 def parse_overrides(items: list[str]) -> dict[str, Any]:
@@ -54,28 +107,40 @@ def env_overrides(overrides: dict[str, Any], memory: str) -> dict[str, Any]:
     return out
 
 
-def build_model(memory: str, venv, seed: int, tb_log: str | None, n_steps: int, **kwargs):
-    """PPO (MlpPolicy) or RecurrentPPO (MlpLstmPolicy) with this project's defaults."""
+def build_model(memory: str, venv, seed: int, tb_log: str | None, hp: PPOSettings):
+    """PPO (MlpPolicy) or RecurrentPPO (an LSTM policy) with the settings hp."""
+    lr = hp.learning_rate
+    schedule = (lambda progress: lr * progress) if hp.lr_schedule == "linear" else lr
+    layers = [hp.net_width] * hp.net_depth
+    policy_kwargs: dict[str, Any] = dict(
+        log_std_init=hp.log_std_init, net_arch=dict(pi=layers, vf=layers)
+    )
     common = dict(
-        n_steps=n_steps,
-        batch_size=min(512, n_steps * venv.num_envs),
-        n_epochs=10,
-        learning_rate=3e-4,
-        gamma=0.99,
-        gae_lambda=0.95,
+        n_steps=hp.n_steps,
+        batch_size=min(hp.batch_size, hp.n_steps * venv.num_envs),
+        n_epochs=hp.n_epochs,
+        learning_rate=schedule,
+        gamma=hp.gamma,
+        gae_lambda=hp.gae_lambda,
+        clip_range=hp.clip_range,
+        ent_coef=hp.ent_coef,
+        vf_coef=hp.vf_coef,
+        max_grad_norm=hp.max_grad_norm,
         seed=seed,
         tensorboard_log=tb_log,
         verbose=0,
         device="cpu",
     )
-    common.update(kwargs)
     if memory == "recurrent":
         from sb3_contrib import RecurrentPPO
 
-        return RecurrentPPO("MlpLstmPolicy", venv, **common)
+        from train.policies import FastLstmPolicy
+
+        policy_kwargs["lstm_hidden_size"] = hp.lstm_hidden_size
+        return RecurrentPPO(FastLstmPolicy, venv, policy_kwargs=policy_kwargs, **common)
     from stable_baselines3 import PPO
 
-    return PPO("MlpPolicy", venv, **common)
+    return PPO("MlpPolicy", venv, policy_kwargs=policy_kwargs, **common)
 
 
 def evaluate_model(model, normalizer, scenario: str, overrides: dict, episodes: int, seed: int):
@@ -89,8 +154,14 @@ def evaluate_model(model, normalizer, scenario: str, overrides: dict, episodes: 
     return summarize(metrics(record))
 
 
-def make_eval_callback(scenario, overrides, eval_freq, episodes, csv_path: Path):
-    """An SB3 callback that logs calt_env.evaluation metrics to TensorBoard and eval.csv."""
+def make_eval_callback(
+    scenario, overrides, eval_freq, episodes, csv_path: Path, seed: int, total: int, log,
+    on_eval=None,
+):  # fmt: skip
+    """An SB3 callback that logs calt_env.evaluation metrics to TensorBoard and eval.csv,
+    evaluating every eval_freq agent-steps on the episodes of `seed`, and prints a progress
+    line through `log` (None: silent). on_eval(timesteps, summary) returning False stops
+    training (a tuner's pruning)."""
     from stable_baselines3.common.callbacks import BaseCallback
 
     class EvalMetrics(BaseCallback):
@@ -103,52 +174,74 @@ def make_eval_callback(scenario, overrides, eval_freq, episodes, csv_path: Path)
         def _on_step(self) -> bool:
             if self.num_timesteps >= self.next_eval:
                 self.next_eval += eval_freq
-                self.evaluate()
+                return self.evaluate()
             return True
 
         def _on_training_end(self) -> None:
             if self.last_eval != self.num_timesteps:
                 self.evaluate()
 
-        def evaluate(self) -> None:
+        def evaluate(self) -> bool:
             self.last_eval = self.num_timesteps
             normalizer = self.model.get_vec_normalize_env()
-            summary = evaluate_model(
-                self.model, normalizer, scenario, overrides, episodes, EVAL_SEED
-            )
+            summary = evaluate_model(self.model, normalizer, scenario, overrides, episodes, seed)
             for key, value in summary.items():
                 self.logger.record(f"eval/{key}", value)
-            row = {
-                "timesteps": self.num_timesteps,
-                "wall_clock_s": round(time.perf_counter() - self.start, 2),
-                **summary,
-            }
+            wall = time.perf_counter() - self.start
+            row = {"timesteps": self.num_timesteps, "wall_clock_s": round(wall, 2), **summary}
             new = not csv_path.exists()
             with csv_path.open("a", newline="") as f:
                 writer = csv.DictWriter(f, fieldnames=list(row))
                 if new:
                     writer.writeheader()
                 writer.writerow(row)
+            if log is not None:
+                log(
+                    f"{self.num_timesteps:>10,}/{total:,} agent-steps  eval return "
+                    f"{summary['return']:9.2f}  success {summary['success']:4.0%}  "
+                    f"{self.num_timesteps / max(wall, 1e-9):,.0f} steps/s"
+                )
+            return on_eval is None or on_eval(self.num_timesteps, summary) is not False
 
     return EvalMetrics()
+
+
+def check_run_inputs(scenario: str, memory: str, overrides: dict[str, Any]) -> dict[str, Any]:
+    """The env overrides of a run, after checking that they build a config (ValueError
+    naming the problem otherwise): nothing is written before this passes."""
+    from calt_env import scenarios
+
+    env_kw = env_overrides(overrides, memory)
+    scenarios.make(scenario, **env_kw)
+    return env_kw
 
 
 def train(
     scenario: str,
     timesteps: int,
-    n_envs: int,
     seed: int,
     out: Path,
     memory: str = "none",
     overrides: dict[str, Any] | None = None,
+    hp: PPOSettings | dict[str, Any] | None = None,
     threads: int = 1,
-    n_steps: int = 64,
     eval_freq: int = 50_000,
     eval_episodes: int = 32,
+    eval_seed: int = VALIDATION_SEED,
     checkpoint_freq: int = 100_000,
     progress_bar: bool = True,
+    log=None,
+    on_eval=None,
+    n_envs: int | None = None,
+    n_steps: int | None = None,
 ) -> dict[str, Any]:
-    """Train one model and write the run folder; returns the contents of run.json."""
+    """Train one model and write the run folder; returns the contents of run.json.
+
+    hp: PPOSettings (or a dict of its fields); n_envs / n_steps override its fields.
+    The learning curve (eval.csv) is evaluated on the `eval_seed` episodes (the validation
+    set), never on the held-out TEST_SEED ones. log: a callable taking a progress line;
+    on_eval(timesteps, summary) -> False stops training early.
+    """
     import numba
     import torch
     from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback
@@ -156,14 +249,25 @@ def train(
 
     import calt_env
 
+    hp = hp if isinstance(hp, PPOSettings) else PPOSettings.from_dict(dict(hp or {}))
+    if n_envs is not None or n_steps is not None:
+        hp = PPOSettings(
+            **{**asdict(hp), "n_envs": n_envs or hp.n_envs, "n_steps": n_steps or hp.n_steps}
+        )
+    if seed in (eval_seed, TEST_SEED):
+        raise ValueError(f"seed: {seed} is an evaluation seed; training seeds must differ")
+    env_kw = check_run_inputs(scenario, memory, overrides or {})
     torch.set_num_threads(threads)
     numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))  # the env kernel too
-    env_kw = env_overrides(overrides or {}, memory)
     out.mkdir(parents=True, exist_ok=True)
     (out / "eval.csv").unlink(missing_ok=True)
-    venv = calt_env.make_vec_env(scenario, n_envs=n_envs, seed=seed, **env_kw)
-    venv = VecNormalize(VecMonitor(venv), norm_obs=True, norm_reward=True, gamma=0.99)
-    model = build_model(memory, venv, seed, str(out / "tb"), n_steps)
+    venv = calt_env.make_vec_env(scenario, n_envs=hp.n_envs, seed=seed, **env_kw)
+    # Rewards are not clipped after normalizing: a termination costs the rest of the
+    # episode at the reward floor, and clipping it would make ending early look cheap.
+    venv = VecNormalize(
+        VecMonitor(venv), norm_obs=True, norm_reward=True, gamma=hp.gamma, clip_reward=np.inf
+    )
+    model = build_model(memory, venv, seed, str(out / "tb"), hp)
     callbacks = CallbackList(
         [
             CheckpointCallback(
@@ -171,9 +275,12 @@ def train(
                 save_path=str(out / "checkpoints"),
                 save_vecnormalize=True,
             ),
-            make_eval_callback(scenario, env_kw, eval_freq, eval_episodes, out / "eval.csv"),
+            make_eval_callback(
+                scenario, env_kw, eval_freq, eval_episodes, out / "eval.csv", eval_seed,
+                timesteps, log, on_eval,
+            ),
         ]
-    )
+    )  # fmt: skip
     start = time.perf_counter()
     model.learn(
         total_timesteps=timesteps,
@@ -188,9 +295,12 @@ def train(
         "overrides": overrides or {},
         "memory": memory,
         "seed": seed,
+        "eval_seed": eval_seed,
+        "test_seed": TEST_SEED,
         "timesteps": int(model.num_timesteps),
-        "n_envs": n_envs,
-        "n_steps": n_steps,
+        "n_envs": hp.n_envs,
+        "n_steps": hp.n_steps,
+        "hyperparameters": asdict(hp),
         "threads": threads,
         "wall_clock_s": round(wall, 2),
         "fps": round(model.num_timesteps / wall, 1),
@@ -205,6 +315,9 @@ def load(run_dir: Path):
 
     import calt_env
 
+    run_dir = Path(run_dir)
+    if not (run_dir / "run.json").is_file() or not (run_dir / "model.zip").is_file():
+        raise ValueError(f"run: {run_dir} is not a train.ppo run folder (no run.json/model.zip)")
     run = json.loads((run_dir / "run.json").read_text())
     env_kw = env_overrides(as_tuples(run["overrides"]), run["memory"])
     if run["memory"] == "recurrent":
@@ -219,6 +332,24 @@ def load(run_dir: Path):
     normalizer = VecNormalize.load(str(run_dir / "vecnormalize.pkl"), venv)
     normalizer.training, normalizer.norm_reward = False, False
     return model, normalizer, run
+
+
+def load_policy(run_dir: Path):
+    """A trained run ready to act: a calt_env Policy (train.policies.ModelPolicy) with the
+    model and its frozen observation statistics. `policy.run` holds run.json, and
+    `policy.env_overrides` the config overrides its observations need.
+
+        policy = load_policy("runs/a")
+        record = rollout(policy, policy.run["scenario"], seed=0, n_envs=10,
+                         **policy.env_overrides)
+    """
+    from train.policies import ModelPolicy
+
+    model, normalizer, run = load(run_dir)
+    policy = ModelPolicy(model, normalizer)
+    policy.run = run
+    policy.env_overrides = env_overrides(as_tuples(run["overrides"]), run["memory"])
+    return policy
 
 
 def as_tuples(value):
@@ -245,49 +376,102 @@ def _has_progress_bar() -> bool:
     return True
 
 
+def add_ppo_arguments(parser: argparse.ArgumentParser) -> None:
+    """One --flag per PPOSettings field (default: the tuned value for --setting, else the
+    field's default)."""
+    group = parser.add_argument_group("PPO hyperparameters (defaults: PPOSettings)")
+    for f in fields(PPOSettings):
+        kind = {"int": int, "float": float, "str": str}[str(f.type)]
+        group.add_argument(
+            "--" + f.name.replace("_", "-"),
+            type=kind,
+            default=None,
+            help=f"{f.metadata['help']} (default {f.default})",
+        )
+
+
+def ppo_settings_from_args(args: argparse.Namespace, base: dict[str, Any]) -> PPOSettings:
+    """PPOSettings from `base` (e.g. tuned values) with every flag given on the command line."""
+    values = dict(base)
+    for f in fields(PPOSettings):
+        if getattr(args, f.name) is not None:
+            values[f.name] = getattr(args, f.name)
+    return PPOSettings.from_dict(values)
+
+
 def main(argv: list[str] | None = None) -> None:
+    from train.protocol import LEARNERS, setting, tuned_hyperparameters
+
     parser = argparse.ArgumentParser(
         prog="python -m train.ppo",
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    parser.add_argument("--scenario", default="paper-5.1")
-    parser.add_argument("--timesteps", type=int, default=200_000)
-    parser.add_argument("--n-envs", type=int, default=16)
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--out", type=Path, required=True)
-    parser.add_argument("--memory", choices=MEMORY, default="none")
+    parser.add_argument(
+        "--setting",
+        default=None,
+        help="a benchmark setting (a, b, c, d of train.protocol): its scenario, overrides "
+        "and tuned hyperparameters (train/hyperparameters.json); flags still override",
+    )
+    parser.add_argument(
+        "--scenario", default="paper-5.1", help="scenario name (default %(default)s)"
+    )
+    parser.add_argument(
+        "--timesteps", type=int, default=500_000, help="agent-steps to train (default %(default)s)"
+    )
+    parser.add_argument("--seed", type=int, default=0, help="training seed (default %(default)s)")
+    parser.add_argument("--out", type=Path, required=True, help="run folder to write")
+    parser.add_argument(
+        "--memory", choices=MEMORY, default="none", help="memory option (default %(default)s)"
+    )
     parser.add_argument(
         "--set",
         dest="overrides",
         action="append",
         default=[],
         metavar="KEY=VALUE",
-        help="a TransportConfig override (repeatable)",
+        help="a TransportConfig override, a Python literal (repeatable)",
     )
     parser.add_argument(
-        "--threads", type=int, default=1, help="torch and numba threads (default 1)"
+        "--threads", type=int, default=1, help="torch and numba threads (default %(default)s)"
     )
-    parser.add_argument("--n-steps", type=int, default=64, help="rollout steps per entry")
-    parser.add_argument("--eval-freq", type=int, default=50_000)
-    parser.add_argument("--eval-episodes", type=int, default=32)
-    parser.add_argument("--checkpoint-freq", type=int, default=100_000)
-    parser.add_argument("--no-progress", action="store_true")
+    parser.add_argument(
+        "--eval-freq", type=int, default=50_000, help="agent-steps between evaluations"
+    )
+    parser.add_argument(
+        "--eval-episodes", type=int, default=32, help="validation episodes per evaluation"
+    )
+    parser.add_argument("--checkpoint-freq", type=int, default=100_000, help="agent-steps")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_ppo_arguments(parser)
     args = parser.parse_args(argv)
+    try:
+        overrides = parse_overrides(args.overrides)
+        base: dict[str, Any] = {}
+        scenario = args.scenario
+        if args.setting is not None:
+            chosen = setting(args.setting)
+            scenario, overrides = chosen.scenario, {**chosen.overrides, **overrides}
+            base = tuned_hyperparameters(args.setting, args.memory)
+        hp = ppo_settings_from_args(args, base)
+        check_run_inputs(scenario, args.memory, overrides)
+    except ValueError as exc:
+        parser.error(str(exc))
+    print(f"train.ppo: {scenario} {overrides} {LEARNERS[args.memory]}", flush=True)
     run = train(
-        args.scenario,
+        scenario,
         args.timesteps,
-        args.n_envs,
         args.seed,
         args.out,
         args.memory,
-        parse_overrides(args.overrides),
-        args.threads,
-        args.n_steps,
-        args.eval_freq,
-        args.eval_episodes,
-        args.checkpoint_freq,
-        not args.no_progress,
+        overrides,
+        hp,
+        threads=args.threads,
+        eval_freq=args.eval_freq,
+        eval_episodes=args.eval_episodes,
+        checkpoint_freq=args.checkpoint_freq,
+        progress_bar=not args.no_progress,
+        log=lambda line: print(line, flush=True),
     )
     print(json.dumps(run, indent=2, default=_jsonable))
 

@@ -1,0 +1,88 @@
+"""The RL benchmark's protocol: its settings, learners, seeds and tuned hyperparameters.
+
+Every setting draws each episode's initial condition (quadrotor positions, angles and the
+payload's offset) and, in (b), its payload mass, so the held-out episodes really differ.
+Seeds: training runs use TRAIN_SEEDS; learning curves, tuning and the tuned reference's gain
+use the VALIDATION_SEED episodes; the table uses only the TEST_SEED episodes, never seen while
+training or tuning. Each seed seeds one numpy Generator that draws all of its episodes.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+# Per-episode variety, as in the "randomized" scenario: std of each quadrotor-position
+# coordinate (m), of each attitude and joint angle (rad), and of the payload's offset (m).
+VARIETY = {
+    "initial_position_noise": 0.01,
+    "initial_angle_noise": 0.02,
+    "initial_deformation_noise": 0.005,
+}
+
+LEARNERS = {
+    "none": "PPO, memoryless",
+    "integral": "PPO + error integral",
+    "recurrent": "RecurrentPPO (LSTM)",
+}
+# RecurrentPPO trains at about a third of PPO's agent-steps/s here (docs/benchmarks.md); in
+# the benchmark it gets this share of each setting's budget, so that the whole protocol runs
+# in the time stated there. The table says so.
+RECURRENT_SHARE = 0.5
+TRAIN_SEEDS = (0, 1, 2, 3, 4)
+TEST_SEED = 10_000  # the held-out episodes of the table
+VALIDATION_SEED = 20_000  # learning curves, tuning, the tuned reference's gain
+TEST_EPISODES = 100
+HYPERPARAMETERS = Path(__file__).with_name("hyperparameters.json")
+
+
+@dataclass(frozen=True)
+class Setting:
+    """One benchmark setting: a scenario with overrides and its training budget.
+
+    timesteps: agent-steps per training run of the full benchmark (each environment step is
+    N agent-steps).
+    """
+
+    key: str
+    title: str
+    scenario: str
+    overrides: dict[str, Any] = field(default_factory=dict)
+    timesteps: int = 500_000
+
+
+# (b) uses the quadrotor-altitude inverse: with the paper's (x, y, roll) the arm cannot reach
+# far enough down for heavy payloads, for any controller (docs/paper.md, "A limit of the
+# kinematic level").
+SETTINGS = {
+    s.key: s
+    for s in (
+        Setting("a", "paper-5.1, fixed mass 0.5 kg", "paper-5.1", dict(VARIETY), 150_000),
+        Setting(
+            "b",
+            "unknown mass 0.2-2 kg (paper-5.1, altitude inverse)",
+            "paper-5.1",
+            {"payload_mass": (0.2, 2.0), "inverse_coordinates": (0, 1, 2), **VARIETY},
+            1_000_000,
+        ),
+        Setting("c", "the 5.2 turn", "paper-5.2", dict(VARIETY), 250_000),
+        Setting("d", "N = 4 ring", "ring", {"n_agents": 4, **VARIETY}, 300_000),
+    )
+}
+
+
+def setting(key: str) -> Setting:
+    """The setting named key (a, b, c or d); ValueError names the known keys."""
+    if key not in SETTINGS:
+        raise ValueError(f"setting: unknown key {key!r}; known: {tuple(SETTINGS)}")
+    return SETTINGS[key]
+
+
+def tuned_hyperparameters(key: str, learner: str, path: Path = HYPERPARAMETERS) -> dict:
+    """The hyperparameters `python -m train.tune` found for (setting, learner); {} if none."""
+    if not path.exists():
+        return {}
+    table = json.loads(path.read_text())
+    return dict(table.get(key, {}).get(learner, {}).get("params", {}))

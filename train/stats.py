@@ -1,0 +1,112 @@
+"""Interval statistics of the RL benchmark, with rliable (Agarwal et al., NeurIPS 2021).
+
+Scores are normalized returns, 0 for the zero policy and 1 for the tuned reference, so
+settings with very different return scales can be read (and aggregated) side by side:
+
+    score = (R - R_zero) / (R_reference - R_zero),
+
+each R the mean return over the same held-out episodes. A score matrix is shaped
+(runs, settings): a run is one training seed; a scripted controller is one run. Intervals are
+rliable's stratified-bootstrap percentile intervals over runs, so they say how much the
+result depends on the training seed; the held-out episodes are fixed.
+"""
+
+from __future__ import annotations
+
+import warnings
+from collections.abc import Mapping
+
+import numpy as np
+
+CONFIDENCE = 0.95
+REPS = 5_000  # bootstrap replications
+BOOTSTRAP_SEED = 0
+
+
+def iqm(scores: np.ndarray) -> float:
+    """The interquartile mean of all entries: rliable's metrics.aggregate_iqm (scipy's
+    trim_mean cutting 25 % at each end), without scipy's per-call overhead, which made a
+    bootstrap of 5,000 replications take seconds per policy."""
+    flat = np.sort(np.asarray(scores, dtype=float).ravel())
+    cut = int(0.25 * flat.size)
+    return float(flat[cut : flat.size - cut].mean())
+
+
+def improvement_probability(x: np.ndarray, y: np.ndarray) -> float:
+    """rliable's metrics.probability_of_improvement (the Mann-Whitney U statistic over
+    n_x n_y, per setting, averaged over settings), vectorized; x (n_x, settings),
+    y (n_y, settings)."""
+    x, y = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
+    above = (x[:, None, :] > y[None, :, :]).mean(axis=(0, 1))
+    ties = (x[:, None, :] == y[None, :, :]).mean(axis=(0, 1))
+    return float((above + 0.5 * ties).mean())
+
+
+def normalized_score(
+    returns: np.ndarray | float, zero: np.ndarray | float, reference: np.ndarray | float
+) -> np.ndarray:
+    """(R - R_zero) / (R_reference - R_zero), elementwise; ValueError if the reference does
+    not beat the zero policy (the scale would be meaningless)."""
+    zero, reference = np.asarray(zero, dtype=float), np.asarray(reference, dtype=float)
+    if np.any(reference <= zero):
+        raise ValueError("reference: its return must exceed the zero policy's")
+    return (np.asarray(returns, dtype=float) - zero) / (reference - zero)
+
+
+def _random_state(seed: int):
+    warnings.filterwarnings("ignore", "random_state is deprecated", FutureWarning)
+    return np.random.RandomState(seed)  # what rliable passes on to arch
+
+
+def iqm_with_ci(
+    scores: Mapping[str, np.ndarray], reps: int = REPS, seed: int = BOOTSTRAP_SEED
+) -> dict[str, tuple[float, float, float]]:
+    """name -> (IQM, CI low, CI high) of each (runs, settings) score matrix."""
+    from rliable import library as rly
+
+    point, interval = rly.get_interval_estimates(
+        {k: np.asarray(v, dtype=float) for k, v in scores.items()},
+        lambda x: np.array([iqm(x)]),
+        reps=reps,
+        confidence_interval_size=CONFIDENCE,
+        random_state=_random_state(seed),
+    )
+    return {
+        k: (float(point[k][0]), float(interval[k][0, 0]), float(interval[k][1, 0])) for k in point
+    }
+
+
+def probability_of_improvement(
+    x: np.ndarray, y: np.ndarray, reps: int = REPS, seed: int = BOOTSTRAP_SEED
+) -> tuple[float, float, float]:
+    """P(X > Y) with its CI: the chance that a run of X scores above a run of Y on a setting,
+    averaged over settings; x (runs_x, settings), y (runs_y, settings)."""
+    from rliable import library as rly
+
+    point, interval = rly.get_interval_estimates(
+        {"pair": (np.asarray(x, dtype=float), np.asarray(y, dtype=float))},
+        lambda a, b: np.array([improvement_probability(a, b)]),
+        reps=reps,
+        confidence_interval_size=CONFIDENCE,
+        random_state=_random_state(seed),
+    )
+    return float(point["pair"][0]), float(interval["pair"][0, 0]), float(interval["pair"][1, 0])
+
+
+def iqm_curve_with_ci(
+    curves: np.ndarray, reps: int = 1_000, seed: int = BOOTSTRAP_SEED
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """IQM over runs at each evaluation point, with its CI: curves (runs, points) of one
+    setting. Returns (iqm, low, high), each (points,)."""
+    from rliable import library as rly
+
+    curves = np.asarray(curves, dtype=float)
+    frames = curves[:, None, :]  # (runs, 1 setting, points)
+    point, interval = rly.get_interval_estimates(
+        {"curve": frames},
+        lambda x: np.array([iqm(x[..., t]) for t in range(x.shape[-1])]),
+        reps=reps,
+        confidence_interval_size=CONFIDENCE,
+        random_state=_random_state(seed),
+    )
+    return point["curve"], interval["curve"][0], interval["curve"][1]

@@ -1,0 +1,145 @@
+"""Tune PPO's hyperparameters for one benchmark setting with Optuna, in the style of RL
+Baselines3 Zoo: TPE sampling, median pruning on intermediate evaluations.
+
+    python -m train.tune --setting b --learner integral --trials 12 [--timesteps 400000]
+
+Each trial trains one run on a tuning seed (TUNING_SEED + trial number, disjoint from the
+benchmark's training seeds) and is scored by its mean return on the validation episodes
+(train.protocol.VALIDATION_SEED), never on the held-out test episodes. The best parameters
+are merged into train/hyperparameters.json under [setting][learner], which train.ppo
+(--setting) and train.benchmark read.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+from train.protocol import HYPERPARAMETERS, LEARNERS, SETTINGS, setting
+
+TUNING_SEED = 1_000  # trial k trains with seed TUNING_SEED + k
+
+
+def sample(trial) -> dict[str, Any]:
+    """One point of the search space (PPOSettings field names)."""
+    return {
+        "learning_rate": trial.suggest_float("learning_rate", 1e-4, 3e-3, log=True),
+        "lr_schedule": trial.suggest_categorical("lr_schedule", ["linear", "constant"]),
+        "n_steps": trial.suggest_categorical("n_steps", [128, 256, 512]),
+        "batch_size": trial.suggest_categorical("batch_size", [512, 1024, 2048]),
+        "n_epochs": trial.suggest_categorical("n_epochs", [5, 10, 20]),
+        "gamma": trial.suggest_categorical("gamma", [0.98, 0.99, 0.995]),
+        "gae_lambda": trial.suggest_categorical("gae_lambda", [0.9, 0.95, 0.98]),
+        "clip_range": trial.suggest_categorical("clip_range", [0.1, 0.2, 0.3]),
+        "log_std_init": trial.suggest_float("log_std_init", -3.0, -0.5),
+        "net_width": trial.suggest_categorical("net_width", [64, 128, 256]),
+    }
+
+
+def tune(
+    key: str,
+    learner: str,
+    trials: int,
+    timesteps: int,
+    evaluations: int = 5,
+    eval_episodes: int = 32,
+    out: Path = HYPERPARAMETERS,
+    log=print,
+) -> dict[str, Any]:
+    """Run the study and merge its best parameters into `out`; returns what was written."""
+    import optuna
+
+    from train.ppo import train
+
+    chosen = setting(key)
+    work = Path(tempfile.mkdtemp(prefix=f"tune_{key}_{learner}_"))
+
+    def objective(trial) -> float:
+        params = sample(trial)
+        last = {"return": float("nan")}
+
+        def on_eval(step: int, summary: dict) -> bool:
+            last.update(summary)
+            trial.report(summary["return"], step)
+            return not trial.should_prune()
+
+        train(
+            chosen.scenario,
+            timesteps,
+            TUNING_SEED + trial.number,
+            work / f"trial_{trial.number}",
+            learner,
+            chosen.overrides,
+            params,
+            eval_freq=max(1, timesteps // evaluations),
+            eval_episodes=eval_episodes,
+            progress_bar=False,
+            on_eval=on_eval,
+        )
+        shutil.rmtree(work / f"trial_{trial.number}", ignore_errors=True)
+        if trial.should_prune():
+            raise optuna.TrialPruned()
+        return last["return"]
+
+    def report(study, trial) -> None:
+        log(
+            f"trial {trial.number}: {trial.state.name.lower()} "
+            f"value {trial.value if trial.value is not None else float('nan'):.3f}  "
+            f"best {study.best_value:.3f}"
+        )
+
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    study = optuna.create_study(
+        direction="maximize",
+        sampler=optuna.samplers.TPESampler(seed=0, n_startup_trials=min(5, trials)),
+        pruner=optuna.pruners.MedianPruner(n_startup_trials=3, n_warmup_steps=timesteps // 3),
+    )
+    start = time.perf_counter()
+    study.optimize(objective, n_trials=trials, callbacks=[report])
+    shutil.rmtree(work, ignore_errors=True)
+    entry = {
+        "params": study.best_params,
+        "validation_return": round(study.best_value, 4),
+        "trials": trials,
+        "timesteps_per_trial": timesteps,
+        "wall_clock_s": round(time.perf_counter() - start, 1),
+        "command": f"python -m train.tune --setting {key} --learner {learner} "
+        f"--trials {trials} --timesteps {timesteps}",
+    }
+    table = json.loads(out.read_text()) if out.exists() else {}
+    table.setdefault(key, {})[learner] = entry
+    out.write_text(json.dumps(table, indent=2, sort_keys=True) + "\n")
+    return entry
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(
+        prog="python -m train.tune",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    parser.add_argument("--setting", required=True, help=f"one of {','.join(SETTINGS)}")
+    parser.add_argument("--learner", default="integral", help=f"one of {','.join(LEARNERS)}")
+    parser.add_argument("--trials", type=int, default=12, help="Optuna trials")
+    parser.add_argument("--timesteps", type=int, default=400_000, help="agent-steps per trial")
+    parser.add_argument("--evaluations", type=int, default=5, help="evaluations per trial")
+    parser.add_argument("--out", type=Path, default=HYPERPARAMETERS, help="hyperparameter file")
+    args = parser.parse_args(argv)
+    if args.setting not in SETTINGS:
+        parser.error(f"--setting: unknown {args.setting!r}; known: {','.join(SETTINGS)}")
+    if args.learner not in LEARNERS:
+        parser.error(f"--learner: unknown {args.learner!r}; known: {','.join(LEARNERS)}")
+    if args.trials < 1 or args.timesteps < 1:
+        parser.error("--trials and --timesteps must be >= 1")
+    entry = tune(args.setting, args.learner, args.trials, args.timesteps, args.evaluations,
+                 out=args.out)  # fmt: skip
+    print(json.dumps(entry, indent=2))
+
+
+if __name__ == "__main__":
+    main()
