@@ -17,7 +17,7 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 demo: $(STAMP)
-	$(PY) -m baselines paper --out out/paper
+	$(PY) -m calt_env.baselines paper --out out/paper
 
 test: $(STAMP)
 	$(VENV)/bin/ruff check .

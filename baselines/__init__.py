@@ -5,9 +5,9 @@
 - `ZeroPolicy`, `RandomPolicy`: lower references.
 """
 
-from baselines.adaptive import AdaptiveController, default_gamma
-from baselines.known_mass import KnownMassController
-from baselines.trivial import RandomPolicy, ZeroPolicy
+from calt_env.baselines.adaptive import AdaptiveController, default_gamma
+from calt_env.baselines.known_mass import KnownMassController
+from calt_env.baselines.trivial import RandomPolicy, ZeroPolicy
 
 __all__ = [
     "AdaptiveController",

@@ -1,4 +1,4 @@
-"""`python -m baselines paper [--out DIR] [--video] [--seed S]`: reproduce Sec. 5."""
+"""`python -m calt_env.baselines paper [--out DIR] [--video] [--seed S]`: reproduce Sec. 5."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ from pathlib import Path
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m baselines", description=__doc__)
+    parser = argparse.ArgumentParser(prog="python -m calt_env.baselines", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
     paper = sub.add_parser("paper", help="reproduce Sec. 5.1 and 5.2 (figures and table)")
     paper.add_argument("--out", type=Path, default=Path("out/paper"), help="output folder")
@@ -16,7 +16,7 @@ def main(argv: list[str] | None = None) -> int:
     paper.add_argument("--seed", type=int, default=0)
     args = parser.parse_args(argv)
 
-    from baselines.paper import format_table, reproduce
+    from calt_env.baselines.paper import format_table, reproduce
 
     rows = reproduce(args.out, video=args.video, seed=args.seed)
     print(format_table(rows))

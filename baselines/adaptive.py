@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from baselines.known_mass import DEFAULT_FORCE_GAIN, DEFAULT_VELOCITY_GAIN
+from calt_env.baselines.known_mass import DEFAULT_FORCE_GAIN, DEFAULT_VELOCITY_GAIN
 from calt_env.policy import force_feedback_action
 from calt_env.task import TaskSpec
 

@@ -15,8 +15,8 @@ import time
 from pathlib import Path
 
 import calt_env
-from baselines.adaptive import AdaptiveController
 from benchmarks.report import describe
+from calt_env.baselines.adaptive import AdaptiveController
 from calt_env.evaluation import rollout
 from calt_env.policy import DictPolicy
 

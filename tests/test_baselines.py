@@ -10,15 +10,15 @@ import numpy as np
 import pytest
 
 import calt_env
-from baselines import (
+from calt_env import scenarios
+from calt_env.baselines import (
     AdaptiveController,
     KnownMassController,
     RandomPolicy,
     ZeroPolicy,
     default_gamma,
 )
-from baselines.known_mass import DEFAULT_FORCE_GAIN
-from calt_env import scenarios
+from calt_env.baselines.known_mass import DEFAULT_FORCE_GAIN
 from calt_env.evaluation import rollout
 from calt_env.policy import DictPolicy, SB3Predictor
 from calt_env.task import TaskSpec

@@ -11,9 +11,9 @@ import math
 import numpy as np
 import pytest
 
-from baselines import AdaptiveController
-from baselines.paper import reproduce
 from calt_env import plots
+from calt_env.baselines import AdaptiveController
+from calt_env.baselines.paper import reproduce
 from calt_env.evaluation import metrics, rollout
 
 G = 9.81

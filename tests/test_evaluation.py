@@ -11,8 +11,8 @@ import math
 import numpy as np
 import pytest
 
-from baselines import AdaptiveController, KnownMassController, RandomPolicy, ZeroPolicy
 from calt_env import scenarios
+from calt_env.baselines import AdaptiveController, KnownMassController, RandomPolicy, ZeroPolicy
 from calt_env.evaluation import RolloutRecord, metrics, rollout, summarize
 
 

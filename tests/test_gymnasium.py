@@ -18,7 +18,7 @@ from gymnasium.vector import AutoresetMode, SyncVectorEnv
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 import calt_env
-from baselines import AdaptiveController
+from calt_env.baselines import AdaptiveController
 from calt_env.envs.gym import TransportGymEnv, TransportVectorEnv
 from calt_env.evaluation import rollout
 from tests.helpers import spy_steps

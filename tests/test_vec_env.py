@@ -16,7 +16,7 @@ from stable_baselines3.common.vec_env import VecCheckNan, VecMonitor, VecNormali
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
 import calt_env
-from baselines import AdaptiveController, ZeroPolicy
+from calt_env.baselines import AdaptiveController, ZeroPolicy
 from calt_env.policy import SB3Predictor
 from tests.helpers import spy_steps
 

@@ -14,8 +14,8 @@ import json
 from pathlib import Path
 from typing import Any
 
-from baselines import AdaptiveController, KnownMassController, ZeroPolicy
 from calt_env import scenarios
+from calt_env.baselines import AdaptiveController, KnownMassController, ZeroPolicy
 from calt_env.batch import TransportBatch
 from calt_env.evaluation import metrics, rollout, summarize
 from train.policies import ModelPolicy

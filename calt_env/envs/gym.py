@@ -84,7 +84,7 @@ class PartnerView:
 
 
 def _default_partner() -> Policy:
-    from baselines.adaptive import AdaptiveController
+    from calt_env.baselines.adaptive import AdaptiveController
 
     return AdaptiveController()
 

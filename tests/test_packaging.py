@@ -1,0 +1,44 @@
+"""What `pip install` puts into site-packages: calt_env alone, baselines as calt_env.baselines."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import tomllib
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _setuptools() -> dict:
+    return tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]
+
+
+def test_installed_packages_are_calt_env_and_its_subpackages_only():
+    packages = _setuptools()["packages"]
+    assert all(p == "calt_env" or p.startswith("calt_env.") for p in packages), packages
+    on_disk = {
+        ".".join(p.parent.relative_to(ROOT).parts)
+        for p in (ROOT / "calt_env").rglob("__init__.py")
+    }
+    assert on_disk | {"calt_env.baselines"} == set(packages)  # no subpackage left out
+
+
+def test_baselines_install_from_the_top_level_folder():
+    assert _setuptools()["package-dir"] == {"calt_env.baselines": "baselines"}
+    import calt_env.baselines
+
+    assert Path(calt_env.baselines.__file__).parent == ROOT / "baselines"
+
+
+def test_outside_the_checkout_only_calt_env_is_importable(tmp_path):
+    code = (
+        "import importlib.util as u\n"
+        "import calt_env.baselines\n"
+        "print([n for n in ('baselines', 'train', 'benchmarks') if u.find_spec(n)])\n"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True, check=True
+    )
+    assert out.stdout.strip() == "[]"
