@@ -110,7 +110,11 @@ def make_vec_env(
     **overrides: Any,
 ):
     """An SB3 VecEnv of B = n_envs environments x N agents, one entry per agent (shared
-    policy, decentralized execution), over the batched simulation. Needs stable-baselines3."""
+    policy, decentralized execution), over the batched simulation. Needs stable-baselines3
+    (`pip install "calt-env[train]"`); without it, MissingExtraError says so."""
+    from calt_env.extras import require
+
+    require("train", "calt_env.make_vec_env")
     from calt_env.envs.vec import TransportVecEnv
 
     return TransportVecEnv(scenario, n_envs=n_envs, seed=seed, **overrides)

@@ -8,6 +8,8 @@ scaling and the order of observe / reward / terminate exist once.
 
 from __future__ import annotations
 
+import os
+import sys
 from dataclasses import dataclass
 
 import numpy as np
@@ -31,10 +33,45 @@ class BatchStep:
     action: np.ndarray
 
 
+_announced = False
+
+
+def kernel_ready() -> bool:
+    """Whether the step kernel is compiled in this process or in numba's on-disk cache (True
+    when numba's internals cannot tell: then nothing is announced)."""
+    dispatcher = task_kernel._step_serial
+    if dispatcher.signatures:
+        return True
+    try:
+        return os.path.exists(dispatcher._cache._cache_file._index_path)
+    except AttributeError:
+        return True
+
+
+def announce_first_compile(stream=None) -> bool:
+    """Print one line to stderr (once per process) when the step kernel is not compiled yet,
+    so that the first use's compile (tens of seconds) is not a silent wait. Returns whether
+    it printed."""
+    global _announced
+    if _announced:
+        return False
+    _announced = True
+    if kernel_ready():
+        return False
+    print(
+        "calt_env: compiling the simulation kernels on first use (about 20-40 s, once; "
+        "numba caches them for later runs)",
+        file=stream or sys.stderr,
+        flush=True,
+    )
+    return True
+
+
 class TransportBatch:
     """B environments of one task, with the Generator that seeds them."""
 
     def __init__(self, config: TransportConfig, n_envs: int = 1) -> None:
+        announce_first_compile()
         self.config = config
         self.sim = TransportSim(config, n_envs=n_envs)
         self.task = TransportTask(config)

@@ -13,6 +13,9 @@ from calt_env.evaluation import RolloutRecord
 
 
 def _figure(n_rows: int = 1, n_cols: int = 1, size=(6.4, 4.0), projection: str | None = None):
+    from calt_env.extras import require
+
+    require("plot", "calt_env.plots")
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 

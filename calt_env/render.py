@@ -73,11 +73,20 @@ def validate_render_mode(mode: str | None, allowed: list[str]) -> None:
         raise ValueError(f"render_mode: {mode!r} is not one of {allowed}")
 
 
+def _require_plot(mode: str) -> None:
+    from calt_env.extras import require
+
+    require("plot", f"rendering (render_mode={mode!r})")
+
+
 class LazyRenderer:
     """What an env holds: draws on demand, creates the figure on the first frame, and
-    pickles without it (figures do not pickle; a new one is made when next drawn)."""
+    pickles without it (figures do not pickle; a new one is made when next drawn). A mode
+    needs matplotlib: checked here unless `check` is False (then at the first frame)."""
 
-    def __init__(self, config: TransportConfig, mode: str | None) -> None:
+    def __init__(self, config: TransportConfig, mode: str | None, check: bool = True) -> None:
+        if mode is not None and check:  # fail at construction, not at the first frame
+            _require_plot(mode)
         self.config, self.mode = config, mode
         self._renderer: TransportRenderer | None = None
 
@@ -85,6 +94,7 @@ class LazyRenderer:
         if self.mode is None:
             return None
         if self._renderer is None:
+            _require_plot(self.mode)
             self._renderer = TransportRenderer(self.config, self.mode)
         return self._renderer.draw(sim, env_index)
 

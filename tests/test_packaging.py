@@ -19,8 +19,7 @@ def test_installed_packages_are_calt_env_and_its_subpackages_only():
     packages = _setuptools()["packages"]
     assert all(p == "calt_env" or p.startswith("calt_env.") for p in packages), packages
     on_disk = {
-        ".".join(p.parent.relative_to(ROOT).parts)
-        for p in (ROOT / "calt_env").rglob("__init__.py")
+        ".".join(p.parent.relative_to(ROOT).parts) for p in (ROOT / "calt_env").rglob("__init__.py")
     }
     assert on_disk | {"calt_env.baselines"} == set(packages)  # no subpackage left out
 

@@ -56,7 +56,7 @@ class TransportVecEnv(VecEnv):
         )
         self._first_seed = seed
         self._actions: np.ndarray | None = None
-        self._renderer = LazyRenderer(self.config, "rgb_array")
+        self._renderer = LazyRenderer(self.config, "rgb_array", check=False)
 
     # --- the VecEnv protocol ------------------------------------------------------------
     def reset(self) -> np.ndarray:
