@@ -14,11 +14,12 @@ from calt_env import scenarios
 from calt_env.config import TransportConfig
 from calt_env.envs.parallel import TransportParallelEnv
 from calt_env.schedules import VelocitySchedule
-from calt_env.task import TaskSpec
+from calt_env.task import REASONS, TaskSpec
 
 __version__ = "0.1.0"
 __all__ = [
     "GYM_IDS",
+    "REASONS",
     "TaskSpec",
     "TransportConfig",
     "TransportParallelEnv",

@@ -10,11 +10,13 @@ from __future__ import annotations
 
 import os
 import sys
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
 from calt_env import task_kernel
+from calt_env.checks import integer
 from calt_env.config import TransportConfig
 from calt_env.sim import TransportSim
 from calt_env.task import MAX_STEPS, TransportTask
@@ -79,15 +81,42 @@ class TransportBatch:
         self.n_envs = n_envs
         self.rng = np.random.default_rng()
 
-    def reset(self, seed: int | None = None, mask: np.ndarray | None = None) -> np.ndarray:
+    def reset(
+        self, seed: int | Sequence[int | None] | None = None, mask: np.ndarray | None = None
+    ) -> np.ndarray:
         """Start new episodes (all, or where mask (B,) is True); a seed re-seeds the Generator.
 
+        A sequence of B seeds follows Gymnasium's vector convention, one seed per
+        environment: environment b starts exactly as a single environment reset with
+        seed[b] would (None: drawn from the shared Generator), and the shared Generator that
+        draws what follows (sensor noise, auto-resets) is seeded with the whole sequence.
         Returns the observations of every environment (B, N, obs_dim).
         """
+        if isinstance(seed, (list, tuple, np.ndarray)):
+            return self._reset_each(list(seed))
         if seed is not None:
             self.rng = np.random.default_rng(seed)
         self.sim.reset(self.rng, mask)
         return self.task.observe(self.sim, self.rng)
+
+    def _reset_each(self, seeds: list) -> np.ndarray:
+        if len(seeds) != self.n_envs:
+            raise ValueError(
+                f"seed: a list of seeds needs one per environment ({self.n_envs}), got {len(seeds)}"
+            )
+        for s in seeds:
+            if s is not None:
+                integer("seed", s, minimum=0)
+        given = [int(s) for s in seeds if s is not None]
+        self.rng = np.random.default_rng(given or None)
+        obs = np.empty((self.n_envs, self.config.n_agents, self.spec.obs_dim), np.float32)
+        for b, s in enumerate(seeds):
+            rng = self.rng if s is None else np.random.default_rng(int(s))
+            mask = np.zeros(self.n_envs, dtype=bool)
+            mask[b] = True
+            self.sim.reset(rng, mask)
+            self.task.observe(self.sim, rng, np.array([b]), out=obs)
+        return obs
 
     def autoreset(self, out: BatchStep, ended: np.ndarray) -> np.ndarray:
         """Reset the environments where ended (B,) is True; observations (B, N, obs_dim) of

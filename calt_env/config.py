@@ -16,10 +16,13 @@ from typing import Any
 
 import numpy as np
 
+from calt_env.checks import choice, flag, float_array, integer, number
 from calt_env.physics.contact import CONTACT_MODELS
 from calt_env.schedules import VelocitySchedule
 
 ACTION_MODES = ("velocity", "force")
+# Most random-piecewise v_d segments an episode may draw (they are drawn at reset).
+MAX_SEGMENTS = 100_000
 GRAVITY = 9.81  # m/s^2, as in the authors' code (M_c g = 4.905 N for 0.5 kg)
 
 # Sec. 5 geometry: joint 1 about body x; joint 2 about +y (agent 1) / -y (agent 2);
@@ -35,10 +38,7 @@ PAPER_Q0 = (
 
 def _per_agent(name: str, value: Any, n: int, tail: tuple[int, ...]) -> tuple:
     """Broadcast `value` to shape (n, *tail) and return it as nested tuples of floats."""
-    try:
-        arr = np.asarray(value, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"{name}: expected numbers, got {value!r}") from exc
+    arr = float_array(name, value)
     if arr.shape == tail:
         arr = np.broadcast_to(arr, (n, *tail))
     if arr.shape != (n, *tail):
@@ -59,7 +59,7 @@ def _to_tuple(arr: np.ndarray) -> tuple:
 
 def _range(name: str, value: Any, *, positive: bool = True) -> tuple[float, float]:
     """A scalar or (low, high) pair as a (low, high) tuple, checked finite (and > 0)."""
-    arr = np.asarray(value, dtype=float).ravel()
+    arr = float_array(name, value).ravel()
     if arr.size == 1:
         arr = np.repeat(arr, 2)
     if arr.size != 2 or not np.all(np.isfinite(arr)) or arr[0] > arr[1]:
@@ -138,15 +138,13 @@ class TransportConfig:
     observe_velocity_error_integral: bool = False
 
     def __post_init__(self) -> None:
-        n = self.n_agents
-        if not isinstance(n, (int, np.integer)) or isinstance(n, bool) or n < 1:
-            raise ValueError(f"n_agents: must be an integer >= 1, got {n!r}")
         set_ = object.__setattr__
-        set_(self, "n_agents", int(n))
+        n = integer("n_agents", self.n_agents, minimum=1)
+        set_(self, "n_agents", n)
         pm = _range("payload_mass", self.payload_mass)
         set_(self, "payload_mass", pm[0] if pm[0] == pm[1] else pm)
-        _positive("payload_radius", self.payload_radius)
-        _positive("gravity", self.gravity, allow_zero=True)
+        for name in ("payload_radius", "gravity"):
+            set_(self, name, _positive(name, getattr(self, name), allow_zero=name == "gravity"))
         if self.payload_initial_position is not None:
             set_(
                 self,
@@ -155,11 +153,7 @@ class TransportConfig:
             )
         set_(self, "agent_mass", _per_agent("agent_mass", self.agent_mass, n, ()))
         _all_positive("agent_mass", self.agent_mass)
-        if self.contact_model not in CONTACT_MODELS:
-            raise ValueError(
-                f"contact_model: unknown model {self.contact_model!r}; "
-                f"allowed: {tuple(CONTACT_MODELS)}"
-            )
+        choice("contact_model", self.contact_model, tuple(CONTACT_MODELS), "model")
         set_(self, "stiffness", _per_agent("stiffness", self.stiffness, n, ()))
         _all_positive("stiffness", self.stiffness)
         set_(
@@ -187,18 +181,17 @@ class TransportConfig:
                     f"they sum to {total:.6g} N"
                 )
         set_(self, "desired_velocity", as_schedule(self.desired_velocity))
-        if self.action_mode not in ACTION_MODES:
-            raise ValueError(
-                f"action_mode: unknown mode {self.action_mode!r}; allowed: {ACTION_MODES}"
-            )
-        _positive("v_max", self.v_max)
-        _positive("f_max", self.f_max)
+        choice("action_mode", self.action_mode, ACTION_MODES, "mode")
+        for name in ("v_max", "f_max"):
+            set_(self, name, _positive(name, getattr(self, name)))
         if self.inverse_coordinates is not None:
             try:
-                coords = tuple(int(c) for c in self.inverse_coordinates)
-                if any(c != raw for c, raw in zip(coords, self.inverse_coordinates)):
-                    coords = ()  # 5.5 is not an index
-            except (TypeError, ValueError):
+                raw = tuple(self.inverse_coordinates)
+                if not all(isinstance(c, (int, np.integer)) and not isinstance(c, bool)
+                           for c in raw):  # fmt: skip
+                    raw = ()  # 5.5 or "1" is not an index
+                coords = tuple(int(c) for c in raw)
+            except TypeError:
                 coords = ()
             if len(coords) != 3 or len(set(coords)) != 3 or not all(0 <= c < 8 for c in coords):
                 raise ValueError(
@@ -206,15 +199,27 @@ class TransportConfig:
                     f"(x, y, z, psi, theta, phi, eta1, eta2), got {self.inverse_coordinates!r}"
                 )
             set_(self, "inverse_coordinates", coords)
-        _positive("singular_threshold", self.singular_threshold)
-        _positive("max_damping", self.max_damping)
-        _positive("dt", self.dt)
-        if self.substeps is not None and (
-            not isinstance(self.substeps, (int, np.integer)) or self.substeps < 1
-        ):
-            raise ValueError(f"substeps: must be None or an integer >= 1, got {self.substeps!r}")
-        if not isinstance(self.max_steps, (int, np.integer)) or self.max_steps < 1:
-            raise ValueError(f"max_steps: must be an integer >= 1, got {self.max_steps!r}")
+        for name in ("singular_threshold", "max_damping", "dt"):
+            set_(self, name, _positive(name, getattr(self, name)))
+        if self.substeps is not None:
+            try:
+                set_(self, "substeps", integer("substeps", self.substeps, minimum=1))
+            except ValueError:
+                raise ValueError(
+                    f"substeps: must be None or an integer >= 1, got {self.substeps!r}"
+                ) from None
+        set_(self, "max_steps", integer("max_steps", self.max_steps, minimum=1))
+        schedule = self.desired_velocity
+        if schedule.kind == "random-piecewise":
+            segments = self.max_steps * self.dt / schedule.segment_duration
+            if segments > MAX_SEGMENTS:
+                raise ValueError(
+                    f"desired_velocity.segment_duration: {schedule.segment_duration:g} s gives "
+                    f"{segments:.3g} segments per episode of max_steps * dt s, more than "
+                    f"MAX_SEGMENTS = {MAX_SEGMENTS}; need segment_duration >= "
+                    f"{self.max_steps * self.dt / MAX_SEGMENTS:.3g} s or max_steps <= "
+                    f"{int(MAX_SEGMENTS * schedule.segment_duration / self.dt)}"
+                )
         for name in (
             "initial_position_noise",
             "initial_angle_noise",
@@ -226,7 +231,7 @@ class TransportConfig:
             "w_action",
             "termination_penalty",
         ):
-            _positive(name, getattr(self, name), allow_zero=True)
+            set_(self, name, _positive(name, getattr(self, name), allow_zero=True))
         if self.failure_agent is not None and (
             not isinstance(self.failure_agent, (int, np.integer))
             or isinstance(self.failure_agent, bool)
@@ -236,13 +241,24 @@ class TransportConfig:
                 f"failure_agent: must be None or an agent index in 0..{n - 1}, "
                 f"got {self.failure_agent!r}"
             )
-        if not (isinstance(self.failure_time, (int, float)) and self.failure_time >= 0.0):
+        if self.failure_agent is not None:
+            set_(self, "failure_agent", int(self.failure_agent))
+        try:
+            set_(self, "failure_time", number("failure_time", self.failure_time, minimum=0.0,
+                                              finite=False))  # fmt: skip
+        except ValueError:
             raise ValueError(
-                f"failure_time: must be >= 0 s (inf: never), got {self.failure_time!r}"
-            )
-        _positive("max_deformation", self.max_deformation)
-        _positive("min_separation", self.min_separation, allow_zero=True)
-        _positive("max_roll", self.max_roll)
+                f"failure_time: must be a number >= 0 s (inf: never), got {self.failure_time!r}"
+            ) from None
+        for name in ("max_deformation", "min_separation", "max_roll"):
+            allow_zero = name == "min_separation"
+            set_(self, name, _positive(name, getattr(self, name), allow_zero=allow_zero))
+        for name in (
+            "observe_configuration",
+            "observe_time",
+            "observe_velocity_error_integral",
+        ):
+            set_(self, name, flag(name, getattr(self, name)))
         # Validates `substeps` against the resolution bound (raises ValueError if too few).
         from calt_env.physics.integration import resolve_substeps
 
@@ -310,12 +326,9 @@ def as_schedule(value: Any) -> VelocitySchedule:
         ) from exc
 
 
-def _positive(name: str, value: Any, *, allow_zero: bool = False) -> None:
-    ok = isinstance(value, (int, float, np.number)) and not isinstance(value, bool)
-    ok = ok and math.isfinite(value) and (value >= 0.0 if allow_zero else value > 0.0)
-    if not ok:
-        bound = ">= 0" if allow_zero else "> 0"
-        raise ValueError(f"{name}: must be a finite number {bound}, got {value!r}")
+def _positive(name: str, value: Any, *, allow_zero: bool = False) -> float:
+    """`value` as a float: a finite real number > 0 (>= 0 with allow_zero)."""
+    return number(name, value, minimum=0.0, strict=not allow_zero)
 
 
 def _all_positive(name: str, values: tuple) -> None:

@@ -12,6 +12,7 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
+from calt_env.checks import integer
 from calt_env.task import TaskSpec
 
 
@@ -80,9 +81,11 @@ class SB3Predictor:
     The VecEnv is expected to hold B x N entries, environment-major (entry b * N + i is agent
     i of environment b), as `calt_env.make_vec_env` lays them out. `episode_start` (B x N,)
     restarts the estimates of a stateful policy in the environments that just reset.
+    n_envs is B, the number of environments (`venv.num_envs // n_agents`), not of entries.
     """
 
     def __init__(self, policy: Policy, spec: TaskSpec, n_envs: int, seed: int | None = None):
+        n_envs = integer("n_envs", n_envs, minimum=1)
         self.policy, self.spec, self.n_envs = policy, spec, n_envs
         policy.reset(spec, n_envs=n_envs, seed=seed)
 
@@ -94,7 +97,20 @@ class SB3Predictor:
         deterministic: bool = True,
     ) -> tuple[np.ndarray, tuple | None]:
         N = self.spec.n_agents
-        obs = np.asarray(observation).reshape(self.n_envs, N, -1)
+        observation = np.asarray(observation)
+        entries = self.n_envs * N
+        if observation.ndim != 2 or observation.shape[0] != entries:
+            hint = ""
+            if observation.ndim == 2 and observation.shape[0] == self.n_envs:
+                hint = (
+                    f"; n_envs counts environments, not entries: pass "
+                    f"n_envs=venv.num_envs // {N} = {observation.shape[0] // N}"
+                )
+            raise ValueError(
+                f"n_envs: SB3Predictor(n_envs={self.n_envs}) expects observations of shape "
+                f"({entries}, obs_dim) (n_envs x {N} agents), got {observation.shape}{hint}"
+            )
+        obs = observation.reshape(self.n_envs, N, -1)
         if episode_start is not None and hasattr(self.policy, "reset_envs"):
             starts = np.asarray(episode_start, dtype=bool).reshape(self.n_envs, N).any(axis=1)
             if starts.any():

@@ -11,6 +11,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from calt_env.checks import choice, float_array, number
+
 SCHEDULE_KINDS = ("constant", "paper-turn", "smooth-turn", "random-piecewise")
 
 
@@ -36,27 +38,24 @@ class VelocitySchedule:
     segment_duration: float = 1.0
 
     def __post_init__(self) -> None:
-        if self.kind not in SCHEDULE_KINDS:
-            raise ValueError(
-                f"desired_velocity.kind: unknown schedule {self.kind!r}; allowed: {SCHEDULE_KINDS}"
-            )
-        velocity = tuple(float(v) for v in np.asarray(self.velocity, dtype=float).ravel())
+        choice("desired_velocity.kind", self.kind, SCHEDULE_KINDS, "schedule")
+        velocity = tuple(float(v) for v in float_array("desired_velocity.velocity",
+                                                       self.velocity).ravel())  # fmt: skip
         if len(velocity) != 3 or not all(math.isfinite(v) for v in velocity):
             raise ValueError(
                 f"desired_velocity.velocity: must be 3 finite numbers (m/s), got {self.velocity!r}"
             )
-        object.__setattr__(self, "velocity", velocity)
-        if not (math.isfinite(self.speed) and self.speed >= 0.0):
-            raise ValueError(f"desired_velocity.speed: must be finite and >= 0, got {self.speed}")
-        if not (math.isfinite(self.turn_start) and self.turn_start >= 0.0):
-            raise ValueError(
-                f"desired_velocity.turn_start: must be finite and >= 0 s, got {self.turn_start}"
-            )
-        if not (math.isfinite(self.segment_duration) and self.segment_duration > 0.0):
-            raise ValueError(
-                "desired_velocity.segment_duration: must be finite and > 0 s, "
-                f"got {self.segment_duration}"
-            )
+        set_ = object.__setattr__
+        set_(self, "velocity", velocity)
+        set_(self, "speed", number("desired_velocity.speed", self.speed, minimum=0.0))
+        set_(self, "turn_start", number("desired_velocity.turn_start", self.turn_start,
+                                        minimum=0.0))  # fmt: skip
+        set_(
+            self,
+            "segment_duration",
+            number("desired_velocity.segment_duration", self.segment_duration, minimum=0.0,
+                   strict=True),
+        )  # fmt: skip
 
     @property
     def max_component(self) -> float:

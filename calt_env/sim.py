@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from calt_env.checks import integer
 from calt_env.config import TransportConfig
 from calt_env.physics import kernel
 from calt_env.physics.contact import CONTACT_MODELS
@@ -30,8 +31,7 @@ class TransportSim:
     """
 
     def __init__(self, config: TransportConfig, n_envs: int = 1) -> None:
-        if n_envs < 1:
-            raise ValueError(f"n_envs: must be >= 1, got {n_envs}")
+        n_envs = integer("n_envs", n_envs, minimum=1)  # the one check of every front end
         self.config = config
         self.n_envs = B = int(n_envs)
         N = config.n_agents

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 import calt_env
+from calt_env.task import REASONS
 
 MODES = ["velocity", "force"]
 
@@ -287,7 +288,7 @@ def _assert_terminated(result, reason):
     assert set(terms) == set(truncs) == set(live)
     assert all(terms.values()), terms
     assert not any(truncs.values()), truncs
-    reasons = {info["termination_reason"] for info in infos.values()}
+    reasons = {REASONS[info["termination_code"]] for info in infos.values()}
     assert reasons == {reason}, reasons
     return k
 
@@ -351,7 +352,7 @@ def test_no_termination_under_zero_action_with_defaults():
     env = calt_env.parallel_env("paper-5.1", max_steps=100)
     k, _, terms, truncs, infos = _run_until_end(env, lambda e: _valid(e, (0.0, 0.0, 0.0)), 100)
     assert k == 100 and all(truncs.values()) and not any(terms.values())
-    assert {i["termination_reason"] for i in infos.values()} == {"max_steps"}
+    assert {REASONS[i["termination_code"]] for i in infos.values()} == {"max_steps"}
 
 
 @pytest.mark.parametrize("penalty", [0.0, 100.0, 7.5])

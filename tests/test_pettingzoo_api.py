@@ -15,7 +15,7 @@ from pettingzoo.test import (
 )
 
 import calt_env
-from calt_env.task import observation_layout
+from calt_env.task import REASONS, observation_layout
 
 INFO_KEYS = {
     "end_effector_position",
@@ -23,7 +23,7 @@ INFO_KEYS = {
     "contact_force",
     "deformation",
     "jacobian_condition",
-    "termination_reason",
+    "termination_code",
 }
 REASON_NAMES = {
     "deformation_limit",
@@ -98,7 +98,7 @@ def _check_infos(env, infos, reason_expected_none):
         assert np.shape(info["contact_force"]) == (3,)
         assert np.shape(info["deformation"]) == (3,)
         assert isinstance(info["jacobian_condition"], float)
-        reason = info["termination_reason"]
+        reason = REASONS[info["termination_code"]]
         if reason_expected_none:
             assert reason is None, f"{agent}: reason {reason!r} while the episode goes on"
         else:
@@ -127,7 +127,7 @@ def _random_episode(env, seed):
         assert len(set(truncs.values())) == 1, truncs
         done = terms[live[0]] or truncs[live[0]]
         _check_infos(env, infos, reason_expected_none=not done)
-        reasons = {info["termination_reason"] for info in infos.values()}
+        reasons = {REASONS[info["termination_code"]] for info in infos.values()}
         assert len(reasons) == 1
         if done:
             assert env.agents == []
@@ -169,7 +169,7 @@ def test_zero_action_truncates_at_max_steps(case):
             assert not any(truncs.values()), f"truncated early at step {k}"
             assert env.agents == env.possible_agents
     assert all(truncs.values()) and set(truncs) == set(env.possible_agents)
-    assert all(info["termination_reason"] == "max_steps" for info in infos.values())
+    assert all(REASONS[info["termination_code"]] == "max_steps" for info in infos.values())
     assert env.agents == []
 
 

@@ -225,7 +225,7 @@ def test_ring_env_resets_and_steps(n):
     for _ in range(5):
         actions = {a: rng.uniform(-0.2, 0.2, 3).astype(np.float32) for a in env.agents}
         obs, rewards, term, trunc, infos = env.step(actions)
-        assert not any(term.values()), infos[env.possible_agents[0]]["termination_reason"]
+        assert not any(term.values()), infos[env.possible_agents[0]]["termination_code"]
         for a in env.possible_agents:
             assert obs[a].shape == env.observation_space(a).shape
             assert np.all(np.isfinite(obs[a]))

@@ -18,6 +18,7 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 import calt_env
 from calt_env.baselines import AdaptiveController, ZeroPolicy
 from calt_env.policy import SB3Predictor
+from calt_env.task import REASONS
 from tests.helpers import spy_steps
 
 
@@ -127,7 +128,7 @@ def test_each_environment_auto_resets_on_its_own():
             for k in range(b * N, (b + 1) * N):
                 np.testing.assert_array_equal(infos[k]["terminal_observation"], last[k])
                 assert infos[k]["TimeLimit.truncated"] is bool(truncated)
-                reason = infos[k]["termination_reason"]
+                reason = REASONS[infos[k]["termination_code"]]
                 assert reason == "max_steps" if truncated else reason != "max_steps"
             counts["truncated" if truncated else "terminated"] += 1
             # the next obs is the start of a new episode: at rest, at t = 0, as at reset()
@@ -167,8 +168,8 @@ def test_truncation_and_termination_in_the_same_step_are_told_apart():
         _, _, dones, infos = venv.step(a)
     assert dones.all()
     assert [info["TimeLimit.truncated"] for info in infos] == [False, False, True, True]
-    assert infos[0]["termination_reason"] == "deformation_limit"
-    assert infos[2]["termination_reason"] == "max_steps"
+    assert REASONS[infos[0]["termination_code"]] == "deformation_limit"
+    assert REASONS[infos[2]["termination_code"]] == "max_steps"
 
 
 # --- seeding -----------------------------------------------------------------------------------
@@ -264,7 +265,7 @@ class ParallelReferenceVecEnv(VecEnv):
                         {
                             "terminal_observation": obs[a].copy(),
                             "TimeLimit.truncated": trunc[a] and not term[a],
-                            "termination_reason": info[a]["termination_reason"],
+                            "termination_code": info[a]["termination_code"],
                         }
                     )
                 else:
@@ -300,11 +301,13 @@ def _assert_same_transitions(a, b):
     assert rew_a.dtype == rew_b.dtype and done_a.dtype == done_b.dtype
     for t, (row_a, row_b) in enumerate(zip(info_a, info_b)):
         for k, (x, y) in enumerate(zip(row_a, row_b)):
+            # Monitor's statistics are checked in test_episode_statistics_as_a_monitor
+            x, y = ({key: v for key, v in d.items() if key != "episode"} for d in (x, y))
             assert set(x) == set(y), (t, k)
             if "terminal_observation" in x:
                 np.testing.assert_array_equal(x["terminal_observation"], y["terminal_observation"])
                 assert x["TimeLimit.truncated"] is y["TimeLimit.truncated"]
-                assert x["termination_reason"] == y["termination_reason"]
+                assert x["termination_code"] == y["termination_code"]
 
 
 @pytest.mark.parametrize(
@@ -386,7 +389,7 @@ def test_supersuit_known_defects_remain():
         assert dones.all() == (t == 20)
         assert not any("TimeLimit.truncated" in info for info in infos)
     assert all("terminal_observation" in info for info in infos)
-    assert [info["termination_reason"] for info in infos] == [None] * 4
+    assert [REASONS[info["termination_code"]] for info in infos] == [None] * 4
     venv.close()
     # the same step on make_vec_env
     ours = calt_env.make_vec_env("paper-5.1", n_envs=2, max_steps=20)
@@ -395,7 +398,7 @@ def test_supersuit_known_defects_remain():
         _, _, dones, infos = ours.step(np.zeros((4, 3), np.float32))
     assert dones.all()
     assert [info["TimeLimit.truncated"] for info in infos] == [True] * 4
-    assert [info["termination_reason"] for info in infos] == ["max_steps"] * 4
+    assert [REASONS[info["termination_code"]] for info in infos] == ["max_steps"] * 4
 
 
 # --- SB3Predictor with evaluate_policy ---------------------------------------------------------
@@ -438,3 +441,73 @@ def test_sb3_predictor_restarts_estimates_of_reset_environments():
         carried.append(action)
         obs, *_ = venv.step(action)
     assert not np.allclose(np.array(carried)[50:], history[50:])
+
+
+# --- Monitor's episode statistics, step before reset, counts -----------------------------------
+def test_episode_statistics_as_a_monitor():
+    """Ended entries carry info["episode"] = {r, l, t} exactly as VecMonitor computes them."""
+    B, N, T = 2, 2, 15
+    ours = calt_env.make_vec_env("randomized", n_envs=B, seed=3, max_steps=T)
+    monitored = VecMonitor(calt_env.make_vec_env("randomized", n_envs=B, seed=3, max_steps=T))
+    ours.reset(), monitored.reset()
+    rng = np.random.default_rng(0)
+    seen = 0
+    for _ in range(2 * T + 3):
+        action = rng.uniform(-1, 1, (B * N, 3)).astype(np.float32)
+        _, _, dones, infos = ours.step(action)
+        _, _, _, reference = monitored.step(action)
+        for k in range(B * N):
+            assert ("episode" in infos[k]) == bool(dones[k])
+            if dones[k]:
+                seen += 1
+                assert infos[k]["episode"]["l"] == reference[k]["episode"]["l"] == T
+                assert np.isclose(infos[k]["episode"]["r"], reference[k]["episode"]["r"])
+                assert infos[k]["episode"]["t"] >= 0.0
+    assert seen == 2 * B * N
+
+
+def test_evaluate_policy_does_not_warn_and_uses_the_episode_returns():
+    venv = calt_env.make_vec_env("paper-5.1", n_envs=2, seed=0, max_steps=20)
+    predictor = SB3Predictor(ZeroPolicy(), venv.task_spec, n_envs=2)
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        returns, lengths = evaluate_policy(
+            predictor, venv, n_eval_episodes=4, return_episode_rewards=True
+        )
+    assert lengths == [20] * 4
+    assert all(np.isfinite(returns))
+
+
+def test_ppo_logs_episode_statistics_without_vecmonitor():
+    venv = calt_env.make_vec_env("paper-5.1", n_envs=1, seed=0, max_steps=8)
+    model = PPO("MlpPolicy", venv, n_steps=16, batch_size=16, n_epochs=1, seed=0, device="cpu")
+    model.learn(32)
+    assert len(model.ep_info_buffer) > 0  # what ep_rew_mean / ep_len_mean are computed from
+    assert model.ep_info_buffer[0]["l"] == 8
+
+
+def test_step_before_reset_raises():
+    venv = calt_env.make_vec_env("paper-5.1", n_envs=1)
+    with pytest.raises(RuntimeError, match="reset"):
+        venv.step(np.zeros((2, 3), np.float32))
+    venv.reset()
+    venv.step(np.zeros((2, 3), np.float32))
+
+
+@pytest.mark.parametrize("n", [True, 2.0, 0, "2", None])
+def test_make_vec_env_bad_n_envs(n):
+    with pytest.raises(ValueError, match="n_envs"):
+        calt_env.make_vec_env("paper-5.1", n_envs=n)
+
+
+def test_sb3_predictor_given_entries_instead_of_environments():
+    venv = calt_env.make_vec_env("paper-5.1", n_envs=3)
+    predictor = SB3Predictor(ZeroPolicy(), venv.task_spec, n_envs=venv.num_envs)  # 6, not 3
+    with pytest.raises(
+        ValueError, match=r"n_envs counts environments.*n_envs=venv.num_envs // 2 = 3"
+    ):
+        predictor.predict(venv.reset())
+    with pytest.raises(ValueError, match="n_envs"):
+        SB3Predictor(ZeroPolicy(), venv.task_spec, n_envs=1.5)

@@ -20,13 +20,12 @@ from gymnasium.vector.utils import batch_space
 
 from calt_env import scenarios
 from calt_env.batch import BatchStep, TransportBatch
+from calt_env.checks import integer
 from calt_env.config import TransportConfig
 from calt_env.envs.validation import as_action_array
 from calt_env.policy import Policy
 from calt_env.render import LazyRenderer, validate_render_mode
 from calt_env.task import MAX_STEPS, REASONS, TaskSpec, observation_space
-
-_REASON_NAMES = np.array(REASONS, dtype=object)
 
 
 class CentralizedView:
@@ -103,7 +102,7 @@ def _step_info(batch: TransportBatch, out: BatchStep, b: int) -> dict[str, Any]:
     """Per-environment info: the PettingZoo infos' quantities, stacked over agents."""
     s = batch.sim
     return {
-        "termination_reason": REASONS[int(out.reason[b])] if out is not None else None,
+        "termination_code": int(out.reason[b]) if out is not None else 0,
         "payload_velocity": s.payload_velocity[b].copy(),
         "end_effector_position": s.ee_position[b].copy(),
         "contact_force": s.contact_force[b].copy(),
@@ -122,8 +121,10 @@ class TransportGymEnv(gym.Env):
     its partners run the paper's AdaptiveController (or `partner`, any batched Policy).
 
     ## Observation
-    centralized: the N per-agent observations concatenated, Box(-inf, inf, (N obs_dim,)),
-    float32, agent-major (`obs_layout` gives one agent's slices); partner: am_0's own.
+    Box(-OBS_LIMIT, OBS_LIMIT) with OBS_LIMIT = 1e6, float32 (finite bounds; observations
+    saturate there). centralized: the N per-agent observations concatenated, shape
+    (N obs_dim,), agent-major (`obs_layout` gives one agent's slices); partner: am_0's own
+    (obs_dim,).
 
     ## Action
     centralized: Box(-1, 1, (3 N,)), agent-major; partner: Box(-1, 1, (3,)). Clipped.
@@ -133,6 +134,9 @@ class TransportGymEnv(gym.Env):
 
     ## Episode end
     As the ParallelEnv: terminated on a limit or a non-finite state, truncated at max_steps.
+    info["termination_code"] is the reason's code (0 while running), `termination_reasons`
+    its names; the other info values report the raw state, NaN included on a non-finite
+    step.
     The registered ids declare max_episode_steps = 200, paper-5.1's 2 s, and gymnasium.make
     wraps that TimeLimit around any scenario unless told otherwise: for paper-5.2 (600
     steps) pass `max_episode_steps=600`, or use `calt_env.make_gym(id, scenario)`, which
@@ -146,6 +150,7 @@ class TransportGymEnv(gym.Env):
     """
 
     metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 25}
+    termination_reasons = REASONS  # code -> name of info["termination_code"]
 
     def __init__(
         self,
@@ -209,6 +214,10 @@ class TransportVectorEnv(VectorEnv):
     registered vector entry point, or directly. `max_episode_steps`, which make_vec fills
     in from the registration, truncates each environment at that step count, exactly as
     gymnasium.make's TimeLimit does; the scenario's own max_steps still applies too.
+    `reset(seed=[s_0, ..., s_{B-1}])` seeds each environment on its own (Gymnasium's
+    convention): environment b starts as TransportGymEnv.reset(seed=s_b) would; an int
+    seeds the one Generator that all B environments draw from. infos["termination_code"]
+    (B,) int64 codes; `termination_reasons[code]` names them.
     """
 
     metadata = {
@@ -216,6 +225,7 @@ class TransportVectorEnv(VectorEnv):
         "render_fps": 25,
         "autoreset_mode": AutoresetMode.SAME_STEP,
     }
+    termination_reasons = REASONS  # code -> name of infos["termination_code"] (B,) int64
 
     def __init__(
         self,
@@ -227,15 +237,10 @@ class TransportVectorEnv(VectorEnv):
         render_mode: str | None = None,
         **overrides: Any,
     ) -> None:
-        if not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
-            raise ValueError(f"num_envs: must be an integer >= 1, got {num_envs!r}")
+        num_envs = integer("num_envs", num_envs, minimum=1)  # Gymnasium's name for n_envs
         self.config = scenarios.make(scenario, **overrides)
-        if max_episode_steps is not None and (
-            not isinstance(max_episode_steps, (int, np.integer)) or max_episode_steps < 1
-        ):
-            raise ValueError(
-                f"max_episode_steps: must be None or an integer >= 1, got {max_episode_steps!r}"
-            )
+        if max_episode_steps is not None:
+            max_episode_steps = integer("max_episode_steps", max_episode_steps, minimum=1)
         self.max_episode_steps = max_episode_steps  # a TimeLimit, as gymnasium.make's
         self.num_envs = int(num_envs)
         self.render_mode = render_mode
@@ -266,14 +271,14 @@ class TransportVectorEnv(VectorEnv):
             reason = np.where(limit & ~terminated, MAX_STEPS, reason)
         ended = terminated | truncated
         infos: dict[str, Any] = {
-            "termination_reason": _REASON_NAMES[reason],
+            "termination_code": reason.astype(np.int64),
             "agent_rewards": out.reward.copy(),
         }
         obs = out.obs
         if ended.any():
             final_obs = np.full(self.num_envs, None, dtype=object)
             final_info = {
-                "termination_reason": infos["termination_reason"].copy(),
+                "termination_code": infos["termination_code"].copy(),
                 "agent_rewards": infos["agent_rewards"].copy(),
             }
             last = self.view.observe(out.obs)

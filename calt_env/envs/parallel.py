@@ -21,7 +21,7 @@ INFO_KEYS = (
     "contact_force",
     "deformation",
     "jacobian_condition",
-    "termination_reason",
+    "termination_code",
 )
 
 
@@ -73,7 +73,9 @@ class TransportParallelEnv(ParallelEnv):
     ## Episode end
     All agents together. Terminated when a deformation exceeds max_deformation, two
     quadrotors come closer than min_separation, a roll exceeds max_roll, or the state stops
-    being finite; truncated after max_steps. infos[agent]["termination_reason"] names it.
+    being finite; truncated after max_steps. infos[agent]["termination_code"] is its code (0
+    while running; an int, so that every info value is numeric, as TorchRL's wrapper needs)
+    and `env.termination_reasons[code]` its name.
 
     ## Arguments
     scenario: a name from calt_env.scenarios.names() or a TransportConfig; render_mode:
@@ -83,6 +85,7 @@ class TransportParallelEnv(ParallelEnv):
     v0: first release.
     """
 
+    termination_reasons = REASONS  # code -> name (None: running) of infos' termination_code
     metadata = {
         "render_modes": ["rgb_array", "human"],
         "name": "calt_env_transport_v0",
@@ -129,7 +132,7 @@ class TransportParallelEnv(ParallelEnv):
         obs = self.batch.reset(seed)[0]
         self.agents = list(self.possible_agents)
         self._ended = False
-        return self._per_agent(obs), self._infos(None)
+        return self._per_agent(obs), self._infos(0)
 
     def step(self, actions: dict[str, Any]) -> tuple[dict, dict, dict, dict, dict]:
         if self._ended:
@@ -148,7 +151,7 @@ class TransportParallelEnv(ParallelEnv):
         rewards = dict(zip(agents, out.reward[0].tolist()))
         terminations = dict.fromkeys(agents, term)
         truncations = dict.fromkeys(agents, trunc)
-        infos = self._infos(REASONS[int(out.reason[0])])
+        infos = self._infos(int(out.reason[0]))
         observations = self._per_agent(out.obs[0])
         if term or trunc:
             self._ended = True
@@ -178,7 +181,8 @@ class TransportParallelEnv(ParallelEnv):
 
     def state(self) -> np.ndarray:
         """Global state (float32) for a centralized critic: payload position and velocity,
-        v_d, t, then every agent's q (8), end-effector position, velocity and contact force."""
+        v_d, t, then every agent's q (8), end-effector position, velocity and contact force.
+        Saturated at +-OBS_LIMIT like the observation; a non-finite entry reads 0."""
         s = self.sim
         parts = [
             s.payload_position[0],
@@ -190,9 +194,9 @@ class TransportParallelEnv(ParallelEnv):
             s.ee_velocity[0].ravel(),
             s.contact_force[0].ravel(),
         ]
-        state = np.concatenate(parts).astype(np.float32)
-        state = np.nan_to_num(state, nan=0.0, posinf=0.0, neginf=0.0)
-        return np.clip(state, -OBS_LIMIT, OBS_LIMIT, out=state)
+        state = np.concatenate(parts)  # float64: saturate before float32 could overflow
+        state = np.where(np.isfinite(state), np.clip(state, -OBS_LIMIT, OBS_LIMIT), 0.0)
+        return state.astype(np.float32)  # as the observation: saturated, non-finite reads 0
 
     # --- rendering ----------------------------------------------------------------------
     def render(self) -> np.ndarray | None:
@@ -205,7 +209,7 @@ class TransportParallelEnv(ParallelEnv):
     def _per_agent(self, rows: np.ndarray) -> dict[str, np.ndarray]:
         return dict(zip(self.possible_agents, rows))
 
-    def _infos(self, reason: str | None) -> dict[str, dict]:
+    def _infos(self, code: int) -> dict[str, dict]:
         """Per agent: fresh copies (rows of one copy per field), never views of the state."""
         s = self.sim
         x, f, z = s.ee_position[0].copy(), s.contact_force[0].copy(), s.deformation[0].copy()
@@ -217,7 +221,7 @@ class TransportParallelEnv(ParallelEnv):
                 "contact_force": f[i],
                 "deformation": z[i],
                 "jacobian_condition": condition[i],
-                "termination_reason": reason,
+                "termination_code": code,
             }
             for i, a in enumerate(self.possible_agents)
         }

@@ -5,19 +5,29 @@ agent's local observation, so a single policy trained on it executes decentrally
 SuperSuit's pettingzoo -> SB3 path it: auto-resets each environment on its own with
 `terminal_observation` set for each of its N entries; marks truncation with
 `TimeLimit.truncated` (so PPO bootstraps from the terminal value); and implements `seed()`.
+
+Each ended entry's info also carries Monitor's episode statistics, `info["episode"] = {"r":
+return, "l": length, "t": seconds since the first reset}`, and `env_is_wrapped(Monitor)`
+answers True: SB3 logs ep_rew_mean / ep_len_mean and `evaluate_policy` reads the returns
+without a VecMonitor. (A VecMonitor around it recomputes the same numbers, and warns that
+it overwrites Monitor's.) `termination_code` is the
+reason's code; `termination_reasons[code]` its name.
 """
 
 from __future__ import annotations
 
+import time
 from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
 from gymnasium import spaces
+from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices
 
 from calt_env import scenarios
 from calt_env.batch import TransportBatch
+from calt_env.checks import integer
 from calt_env.config import TransportConfig
 from calt_env.envs.validation import as_action_array
 from calt_env.render import LazyRenderer
@@ -33,6 +43,7 @@ class TransportVecEnv(VecEnv):
     """
 
     render_mode = None
+    termination_reasons = REASONS  # code -> name of info["termination_code"]
 
     def __init__(
         self,
@@ -41,8 +52,7 @@ class TransportVecEnv(VecEnv):
         seed: int | None = None,
         **overrides: Any,
     ) -> None:
-        if not isinstance(n_envs, (int, np.integer)) or n_envs < 1:
-            raise ValueError(f"n_envs: must be an integer >= 1, got {n_envs!r}")
+        n_envs = integer("n_envs", n_envs, minimum=1)
         self.config = scenarios.make(scenario, **overrides)
         self.n_envs = int(n_envs)
         self.n_agents = self.config.n_agents
@@ -56,6 +66,10 @@ class TransportVecEnv(VecEnv):
         )
         self._first_seed = seed
         self._actions: np.ndarray | None = None
+        self._started = False  # step before the first reset() is an error
+        self._returns = np.zeros(self.num_envs)  # Monitor's statistics, per entry
+        self._lengths = np.zeros(self.num_envs, dtype=np.int64)
+        self._t_start = time.time()
         self._renderer = LazyRenderer(self.config, "rgb_array", check=False)
 
     # --- the VecEnv protocol ------------------------------------------------------------
@@ -65,9 +79,15 @@ class TransportVecEnv(VecEnv):
         obs = self.batch.reset(seed)
         self._reset_seeds()
         self._reset_options()
+        if not self._started:
+            self._t_start = time.time()
+        self._started = True
+        self._returns[:], self._lengths[:] = 0.0, 0
         return self._entries(obs)
 
     def step_async(self, actions: np.ndarray) -> None:
+        if not self._started:
+            raise RuntimeError("step() called before reset()")
         self._actions = as_action_array(actions, (self.num_envs, 3), "actions")
 
     def step_wait(self):
@@ -80,16 +100,25 @@ class TransportVecEnv(VecEnv):
         obs = self._entries(out.obs)
         rewards = out.reward.reshape(-1).astype(np.float32)
         dones = np.repeat(ended, N)
+        self._returns += rewards
+        self._lengths += 1
         infos: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
         if ended.any():
             bootstrap = out.truncated & ~out.terminated
+            elapsed = round(time.time() - self._t_start, 6)
             for b in np.flatnonzero(ended):  # per ended environment, its N entries
                 for k in range(b * N, (b + 1) * N):
                     infos[k] = {
                         "terminal_observation": obs[k].copy(),
                         "TimeLimit.truncated": bool(bootstrap[b]),
-                        "termination_reason": REASONS[int(out.reason[b])],
+                        "termination_code": int(out.reason[b]),
+                        "episode": {
+                            "r": float(self._returns[k]),
+                            "l": int(self._lengths[k]),
+                            "t": elapsed,
+                        },
                     }
+            self._returns[dones], self._lengths[dones] = 0.0, 0
             obs = self._entries(self.batch.autoreset(out, ended))
         return obs, rewards, dones, infos
 
@@ -113,7 +142,9 @@ class TransportVecEnv(VecEnv):
         return [result for _ in self._get_indices(indices)]
 
     def env_is_wrapped(self, wrapper_class: type, indices: VecEnvIndices = None) -> list[bool]:
-        return [False for _ in self._get_indices(indices)]
+        """True for Monitor only: the entries report its episode statistics themselves."""
+        wrapped = issubclass(wrapper_class, Monitor)
+        return [wrapped for _ in self._get_indices(indices)]
 
     def get_images(self) -> Sequence[np.ndarray | None]:
         return [self._renderer.draw(self.batch.sim, env_index=0)]
