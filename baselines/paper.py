@@ -183,12 +183,12 @@ def reproduce(
         record = rollout(AdaptiveController(), scenario, seed=seed, duration=duration)
         say(f"{scenario}: {len(FIGURES)} figures")
         for name, draw in FIGURES:
-            draw(record, out / f"fig{number:02d}_{scenario}_{name}.png")
+            draw(record, out / f"fig{number:02d}_{scenario}_{name}.png", label=scenario)
             number += 1
         if video:
             gif = out / f"{scenario}.gif"
             say(f"{scenario}: GIF {gif} (about 30 s)")
-            plots.animate(record, gif)
+            plots.animate(record, gif, label=scenario)
         rows.extend(paper_rows(scenario, record))
     table = format_table(rows)
     header = (

@@ -1,6 +1,8 @@
 """Paper-style figures and an animation from a RolloutRecord (matplotlib, headless Agg).
 
-Each function draws environment `env` of the record and writes one file.
+Each function draws environment `env` of the record and writes one file. Every figure and
+every GIF frame has a title: what it shows, and `label` (say, the scenario's name; default:
+the number of agents and the payload mass).
 """
 
 from __future__ import annotations
@@ -26,11 +28,20 @@ def _figure(n_rows: int = 1, n_cols: int = 1, size=(6.4, 4.0), projection: str |
     return fig, axes
 
 
+def _title(record: RolloutRecord, env: int, what: str, label: str | None) -> str:
+    if label is None:
+        N = record.agent_velocity.shape[2]
+        label = f"{N} agents, M_c = {record.payload_mass[env]:.3g} kg"
+    return f"{what} ({label})"
+
+
 def _live(record: RolloutRecord, env: int) -> slice:
     return slice(0, int(record.alive[:, env].sum()) or 1)
 
 
-def plot_velocities(record: RolloutRecord, path: Path, env: int = 0) -> None:
+def plot_velocities(
+    record: RolloutRecord, path: Path, env: int = 0, label: str | None = None
+) -> None:
     """x, y, z velocity of every agent's end-effector, of the payload, and v_d."""
     k, t = _live(record, env), record.time
     fig, axes = _figure(3, 1, size=(6.4, 6.0))
@@ -43,10 +54,13 @@ def plot_velocities(record: RolloutRecord, path: Path, env: int = 0) -> None:
         ax.set_ylabel(f"$\\dot{{{'xyz'[axis]}}}$ (m/s)")
     axes[0].legend(loc="best", fontsize=8, ncols=2)
     axes[-1].set_xlabel("t (s)")
+    fig.suptitle(_title(record, env, "End-effector and payload velocities", label))
     fig.savefig(path)
 
 
-def plot_mass_estimates(record: RolloutRecord, path: Path, env: int = 0) -> None:
+def plot_mass_estimates(
+    record: RolloutRecord, path: Path, env: int = 0, label: str | None = None
+) -> None:
     """Each agent's estimate Mhat_i, their sum, and the true mass."""
     if record.mass_estimates is None:
         raise ValueError("plot_mass_estimates: the record's policy keeps no mass estimates")
@@ -59,10 +73,13 @@ def plot_mass_estimates(record: RolloutRecord, path: Path, env: int = 0) -> None
     ax.set_xlabel("t (s)")
     ax.set_ylabel("mass (kg)")
     ax.legend(loc="best", fontsize=8)
+    fig.suptitle(_title(record, env, "Mass estimates", label))
     fig.savefig(path)
 
 
-def plot_contact_forces(record: RolloutRecord, path: Path, env: int = 0) -> None:
+def plot_contact_forces(
+    record: RolloutRecord, path: Path, env: int = 0, label: str | None = None
+) -> None:
     """Contact forces per axis for every agent; the z panel adds their sum and M_c g."""
     k, t = _live(record, env), record.time
     fig, axes = _figure(3, 1, size=(6.4, 6.0))
@@ -77,10 +94,13 @@ def plot_contact_forces(record: RolloutRecord, path: Path, env: int = 0) -> None
     )
     axes[2].legend(loc="best", fontsize=8)
     axes[-1].set_xlabel("t (s)")
+    fig.suptitle(_title(record, env, "Contact forces", label))
     fig.savefig(path)
 
 
-def plot_trajectory_2d(record: RolloutRecord, path: Path, env: int = 0) -> None:
+def plot_trajectory_2d(
+    record: RolloutRecord, path: Path, env: int = 0, label: str | None = None
+) -> None:
     """Top view (x, y) of the end-effectors and the payload."""
     k = _live(record, env)
     fig, (ax,) = _figure(size=(5.0, 5.0))
@@ -91,10 +111,13 @@ def plot_trajectory_2d(record: RolloutRecord, path: Path, env: int = 0) -> None:
     ax.set_ylabel("y (m)")
     ax.set_aspect("equal", adjustable="datalim")
     ax.legend(loc="best", fontsize=8)
+    fig.suptitle(_title(record, env, "Top view", label))
     fig.savefig(path)
 
 
-def plot_trajectory_3d(record: RolloutRecord, path: Path, env: int = 0) -> None:
+def plot_trajectory_3d(
+    record: RolloutRecord, path: Path, env: int = 0, label: str | None = None
+) -> None:
     """3D paths of the quadrotors, the end-effectors and the payload."""
     k = _live(record, env)
     fig, (ax,) = _figure(size=(6.0, 5.0), projection="3d")
@@ -106,10 +129,13 @@ def plot_trajectory_3d(record: RolloutRecord, path: Path, env: int = 0) -> None:
     ax.set_ylabel("y (m)")
     ax.set_zlabel("z (m)")
     ax.legend(loc="best", fontsize=7)
+    fig.suptitle(_title(record, env, "Trajectories", label))
     fig.savefig(path)
 
 
-def animate(record: RolloutRecord, path: Path, env: int = 0, fps: int = 25) -> None:
+def animate(
+    record: RolloutRecord, path: Path, env: int = 0, fps: int = 25, label: str | None = None
+) -> None:
     """A 3D GIF of the run: quadrotors, arms (base to tip), springs and the payload."""
     from matplotlib.animation import FuncAnimation, PillowWriter
 
@@ -132,7 +158,10 @@ def animate(record: RolloutRecord, path: Path, env: int = 0, fps: int = 25) -> N
             ax.plot(*np.stack([quad[n, i], tip[n, i]]).T, c="tab:gray", lw=2)
             ax.plot(*np.stack([tip[n, i], centre[n]]).T, c="tab:red", lw=1)
         ax.scatter(*centre[n], s=150, c="tab:orange")
-        ax.set_title(f"t = {record.time[n]:.2f} s")
+        ax.set_xlabel("x (m)")
+        ax.set_ylabel("y (m)")
+        ax.set_zlabel("z (m)")
+        ax.set_title(_title(record, env, f"t = {record.time[n]:.2f} s", label))
         return []
 
     FuncAnimation(fig, draw, frames=frames, blit=False).save(path, writer=PillowWriter(fps=fps))

@@ -75,7 +75,9 @@ class TransportParallelEnv(ParallelEnv):
     quadrotors come closer than min_separation, a roll exceeds max_roll, or the state stops
     being finite; truncated after max_steps. infos[agent]["termination_code"] is its code (0
     while running; an int, so that every info value is numeric, as TorchRL's wrapper needs)
-    and `env.termination_reasons[code]` its name.
+    and `env.termination_reasons[code]` its name. The other info values report the raw
+    state: on the non_finite step they hold its NaN or inf (observations and state() never
+    do: they read 0 there).
 
     ## Arguments
     scenario: a name from calt_env.scenarios.names() or a TransportConfig; render_mode:
