@@ -95,7 +95,7 @@ class TransportBatch:
         if isinstance(seed, (list, tuple, np.ndarray)):
             return self._reset_each(list(seed))
         if seed is not None:
-            self.rng = np.random.default_rng(seed)
+            self.rng = np.random.default_rng(integer("seed", seed, minimum=0))
         self.sim.reset(self.rng, mask)
         return self.task.observe(self.sim, self.rng)
 

@@ -65,6 +65,17 @@ def writable_file(path: Path | None, option: str) -> None:
         raise CliError(f"{option}: folder {path.parent} does not exist")
 
 
+def existing_dir(path: Path, option: str, holding: str | None = None) -> Path:
+    """CliError unless `path` is a folder (holding the file `holding`, if given): for a run
+    directory that a command reads, checked before any work."""
+    path = Path(path)
+    if not path.is_dir():
+        raise CliError(f"{option}: no folder {path}")
+    if holding is not None and not (path / holding).exists():
+        raise CliError(f"{option}: {path} holds no {holding}")
+    return path
+
+
 @contextlib.contextmanager
 def output_dir(path: Path, option: str = "--out") -> Iterator[Path]:
     """Create `path` (and parents) for the body; if the body raises, remove every folder this

@@ -16,6 +16,7 @@ import numpy as np
 
 from calt_env import scenarios
 from calt_env.batch import TransportBatch
+from calt_env.checks import is_number
 from calt_env.config import TransportConfig
 from calt_env.policy import Policy
 from calt_env.sim import TransportSim
@@ -68,7 +69,7 @@ def rollout(
     """
     config = scenarios.make(scenario, **overrides)
     if duration is not None:
-        if not (np.isfinite(duration) and duration > 0.0):
+        if not (is_number(duration) and np.isfinite(duration) and duration > 0.0):
             raise ValueError(f"duration: must be finite and > 0 s, got {duration!r}")
         config = config.replace(max_steps=max(1, int(round(duration / config.dt))))
     batch = TransportBatch(config, n_envs=n_envs)

@@ -208,3 +208,12 @@ def _single_mass(scenario: str, seed: int) -> float:
     env = TransportGymEnv(scenario)
     env.reset(seed=seed)
     return env.batch.sim.params.payload_mass[0]
+
+
+@pytest.mark.parametrize("seed", ["0", 1.5, True, -1])
+def test_bad_seeds_and_durations_name_the_argument(seed):
+    env = calt_env.parallel_env("paper-5.1")
+    with pytest.raises(ValueError, match="seed"):
+        env.reset(seed=seed)
+    with pytest.raises(ValueError, match="duration"):
+        rollout(ZeroPolicy(), "paper-5.1", duration=str(seed))

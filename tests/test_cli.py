@@ -12,7 +12,7 @@ import calt_env
 from benchmarks import baseline_speed, throughput
 from calt_env import batch as batch_module
 from calt_env.baselines import __main__ as baselines_cli
-from calt_env.cli import CliError, command_line, output_dir, writable_file
+from calt_env.cli import CliError, command_line, existing_dir, output_dir, writable_file
 from calt_env.extras import MissingExtraError, require
 
 
@@ -139,3 +139,12 @@ def test_kernel_ready_after_a_step():
     env.reset(seed=0)
     env.step({a: env.action_space(a).sample() for a in env.agents})
     assert batch_module.kernel_ready()
+
+
+def test_existing_dir(tmp_path):
+    (tmp_path / "run.json").write_text("{}")
+    assert existing_dir(tmp_path, "run", "run.json") == tmp_path
+    with pytest.raises(CliError, match="run: no folder"):
+        existing_dir(tmp_path / "missing", "run")
+    with pytest.raises(CliError, match="holds no model.zip"):
+        existing_dir(tmp_path, "run", "model.zip")
