@@ -32,12 +32,18 @@ def test_baselines_install_from_the_top_level_folder():
 
 
 def test_outside_the_checkout_only_calt_env_is_importable(tmp_path):
+    """From another folder, none of the repository's top-level tools is importable (another
+    distribution may own the name: torchrl 0.14 installs a `benchmarks` namespace)."""
     code = (
         "import importlib.util as u\n"
         "import calt_env.baselines\n"
-        "print([n for n in ('baselines', 'train', 'benchmarks') if u.find_spec(n)])\n"
+        "for name in ('baselines', 'train', 'benchmarks'):\n"
+        "    spec = u.find_spec(name)\n"
+        "    print(name, [] if spec is None else list(spec.submodule_search_locations or []))\n"
     )
     out = subprocess.run(
         [sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True, check=True
     )
-    assert out.stdout.strip() == "[]"
+    for line in out.stdout.strip().splitlines():
+        name, locations = line.split(" ", 1)
+        assert str(ROOT / name) not in locations, line
