@@ -29,7 +29,7 @@ def main(argv: list[str] | None = None) -> int:
 def _paper(args) -> int:
     from calt_env.baselines.paper import format_table, reproduce
 
-    require("plot", "python -m calt_env.baselines paper (figures)")
+    require("plot", "the paper's figures")
     if args.seed < 0:
         raise ValueError(f"--seed: must be >= 0, got {args.seed}")
 

@@ -61,7 +61,7 @@ def announce_first_compile(stream=None) -> bool:
     if kernel_ready():
         return False
     print(
-        "calt_env: compiling the simulation kernels on first use (about 20-40 s, once; "
+        "calt_env: compiling the simulation kernels on first use (about 30 s of CPU, once; "
         "numba caches them for later runs)",
         file=stream or sys.stderr,
         flush=True,
