@@ -14,11 +14,12 @@ from calt_env import scenarios
 from calt_env.config import TransportConfig
 from calt_env.envs.parallel import TransportParallelEnv
 from calt_env.schedules import VelocitySchedule
-from calt_env.task import TaskSpec
+from calt_env.task import REASONS, TaskSpec
 
 __version__ = "0.1.0"
 __all__ = [
     "GYM_IDS",
+    "REASONS",
     "TaskSpec",
     "TransportConfig",
     "TransportParallelEnv",
@@ -110,7 +111,11 @@ def make_vec_env(
     **overrides: Any,
 ):
     """An SB3 VecEnv of B = n_envs environments x N agents, one entry per agent (shared
-    policy, decentralized execution), over the batched simulation. Needs stable-baselines3."""
+    policy, decentralized execution), over the batched simulation. Needs stable-baselines3
+    (`pip install "calt-env[train]"`); without it, MissingExtraError says so."""
+    from calt_env.extras import require
+
+    require("train", "calt_env.make_vec_env")
     from calt_env.envs.vec import TransportVecEnv
 
     return TransportVecEnv(scenario, n_envs=n_envs, seed=seed, **overrides)

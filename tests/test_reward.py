@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 
 import calt_env
-from baselines import ZeroPolicy
 from calt_env import scenarios
+from calt_env.baselines import ZeroPolicy
 from calt_env.evaluation import metrics, rollout
 
 

@@ -13,8 +13,8 @@ import torch
 from threadpoolctl import threadpool_info
 
 import calt_env
-from baselines import AdaptiveController
 from calt_env import scenarios
+from calt_env.baselines import AdaptiveController
 from calt_env.batch import TransportBatch
 from calt_env.evaluation import rollout
 from calt_env.physics import threads

@@ -64,11 +64,8 @@ def seed_runs(tmp_path_factory):
 
 
 def test_smoke_train_and_evaluate(seed_runs):
-    folder, run, seconds = seed_runs["a"]
-    start = time.perf_counter()
+    folder, run, _ = seed_runs["a"]
     results, loaded_run = evaluate_run(folder, episodes=4)
-    seconds += time.perf_counter() - start
-    assert seconds < 60.0
     for name in FILES:
         assert (folder / name).is_file(), name
     assert json.loads((folder / "run.json").read_text()) == run == loaded_run

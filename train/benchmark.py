@@ -126,9 +126,9 @@ def _finite_or_none(value: float) -> float | None:
 def baseline_rows(setting: Setting, seed: int, episodes: int) -> dict[str, dict[str, Any]]:
     """Per-episode metrics of the scripted policies on the `seed` episodes, and the gain the
     tuned reference found on the validation episodes."""
-    from baselines import AdaptiveController, KnownMassController, ZeroPolicy
-    from baselines.known_mass import DEFAULT_FORCE_GAIN, DEFAULT_VELOCITY_GAIN
     from calt_env import scenarios
+    from calt_env.baselines import AdaptiveController, KnownMassController, ZeroPolicy
+    from calt_env.baselines.known_mass import DEFAULT_FORCE_GAIN, DEFAULT_VELOCITY_GAIN
     from calt_env.evaluation import episode_masses, metrics, rollout
 
     config = scenarios.make(setting.scenario, **setting.overrides)
@@ -161,7 +161,7 @@ def baseline_rows(setting: Setting, seed: int, episodes: int) -> dict[str, dict[
 @functools.cache
 def tuned_gain(key: str) -> float:
     """The true-mass law's gain with the best mean return on 32 validation episodes."""
-    from baselines.known_mass import tune_gain_on_reward
+    from calt_env.baselines.known_mass import tune_gain_on_reward
 
     setting = SETTINGS[key]
     return tune_gain_on_reward(setting.scenario, VALIDATION_SEED, 32, **setting.overrides)[0]

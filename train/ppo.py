@@ -245,7 +245,7 @@ def train(
     import numba
     import torch
     from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback
-    from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
+    from stable_baselines3.common.vec_env import VecNormalize
 
     import calt_env
 
@@ -264,9 +264,8 @@ def train(
     venv = calt_env.make_vec_env(scenario, n_envs=hp.n_envs, seed=seed, **env_kw)
     # Rewards are not clipped after normalizing: a termination costs the rest of the
     # episode at the reward floor, and clipping it would make ending early look cheap.
-    venv = VecNormalize(
-        VecMonitor(venv), norm_obs=True, norm_reward=True, gamma=hp.gamma, clip_reward=np.inf
-    )
+    # make_vec_env reports Monitor's episode statistics itself (no VecMonitor needed).
+    venv = VecNormalize(venv, norm_obs=True, norm_reward=True, gamma=hp.gamma, clip_reward=np.inf)
     model = build_model(memory, venv, seed, str(out / "tb"), hp)
     callbacks = CallbackList(
         [
