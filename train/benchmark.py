@@ -58,7 +58,11 @@ KEPT = (
     "payload_velocity_rmse",
     "velocity_settling_time",
 )
-QUICK = dict(seeds=2, episodes=4, eval_episodes=2, timesteps=1024, n_envs=2, n_steps=32)
+QUICK = dict(
+    seeds=2, episodes=4, eval_episodes=2, timesteps=1024, n_envs=2, n_steps=32, reps=200,
+    tune_episodes=4, tune_grid=(0.1, 0.3, 1.0),
+)  # fmt: skip
+FULL = dict(reps=5_000, tune_episodes=32, tune_grid=None)
 
 
 @dataclass(frozen=True)
@@ -123,7 +127,9 @@ def _finite_or_none(value: float) -> float | None:
     return float(value) if math.isfinite(value) else None
 
 
-def baseline_rows(setting: Setting, seed: int, episodes: int) -> dict[str, dict[str, Any]]:
+def baseline_rows(
+    setting: Setting, seed: int, episodes: int, tuning: dict[str, Any] = FULL
+) -> dict[str, dict[str, Any]]:
     """Per-episode metrics of the scripted policies on the `seed` episodes, and the gain the
     tuned reference found on the validation episodes."""
     from calt_env import scenarios
@@ -132,7 +138,7 @@ def baseline_rows(setting: Setting, seed: int, episodes: int) -> dict[str, dict[
     from calt_env.evaluation import episode_masses, metrics, rollout
 
     config = scenarios.make(setting.scenario, **setting.overrides)
-    gain = tuned_gain(setting.key)
+    gain = tuned_gain(setting.key, tuning["tune_episodes"], tuning["tune_grid"])
     paper_gain = DEFAULT_VELOCITY_GAIN if config.action_mode == "velocity" else DEFAULT_FORCE_GAIN
     masses = episode_masses(config, seed, episodes)
     policies = {
@@ -159,18 +165,21 @@ def baseline_rows(setting: Setting, seed: int, episodes: int) -> dict[str, dict[
 
 
 @functools.cache
-def tuned_gain(key: str) -> float:
-    """The true-mass law's gain with the best mean return on 32 validation episodes."""
+def tuned_gain(key: str, episodes: int = 32, grid: tuple[float, ...] | None = None) -> float:
+    """The true-mass law's gain with the best mean return on `episodes` validation episodes
+    (grid: gains to try; None: known_mass.GAIN_GRID)."""
     from calt_env.baselines.known_mass import tune_gain_on_reward
 
-    setting = SETTINGS[key]
-    return tune_gain_on_reward(setting.scenario, VALIDATION_SEED, 32, **setting.overrides)[0]
+    s = SETTINGS[key]
+    return tune_gain_on_reward(s.scenario, VALIDATION_SEED, episodes, grid, **s.overrides)[0]
 
 
-def validation_scale(setting: Setting, episodes: int) -> tuple[float, float]:
+def validation_scale(
+    setting: Setting, episodes: int, tuning: dict[str, Any] = FULL
+) -> tuple[float, float]:
     """Mean validation return of the zero policy and of the tuned reference on the
     `episodes` validation episodes the learning curves are evaluated on."""
-    rows = baseline_rows(setting, VALIDATION_SEED, episodes)
+    rows = baseline_rows(setting, VALIDATION_SEED, episodes, tuning)
     return _mean(rows[ZERO]["episodes"]["return"]), _mean(rows[TUNED_REF]["episodes"]["return"])
 
 
@@ -192,7 +201,11 @@ def _fmt_ci(point: float, low: float, high: float, digits: int = 2) -> str:
 
 
 def setting_section(
-    setting: Setting, baselines: dict, results: dict[str, list[dict]], curve_png: str
+    setting: Setting,
+    baselines: dict,
+    results: dict[str, list[dict]],
+    curve_png: str,
+    reps: int = FULL["reps"],
 ) -> tuple[str, dict[str, np.ndarray]]:
     """The markdown of one setting and its score columns {policy: (runs,)}."""
     from train.stats import iqm_with_ci, normalized_score, probability_of_improvement
@@ -213,7 +226,7 @@ def setting_section(
         summary = summarize_episodes(pooled)
         summary["worst_success"] = min(s["success"] for s in summaries)
         rows.append((learner, LEARNERS[learner], summary, len(runs)))
-    iqm = iqm_with_ci({k: v[:, None] for k, v in scores.items()})
+    iqm = iqm_with_ci({k: v[:, None] for k, v in scores.items()}, reps=reps)
     lines = [
         f"### ({setting.key}) {setting.title}",
         "",
@@ -231,7 +244,7 @@ def setting_section(
         point, low, high = iqm[name]
         worst = f" ({s['worst_success']:.0%})" if "worst_success" in s else ""
         if name in results:
-            poi = _fmt_ci(*probability_of_improvement(scores[name][:, None], adaptive))
+            poi = _fmt_ci(*probability_of_improvement(scores[name][:, None], adaptive, reps=reps))
         else:
             poi = "-"
         settle = (
@@ -250,7 +263,9 @@ def _overrides_text(overrides: dict) -> str:
     return ", ".join(f"{k}={v}" for k, v in overrides.items()) or "no overrides"
 
 
-def aggregate_section(all_scores: dict[str, dict[str, np.ndarray]], learners: list[str]) -> str:
+def aggregate_section(
+    all_scores: dict[str, dict[str, np.ndarray]], learners: list[str], reps: int = FULL["reps"]
+) -> str:
     """IQM over every (seed, setting) score, and P(better than adaptive) over settings."""
     from train.stats import iqm_with_ci, probability_of_improvement
 
@@ -260,7 +275,7 @@ def aggregate_section(all_scores: dict[str, dict[str, np.ndarray]], learners: li
         columns = [all_scores[k][name] for k in keys]
         runs = min(len(c) for c in columns)
         matrices[name] = np.stack([c[:runs] for c in columns], axis=1)  # (runs, settings)
-    iqm = iqm_with_ci(matrices)
+    iqm = iqm_with_ci(matrices, reps=reps)
     lines = [
         f"### All settings ({', '.join(keys)})",
         "",
@@ -270,7 +285,7 @@ def aggregate_section(all_scores: dict[str, dict[str, np.ndarray]], learners: li
     for name, matrix in matrices.items():
         poi = "-"
         if name in learners:
-            poi = _fmt_ci(*probability_of_improvement(matrix, matrices[ADAPTIVE]))
+            poi = _fmt_ci(*probability_of_improvement(matrix, matrices[ADAPTIVE], reps=reps))
         label = LEARNERS.get(
             name, {ADAPTIVE: "adaptive law", PAPER_REF: "true-mass law, paper gain"}.get(name, name)
         )
@@ -279,7 +294,11 @@ def aggregate_section(all_scores: dict[str, dict[str, np.ndarray]], learners: li
 
 
 def plot_curves(
-    setting: Setting, results: dict[str, list[dict]], scale: tuple[float, float], path: Path
+    setting: Setting,
+    results: dict[str, list[dict]],
+    scale: tuple[float, float],
+    path: Path,
+    reps: int = 1_000,
 ) -> None:
     """Validation score against agent-steps: IQM over seeds with its 95 % CI band."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
@@ -295,7 +314,7 @@ def plot_curves(
         grid = np.unique(np.concatenate([c[0] for c in curves]))
         values = np.stack([np.interp(grid, steps, ret) for steps, ret in curves])
         score = normalized_score(values, *scale)
-        mid, low, high = iqm_curve_with_ci(score)
+        mid, low, high = iqm_curve_with_ci(score, reps=reps)
         (line,) = ax.plot(grid, mid, label=f"{LEARNERS[learner]} ({len(runs)} seeds)")
         ax.fill_between(grid, low, high, color=line.get_color(), alpha=0.25)
     ax.axhline(1.0, color="k", ls="--", lw=1, label="true-mass law, tuned gain (1)")
@@ -472,6 +491,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
 
 def main(argv: list[str] | None = None) -> None:
     args = parse_args(argv)
+    tuning = QUICK if args.quick else FULL
     start = time.perf_counter()
     jobs = plan(args)
     print(f"train.benchmark: {len(jobs)} training runs on {args.workers} processes", flush=True)
@@ -491,13 +511,16 @@ def main(argv: list[str] | None = None) -> None:
             )
             for learner in args.learners
         }
-        baselines = baseline_rows(setting, TEST_SEED, args.episodes)
+        baselines = baseline_rows(setting, TEST_SEED, args.episodes, tuning)
         curve = args.doc.parent / f"learning_curve_{key}.png"
-        plot_curves(setting, by_learner, validation_scale(setting, args.eval_episodes), curve)
-        text, all_scores[key] = setting_section(setting, baselines, by_learner, curve.name)
+        scale = validation_scale(setting, args.eval_episodes, tuning)
+        plot_curves(setting, by_learner, scale, curve, reps=max(100, tuning["reps"] // 5))
+        text, all_scores[key] = setting_section(
+            setting, baselines, by_learner, curve.name, reps=tuning["reps"]
+        )
         print(text, flush=True)
         sections.append(text)
-    sections.append(aggregate_section(all_scores, args.learners))
+    sections.append(aggregate_section(all_scores, args.learners, reps=tuning["reps"]))
     total = sum(r["run"]["timesteps"] for r in results)
     write_doc(args, sections, time.perf_counter() - start, total)
 

@@ -81,8 +81,13 @@ def setting(key: str) -> Setting:
 
 
 def tuned_hyperparameters(key: str, learner: str, path: Path = HYPERPARAMETERS) -> dict:
-    """The hyperparameters `python -m train.tune` found for (setting, learner); {} if none."""
+    """The PPO hyperparameters `python -m train.tune` found for the setting: those tuned for
+    this learner, else those tuned for another learner on the same setting (the PPO part of
+    the search space is the same), else {} (train.ppo.PPOSettings' defaults)."""
     if not path.exists():
         return {}
-    table = json.loads(path.read_text())
-    return dict(table.get(key, {}).get(learner, {}).get("params", {}))
+    entries = json.loads(path.read_text()).get(key, {})
+    for name in (learner, *LEARNERS):
+        if name in entries:
+            return dict(entries[name]["params"])
+    return {}

@@ -6,7 +6,8 @@ Baselines3 Zoo: TPE sampling, median pruning on intermediate evaluations.
 Each trial trains one run on a tuning seed (TUNING_SEED + trial number, disjoint from the
 benchmark's training seeds) and is scored by its mean return on the validation episodes
 (train.protocol.VALIDATION_SEED), never on the held-out test episodes. The best parameters
-are merged into train/hyperparameters.json under [setting][learner], which train.ppo
+are merged into train/hyperparameters.json under [setting][learner] after every trial (a
+stopped study keeps its best so far, with the number of trials done), which train.ppo
 (--setting) and train.benchmark read.
 """
 
@@ -90,8 +91,9 @@ def tune(
         log(
             f"trial {trial.number}: {trial.state.name.lower()} "
             f"value {trial.value if trial.value is not None else float('nan'):.3f}  "
-            f"best {study.best_value:.3f}"
+            f"best {study.best_value:.3f}  params {trial.params}"
         )
+        save(study, len(study.trials))  # a stopped study keeps what it found
 
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     study = optuna.create_study(
@@ -100,21 +102,28 @@ def tune(
         pruner=optuna.pruners.MedianPruner(n_startup_trials=3, n_warmup_steps=timesteps // 3),
     )
     start = time.perf_counter()
+
+    def save(study, done: int) -> dict[str, Any]:
+        if not any(t.state == optuna.trial.TrialState.COMPLETE for t in study.trials):
+            return {}
+        entry = {
+            "params": study.best_params,
+            "validation_return": round(study.best_value, 4),
+            "trials_done": done,
+            "trials": trials,
+            "timesteps_per_trial": timesteps,
+            "wall_clock_s": round(time.perf_counter() - start, 1),
+            "command": f"python -m train.tune --setting {key} --learner {learner} "
+            f"--trials {trials} --timesteps {timesteps}",
+        }
+        table = json.loads(out.read_text()) if out.exists() else {}
+        table.setdefault(key, {})[learner] = entry
+        out.write_text(json.dumps(table, indent=2, sort_keys=True) + "\n")
+        return entry
+
     study.optimize(objective, n_trials=trials, callbacks=[report])
     shutil.rmtree(work, ignore_errors=True)
-    entry = {
-        "params": study.best_params,
-        "validation_return": round(study.best_value, 4),
-        "trials": trials,
-        "timesteps_per_trial": timesteps,
-        "wall_clock_s": round(time.perf_counter() - start, 1),
-        "command": f"python -m train.tune --setting {key} --learner {learner} "
-        f"--trials {trials} --timesteps {timesteps}",
-    }
-    table = json.loads(out.read_text()) if out.exists() else {}
-    table.setdefault(key, {})[learner] = entry
-    out.write_text(json.dumps(table, indent=2, sort_keys=True) + "\n")
-    return entry
+    return save(study, len(study.trials))
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -1,0 +1,147 @@
+"""The RL benchmark's protocol (train/protocol.py), statistics (train/stats.py), the tuned
+reference, the LSTM fast path, and `python -m train.benchmark --quick` end to end."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+from rliable import metrics as rl_metrics
+
+from calt_env import scenarios
+from calt_env.baselines.known_mass import tune_gain_on_reward
+from calt_env.batch import TransportBatch
+from train import protocol, stats
+
+
+@pytest.mark.parametrize("key", list(protocol.SETTINGS))
+def test_test_episodes_all_differ(key):
+    """Every setting draws each episode's initial state (and in (b) its mass): no two of the
+    held-out episodes are alike, and none equals a validation or a training episode."""
+    s = protocol.SETTINGS[key]
+    config = scenarios.make(s.scenario, **s.overrides)
+
+    def starts(seed: int, n: int) -> np.ndarray:
+        batch = TransportBatch(config, n_envs=n)
+        batch.reset(seed)
+        return np.concatenate(
+            [batch.sim.q.reshape(n, -1), batch.sim.payload_position.reshape(n, -1)], axis=1
+        )
+
+    test = starts(protocol.TEST_SEED, protocol.TEST_EPISODES)
+    gaps = np.linalg.norm(test[:, None] - test[None], axis=-1)
+    assert np.all(gaps[~np.eye(len(test), dtype=bool)] > 1e-6)
+    for seed in (protocol.VALIDATION_SEED, *protocol.TRAIN_SEEDS):
+        other = starts(seed, 16)
+        assert np.min(np.linalg.norm(test[:, None] - other[None], axis=-1)) > 1e-6
+    if key == "b":
+        batch = TransportBatch(config, n_envs=protocol.TEST_EPISODES)
+        batch.reset(protocol.TEST_SEED)
+        assert np.unique(batch.sim.params.payload_mass).size == protocol.TEST_EPISODES
+
+
+def test_seeds_are_disjoint():
+    assert protocol.TEST_SEED not in protocol.TRAIN_SEEDS
+    assert protocol.VALIDATION_SEED not in protocol.TRAIN_SEEDS
+    assert protocol.TEST_SEED != protocol.VALIDATION_SEED
+
+
+def test_tuned_hyperparameters_fall_back_per_setting(tmp_path):
+    path = tmp_path / "hp.json"
+    assert protocol.tuned_hyperparameters("b", "none", path) == {}
+    path.write_text(json.dumps({"b": {"integral": {"params": {"learning_rate": 1e-3}}}}))
+    assert protocol.tuned_hyperparameters("b", "integral", path) == {"learning_rate": 1e-3}
+    assert protocol.tuned_hyperparameters("b", "recurrent", path) == {"learning_rate": 1e-3}
+    assert protocol.tuned_hyperparameters("a", "integral", path) == {}
+    with pytest.raises(ValueError, match="setting"):
+        protocol.setting("e")
+
+
+@pytest.mark.parametrize("runs", [1, 2, 5, 8])
+def test_statistics_equal_rliable(runs):
+    rng = np.random.default_rng(runs)
+    x, y = rng.random((runs, 3)), rng.random((1, 3))
+    assert stats.iqm(x) == pytest.approx(rl_metrics.aggregate_iqm(x), abs=1e-12)
+    assert stats.improvement_probability(x, y) == pytest.approx(
+        rl_metrics.probability_of_improvement(x, y), abs=1e-12
+    )
+
+
+def test_intervals_cover_and_order():
+    x = np.array([[0.9], [1.0], [1.1], [1.2], [1.3]])
+    point, low, high = stats.iqm_with_ci({"x": x}, reps=500)["x"]
+    assert low <= point <= high and point == pytest.approx(1.1)
+    assert stats.probability_of_improvement(x, np.array([[0.5]]), reps=500) == (1.0, 1.0, 1.0)
+    p, lo, hi = stats.probability_of_improvement(x, np.array([[1.05]]), reps=500)
+    assert p == pytest.approx(0.6) and lo < 0.6 < hi
+    np.testing.assert_allclose(stats.normalized_score([-10.0, -5.0], -10.0, -5.0), [0.0, 1.0])
+    with pytest.raises(ValueError, match="reference"):
+        stats.normalized_score(1.0, -1.0, -2.0)
+
+
+def test_tuned_reference_beats_paper_gain_on_validation():
+    best, returns = tune_gain_on_reward("paper-5.1", 7, 4, grid=(0.1, 0.3, 3.0))
+    assert best == 0.3 and returns[0.3] > returns[0.1] > returns[3.0]
+
+
+def test_lstm_fast_path_equals_the_loop():
+    """One LSTM call over sequences whose starts sit at position 0 equals sb3-contrib's
+    per-step loop, values and gradients."""
+    from sb3_contrib.common.recurrent.policies import RecurrentActorCriticPolicy
+
+    from train.policies import FastLstmPolicy
+
+    torch.manual_seed(0)
+    lstm = torch.nn.LSTM(5, 7)
+    n_seq, length = 4, 6
+    features = torch.randn(n_seq * length, 5, requires_grad=True)
+    starts = torch.zeros(n_seq, length)
+    starts[[0, 2], 0] = 1.0
+    states = (torch.randn(1, n_seq, 7), torch.randn(1, n_seq, 7))
+    outputs = []
+    for cls in (FastLstmPolicy, RecurrentActorCriticPolicy):
+        out, (h, c) = cls._process_sequence(features, states, starts.flatten(), lstm)
+        (grad,) = torch.autograd.grad(out.sum() + h.sum(), features)
+        outputs.append((out.detach(), h.detach(), grad))
+    for fast, loop in zip(*outputs, strict=True):
+        torch.testing.assert_close(fast, loop, rtol=1e-6, atol=1e-6)
+
+
+@pytest.mark.timeout(900)
+def test_benchmark_quick_pipeline(tmp_path):
+    """The whole pipeline, tiny: training runs on spawned workers, held-out evaluation,
+    the intervals, the curves and the doc section."""
+    from train import benchmark
+
+    doc = tmp_path / "doc.md"
+    doc.write_text("# title\n")
+    benchmark.main(
+        [
+            "--quick",
+            "--only",
+            "b",
+            "--learners",
+            "integral,recurrent",
+            "--workers",
+            "1",
+            "--runs",
+            str(tmp_path / "runs"),
+            "--models",
+            str(tmp_path / "models"),
+            "--doc",
+            str(doc),
+        ]
+    )
+    text = doc.read_text()
+    assert text.startswith("# title")
+    assert benchmark.START in text and benchmark.END in text
+    for label in ("PPO + error integral", "RecurrentPPO (LSTM)", "adaptive law", "tuned on reward"):
+        assert label in text
+    assert (tmp_path / "learning_curve_b.png").stat().st_size > 0
+    kept = sorted(p.name for p in (tmp_path / "models").iterdir())
+    assert kept == ["b_integral_s0", "b_integral_s1", "b_recurrent_s0", "b_recurrent_s1"]
+    result = json.loads((tmp_path / "models" / "b_integral_s1" / "result.json").read_text())
+    assert result["run"]["seed"] == 1 and result["run"]["test_seed"] == protocol.TEST_SEED
+    assert len(result["episodes"]["return"]) == benchmark.QUICK["episodes"]
