@@ -9,17 +9,14 @@ and sensor noise (calt_env.evaluation.rollout with one seed).
 
 from __future__ import annotations
 
-import argparse
 import json
 from pathlib import Path
 from typing import Any
 
-from calt_env import scenarios
 from calt_env.baselines import AdaptiveController, KnownMassController, ZeroPolicy
-from calt_env.batch import TransportBatch
-from calt_env.evaluation import metrics, rollout, summarize
-from train.policies import ModelPolicy
-from train.ppo import EVAL_SEED, as_tuples, env_overrides, load
+from calt_env.cli import CliParser, existing_dir, run_cli
+from calt_env.evaluation import episode_masses, metrics, rollout, summarize
+from train.ppo import EVAL_SEED, as_tuples, env_overrides, load_policy
 
 COLUMNS = (
     ("payload_velocity_rmse", "velocity RMSE (m/s)", "{:.4f}"),
@@ -33,9 +30,7 @@ COLUMNS = (
 
 def true_masses(scenario: str, overrides: dict[str, Any], seed: int, episodes: int):
     """The payload masses (B,) kg that rollout(seed=seed, n_envs=episodes) will draw."""
-    batch = TransportBatch(scenarios.make(scenario, **overrides), n_envs=episodes)
-    batch.reset(seed)
-    return batch.sim.params.payload_mass.copy()
+    return episode_masses(scenario, seed, episodes, **overrides)
 
 
 def baseline_policies(scenario: str, overrides: dict[str, Any], seed: int, episodes: int):
@@ -68,13 +63,12 @@ def format_rows(results: dict[str, dict[str, float]]) -> str:
 
 def evaluate_run(run_dir: Path, episodes: int = 100, seed: int = EVAL_SEED):
     """Results of the run's model and of the baselines, on the run's scenario."""
-    model, normalizer, run = load(run_dir)
+    policy = load_policy(run_dir)
+    run = policy.run
     model_kw = env_overrides(as_tuples(run["overrides"]), run["memory"])
     base_kw = env_overrides(as_tuples(run["overrides"]), "none")
     label = f"PPO ({run['memory']})"
-    results = evaluate_policies(
-        {label: ModelPolicy(model, normalizer)}, run["scenario"], model_kw, seed, episodes
-    )
+    results = evaluate_policies({label: policy}, run["scenario"], model_kw, seed, episodes)
     results.update(
         evaluate_policies(
             baseline_policies(run["scenario"], base_kw, seed, episodes),
@@ -87,23 +81,24 @@ def evaluate_run(run_dir: Path, episodes: int = 100, seed: int = EVAL_SEED):
     return results, run
 
 
-def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(
-        prog="python -m train.evaluate",
-        description=__doc__,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-    )
-    parser.add_argument("run", type=Path)
-    parser.add_argument("--episodes", type=int, default=100)
-    parser.add_argument("--seed", type=int, default=EVAL_SEED)
-    parser.add_argument("--json", type=Path, default=None)
+def main(argv: list[str] | None = None) -> int:
+    parser = CliParser(prog="python -m train.evaluate", description=__doc__)
+    parser.add_argument("run", type=Path, help="a train.ppo run folder")
+    parser.add_argument("--episodes", type=int, default=100, help="held-out episodes")
+    parser.add_argument("--seed", type=int, default=EVAL_SEED, help="their seed")
+    parser.add_argument("--json", type=Path, default=None, help="also write the results here")
     args = parser.parse_args(argv)
-    results, run = evaluate_run(args.run, args.episodes, args.seed)
-    print(f"{run['scenario']} {run['overrides']}: {args.episodes} episodes, seed {args.seed}")
-    print(format_rows(results))
-    if args.json:
-        args.json.write_text(json.dumps(results, indent=2))
+
+    def work() -> None:
+        existing_dir(args.run, "run", holding="run.json")
+        results, run = evaluate_run(args.run, args.episodes, args.seed)
+        print(f"{run['scenario']} {run['overrides']}: {args.episodes} episodes, seed {args.seed}")
+        print(format_rows(results))
+        if args.json:
+            args.json.write_text(json.dumps(results, indent=2))
+
+    return run_cli(work, "python -m train.evaluate")
 
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(main())
