@@ -1,12 +1,22 @@
-# make demo: set up .venv, then run the main job.   make test: set up .venv, then run every test.
+# make demo: set up .venv, then run the main job.   make test: set up both venvs, run every test.
+#
+# Two venvs, because Ray RLlib pins gymnasium==1.2.2 and the project must also pass on the
+# newest Gymnasium:
+#   .venv        ".[plot,train,dev]", the newest Gymnasium; the RLlib tests skip there.
+#   .venv-rllib  ".[plot,train,dev,rllib]", Gymnasium 1.2.2 + Ray; the whole suite again.
 PYTHON ?= python3.11
 VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
+RVENV  := .venv-rllib
+RPY    := $(RVENV)/bin/python
+RSTAMP := $(RVENV)/.installed
 
-.PHONY: demo test lint setup clean
+.PHONY: demo test test-main test-rllib lint setup setup-rllib clean
 
 setup: $(STAMP)
+
+setup-rllib: $(RSTAMP)
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -16,15 +26,28 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install --quiet -e ".[plot,train,dev]"
 	touch $(STAMP)
 
+$(RSTAMP): pyproject.toml
+	test -x $(RPY) || $(PYTHON) -m venv $(RVENV)
+	$(RPY) -m pip install --quiet --upgrade pip
+	$(RPY) -m pip install --quiet torch==2.13.0
+	$(RPY) -m pip install --quiet -e ".[plot,train,dev,rllib]"
+	touch $(RSTAMP)
+
 demo: $(STAMP)
 	$(PY) -m baselines paper --out out/paper
 
-test: $(STAMP)
+test: test-main test-rllib
+
+test-main: $(STAMP)
 	$(VENV)/bin/ruff check .
 	$(PY) -m pytest -q
+
+# The whole suite on RLlib's pinned Gymnasium, the RLlib tests included.
+test-rllib: $(RSTAMP)
+	$(RPY) -m pytest -q
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .
 
 clean:
-	rm -rf $(VENV) .pytest_cache
+	rm -rf $(VENV) $(RVENV) .pytest_cache

@@ -1,0 +1,172 @@
+"""train.rllib: RLlib PPO (IPPO, MAPPO) on a local Ray, kept small (Ray start-up is slow).
+
+Runs in the venv with the `rllib` extra (make test-rllib); skipped where Ray is absent.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("ray.rllib")
+torch = pytest.importorskip("torch")
+
+import calt_env  # noqa: E402
+from train import rllib  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+TINY = dict(train_batch=200, minibatch=100, epochs=1, verbose=True)
+PROBE = np.random.default_rng(3).normal(size=(4, 2, 11))  # (B, N, obs_dim) of paper-5.1
+
+
+@pytest.fixture(scope="module")
+def ray_local():
+    import ray
+
+    env_vars = {"NUMBA_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False,
+             runtime_env={"env_vars": env_vars})  # fmt: skip
+    yield
+    ray.shutdown()
+
+
+@pytest.fixture(scope="module")
+def runs(ray_local, tmp_path_factory):
+    """One iteration of each algorithm with 0 and with 1 env runner; the MAPPO run with an
+    env runner also records its actions on PROBE before the algorithm stops."""
+    out, probe = {}, {}
+
+    def record(algorithm):
+        policy = rllib.policy_from_algorithm(algorithm)
+        policy.reset(calt_env.parallel_env("paper-5.1").task_spec, n_envs=len(PROBE))
+        probe["actions"] = policy.act(PROBE)
+
+    for algo in rllib.ALGOS:
+        for runners in (0, 1):
+            run_dir = tmp_path_factory.mktemp(f"{algo}-{runners}")
+            callback = record if (algo, runners) == ("mappo", 1) else None
+            start = time.perf_counter()
+            run = rllib.train_rllib(
+                algo, "paper-5.1", run_dir, seed=0, iterations=1, env_runners=runners,
+                callback=callback, **TINY,
+            )  # fmt: skip
+            run["test_wall_s"] = time.perf_counter() - start
+            out[algo, runners] = run
+    out["probe"] = probe["actions"]
+    return out
+
+
+@pytest.mark.parametrize("algo", rllib.ALGOS)
+@pytest.mark.parametrize("runners", [0, 1])
+def test_one_iteration_writes_the_run_folder(runs, algo, runners, capsys):
+    run = runs[algo, runners]
+    run_dir = Path(run["run_dir"])
+    assert run["iterations"] == 1 and run["env_runners"] == runners
+    assert run["env_steps"] >= TINY["train_batch"]
+    assert run["timesteps"] == 2 * run["env_steps"]  # paper-5.1 has N = 2 agents
+    rows = list(csv.DictReader((run_dir / "metrics.csv").open()))
+    assert len(rows) == 1 and int(rows[0]["agent_steps"]) == run["timesteps"]
+    assert np.isfinite(float(rows[0]["agent_steps_per_s"]))
+    assert (Path(run["checkpoint"]) / "rllib_checkpoint.json").exists()
+    assert list((run_dir / "tb").glob("events.out.tfevents.*"))
+    assert json.loads((run_dir / "run.json").read_text())["algo"] == algo
+
+
+def test_mappo_critic_sees_the_global_state(runs):
+    """The critic's input is [local observation, env.state()]; the actor reads only the
+    local part. Fails if the critic gets only the local observation."""
+    from ray.rllib.core.columns import Columns
+
+    env = calt_env.parallel_env("paper-5.1")
+    local_dim, state_dim = env.task_spec.obs_dim, env.state_space.shape[0]
+    module = rllib.load_rllib_policy(runs["mappo", 0]["run_dir"]).module
+    assert module.observation_space.shape == (local_dim + state_dim,)
+    assert module.vf[0].in_features == local_dim + state_dim
+
+    # The env wrapper appends the real env.state() to each agent's observation.
+    wrapped = rllib.make_multi_agent_env({"scenario": "paper-5.1", "critic": "state"})
+    obs, _ = wrapped.reset(seed=5)
+    env.reset(seed=5)
+    for row in obs.values():
+        np.testing.assert_array_equal(row[local_dim:], env.state())
+    actions = {a: np.full(3, 0.3, np.float32) for a in env.possible_agents}
+    obs, *_ = wrapped.step(actions)
+    env.step(actions)
+    np.testing.assert_array_equal(obs["am_0"][local_dim:], env.state())
+
+    # Changing only the state part changes the value and leaves the action alone.
+    x = torch.from_numpy(np.random.default_rng(0).normal(size=(8, local_dim + state_dim)))
+    y = x.clone().float()
+    y[:, local_dim:] += 1.0
+    x = x.float()
+    with torch.no_grad():
+        vx, vy = module.compute_values({Columns.OBS: x}), module.compute_values({Columns.OBS: y})
+        ax = module.forward_inference({Columns.OBS: x})[Columns.ACTION_DIST_INPUTS]
+        ay = module.forward_inference({Columns.OBS: y})[Columns.ACTION_DIST_INPUTS]
+    assert (vx - vy).abs().min() > 1e-6
+    torch.testing.assert_close(ax, ay, rtol=0, atol=0)
+
+    ippo = rllib.load_rllib_policy(runs["ippo", 0]["run_dir"]).module
+    assert ippo.observation_space.shape == (local_dim,)
+
+
+def test_restored_checkpoint_acts_as_before_in_a_new_process(runs):
+    code = (
+        "import sys, numpy as np, calt_env\n"
+        "from train.rllib import load_rllib_policy\n"
+        "p = load_rllib_policy(sys.argv[1])\n"
+        "p.reset(calt_env.parallel_env('paper-5.1').task_spec, n_envs=4)\n"
+        "probe = np.random.default_rng(3).normal(size=(4, 2, 11))\n"
+        "np.save(sys.argv[2], p.act(probe))\n"
+    )
+    out = Path(runs["mappo", 1]["run_dir"]) / "restored.npy"
+    subprocess.run(
+        [sys.executable, "-c", code, runs["mappo", 1]["run_dir"], str(out)],
+        cwd=ROOT, check=True, timeout=120,
+    )  # fmt: skip
+    restored = np.load(out)
+    assert restored.shape == (4, 2, 3) and np.abs(restored).max() > 0
+    np.testing.assert_array_equal(restored, runs["probe"])
+
+
+def test_restored_policy_runs_in_the_evaluation_harness(runs):
+    from calt_env.evaluation import metrics, rollout, summarize
+
+    policy = rllib.load_rllib_policy(runs["ippo", 1]["run_dir"])
+    summary = summarize(metrics(rollout(policy, "paper-5.1", seed=10_000, n_envs=3)))
+    assert np.isfinite(summary["payload_velocity_rmse"])
+    with pytest.raises(ValueError, match="trained on N = 2"):
+        rollout(policy, "ring", seed=0, n_envs=1, n_agents=4)
+
+
+def test_unreachable_address_fails_fast_with_a_clear_message(tmp_path):
+    with socket.socket() as s:  # a loopback port with nobody listening
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    start = time.perf_counter()
+    proc = subprocess.run(
+        [sys.executable, "-m", "train.rllib", "--address", f"127.0.0.1:{port}",
+         "--iterations", "1", "--out", str(tmp_path / "run")],
+        cwd=ROOT, capture_output=True, text=True, timeout=120,
+        env={**os.environ, "PYTHONPATH": str(ROOT)},
+    )  # fmt: skip
+    elapsed = time.perf_counter() - start
+    assert proc.returncode != 0
+    assert f"no Ray cluster answers at 127.0.0.1:{port}" in proc.stderr
+    assert "Traceback" not in proc.stderr
+    assert elapsed < 30.0
+    assert not (tmp_path / "run").exists()
+
+
+def test_address_format_is_checked():
+    with pytest.raises(ValueError, match="HOST:PORT"):
+        rllib.check_address("nonsense")

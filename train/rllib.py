@@ -1,0 +1,574 @@
+"""Train the environment on Ray RLlib's PPO (new API stack): IPPO or MAPPO, one shared actor.
+
+    python -m train.rllib --algo mappo --scenario paper-5.1 --iterations 50 \
+        --env-runners 2 --envs-per-runner 1 --seed 0 --out runs/rllib-mappo \
+        [--timesteps 400000] [--set payload_mass=(0.2,2.0)] [--address 127.0.0.1:6379]
+
+Algorithms (one RLModule "shared" acts for every agent, from its local observation):
+  ippo   RLlib's default PPO RLModule; actor and critic see the agent's local observation.
+  mappo  the same actor; the critic sees the agent's local observation concatenated with the
+         global state env.state() (the "agent-specific global state" of MAPPO). RLlib 2.61
+         ships no MAPPO; its master branch has an example whose critic takes the concatenated
+         observations of all agents and needs one module per agent. Here the env wrapper
+         appends env.state() to each agent's observation and the RLModule's actor reads only
+         the local slice, so RLlib's own PPO learner, GAE connector and env runners do the rest.
+Observations pass through RLlib's MeanStdFilter connector (per agent), the counterpart of
+train.ppo's VecNormalize.
+
+Writes into --out: run.json, metrics.csv (one row per iteration), checkpoint/ (the last
+RLlib checkpoint; checkpoints/iter_K every --checkpoint-every iterations) and tb/ (RLlib's
+every numeric entry of RLlib's result, as TensorBoard scalars). --timesteps counts agent-steps,
+as train.ppo does. Without --address Ray starts locally with --num-cpus logical CPUs.
+
+    from train.rllib import load_rllib_policy
+    policy = load_rllib_policy("runs/rllib-mappo")   # a calt_env Policy, deterministic
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import os
+import socket
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+ALGOS = ("ippo", "mappo")
+MODULE_ID = "shared"
+HIDDENS = (64, 64)  # SB3's MlpPolicy default, as train.ppo uses
+ENV_NAME = "calt_env_rllib"
+
+
+class ClusterUnreachableError(ConnectionError):
+    """--address names a Ray cluster that does not answer."""
+
+
+# --- environment ------------------------------------------------------------------------
+def make_multi_agent_env(env_config: dict[str, Any]):
+    """An RLlib MultiAgentEnv over calt_env.parallel_env.
+
+    env_config: scenario, overrides (dict), critic ("local" or "state"). With critic
+    "state", each agent's observation is its local observation followed by env.state().
+    """
+    from gymnasium import spaces
+    from ray.rllib.env.multi_agent_env import MultiAgentEnv
+
+    import calt_env
+    from calt_env.task import observation_space
+
+    class CaltMultiAgentEnv(MultiAgentEnv):
+        def __init__(self, config: dict[str, Any]) -> None:
+            super().__init__()
+            self.par_env = calt_env.parallel_env(
+                config.get("scenario", "paper-5.1"), **config.get("overrides", {})
+            )
+            self.with_state = config.get("critic", "local") == "state"
+            self.local_dim = self.par_env.task_spec.obs_dim
+            dim = self.local_dim + (self.par_env.state_space.shape[0] if self.with_state else 0)
+            self.possible_agents = list(self.par_env.possible_agents)
+            self.agents = list(self.possible_agents)
+            self.observation_spaces = {a: observation_space(dim) for a in self.possible_agents}
+            self.action_spaces = {
+                a: spaces.Box(-1.0, 1.0, (3,), np.float32) for a in self.possible_agents
+            }
+
+        def _obs(self, obs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+            if not self.with_state:
+                return obs
+            state = self.par_env.state()
+            return {a: np.concatenate([o, state]) for a, o in obs.items()}
+
+        def reset(self, *, seed=None, options=None):
+            obs, infos = self.par_env.reset(seed=seed, options=options)
+            self.agents = list(self.par_env.agents)
+            return self._obs(obs), infos
+
+        def step(self, action_dict):
+            actions = {a: np.asarray(v, dtype=np.float64) for a, v in action_dict.items()}
+            obs, rewards, terms, truncs, infos = self.par_env.step(actions)
+            terms["__all__"] = all(terms.values())
+            truncs["__all__"] = all(truncs.values())
+            self.agents = list(self.par_env.agents)
+            return self._obs(obs), rewards, terms, truncs, infos
+
+    return CaltMultiAgentEnv(env_config)
+
+
+# --- the MAPPO RLModule -------------------------------------------------------------------
+def central_critic_module_spec(local_dim: int):
+    """RLModuleSpec of MAPPO's module (train.rllib_module.CentralCriticRLModule)."""
+    from ray.rllib.core.rl_module.rl_module import RLModuleSpec
+
+    from train.rllib_module import CentralCriticRLModule
+
+    return RLModuleSpec(
+        module_class=CentralCriticRLModule,
+        model_config={"local_dim": local_dim, "hiddens": list(HIDDENS)},
+    )
+
+
+# --- Ray ----------------------------------------------------------------------------------
+def check_address(address: str, timeout: float = 5.0) -> None:
+    """Raise ClusterUnreachableError quickly when host:port of a Ray address does not answer.
+
+    ray.init(address=...) itself retries for a long time before it gives up. "auto" and
+    "local" are left to Ray.
+    """
+    if address in ("auto", "local"):
+        return
+    target = address.removeprefix("ray://")
+    host, sep, port = target.rpartition(":")
+    if not sep or not port.isdigit():
+        raise ValueError(f"--address: expected HOST:PORT (or ray://HOST:PORT), got {address!r}")
+    try:
+        with socket.create_connection((host.strip("[]"), int(port)), timeout=timeout):
+            pass
+    except OSError as exc:
+        raise ClusterUnreachableError(
+            f"no Ray cluster answers at {address} ({exc}); start one with "
+            f"`ray start --head --port={port}` or leave out --address to run Ray locally"
+        ) from None
+
+
+def init_ray(address: str | None, num_cpus: int, env_vars: dict[str, str]) -> bool:
+    """Connect to the cluster at `address`, or start Ray locally; False when Ray was already
+    initialized in this process (then the caller leaves it running)."""
+    import ray
+
+    if ray.is_initialized():
+        return False
+    runtime_env = {"env_vars": env_vars}
+    if address is None:
+        ray.init(
+            num_cpus=num_cpus,
+            include_dashboard=False,
+            log_to_driver=False,
+            runtime_env=runtime_env,
+        )
+    else:
+        check_address(address)
+        ray.init(address=address, log_to_driver=False, runtime_env=runtime_env)
+    return True
+
+
+# --- config -------------------------------------------------------------------------------
+def build_config(
+    algo: str,
+    scenario: str,
+    overrides: dict[str, Any],
+    seed: int,
+    env_runners: int,
+    envs_per_runner: int,
+    train_batch: int,
+    minibatch: int,
+    epochs: int,
+    lr: float = 3e-4,
+):
+    """RLlib PPOConfig of one run."""
+    from ray.rllib.algorithms.ppo import PPOConfig
+    from ray.rllib.connectors.env_to_module import MeanStdFilter
+    from ray.rllib.core.rl_module.default_model_config import DefaultModelConfig
+    from ray.rllib.core.rl_module.multi_rl_module import MultiRLModuleSpec
+    from ray.rllib.core.rl_module.rl_module import RLModuleSpec
+    from ray.tune.registry import register_env
+
+    import calt_env
+
+    if algo not in ALGOS:
+        raise ValueError(f"algo: must be one of {ALGOS}, got {algo!r}")
+    register_env(ENV_NAME, make_multi_agent_env)
+    env_config = {
+        "scenario": scenario,
+        "overrides": dict(overrides),
+        "critic": "state" if algo == "mappo" else "local",
+    }
+    local_dim = calt_env.parallel_env(scenario, **overrides).task_spec.obs_dim
+    if algo == "mappo":
+        spec = central_critic_module_spec(local_dim)
+    else:
+        spec = RLModuleSpec(
+            model_config=DefaultModelConfig(fcnet_hiddens=list(HIDDENS), fcnet_activation="tanh")
+        )
+    return (
+        PPOConfig()
+        .environment(ENV_NAME, env_config=env_config)
+        .framework("torch")
+        .env_runners(
+            num_env_runners=env_runners,
+            num_envs_per_env_runner=envs_per_runner,
+            num_cpus_per_env_runner=1,
+            env_to_module_connector=lambda env, spaces=None, device=None: MeanStdFilter(
+                multi_agent=True
+            ),
+        )
+        .multi_agent(
+            policies={MODULE_ID},
+            policy_mapping_fn=lambda agent_id, episode, **kw: MODULE_ID,
+        )
+        .rl_module(rl_module_spec=MultiRLModuleSpec(rl_module_specs={MODULE_ID: spec}))
+        .training(
+            train_batch_size_per_learner=train_batch,
+            minibatch_size=minibatch,
+            num_epochs=epochs,
+            lr=lr,
+            gamma=0.99,
+            lambda_=0.95,
+        )
+        .debugging(seed=seed, log_level="ERROR")
+    )
+
+
+# --- training -----------------------------------------------------------------------------
+PROGRESS_KEYS = (
+    "iteration",
+    "env_steps",
+    "agent_steps",
+    "episode_return_mean",
+    "episode_len_mean",
+    "agent_steps_per_s",
+    "wall_clock_s",
+)
+
+
+def _row(result: dict, iteration: int, start: float, last: tuple[float, int]) -> dict:
+    runners = result.get("env_runners", {})
+    agent_steps = _total(runners)
+    now = time.perf_counter()
+    rate = (agent_steps - last[1]) / max(now - last[0], 1e-9)
+    return {
+        "iteration": iteration,
+        "env_steps": int(runners.get("num_env_steps_sampled_lifetime", 0)),
+        "agent_steps": agent_steps,
+        "episode_return_mean": _num(runners.get("episode_return_mean")),
+        "episode_len_mean": _num(runners.get("episode_len_mean")),
+        "agent_steps_per_s": round(rate, 1),
+        "wall_clock_s": round(now - start, 2),
+    }
+
+
+def _total(runners: dict) -> int:
+    value = runners.get("num_agent_steps_sampled_lifetime", 0)
+    return int(sum(value.values())) if isinstance(value, dict) else int(value)
+
+
+def _num(value) -> float:
+    try:
+        return round(float(value), 4)
+    except (TypeError, ValueError):
+        return float("nan")
+
+
+def train_rllib(
+    algo: str = "mappo",
+    scenario: str = "paper-5.1",
+    out: Path | str = Path("runs/rllib"),
+    seed: int = 0,
+    overrides: dict[str, Any] | None = None,
+    iterations: int | None = None,
+    timesteps: int | None = None,
+    env_runners: int = 1,
+    envs_per_runner: int = 1,
+    train_batch: int = 2000,
+    minibatch: int = 256,
+    epochs: int = 10,
+    lr: float = 3e-4,
+    address: str | None = None,
+    num_cpus: int | None = None,
+    threads: int = 1,
+    checkpoint_every: int = 0,
+    verbose: bool = True,
+    callback=None,
+) -> dict[str, Any]:
+    """Train one RLlib run and write its folder; returns the contents of run.json.
+
+    Stops after `iterations`, or once `timesteps` agent-steps were sampled (one of them, or
+    10 iterations when neither is given). The returned dict is run.json's contents plus
+    "run_dir" and "checkpoint" (absolute paths). `callback(algorithm)`, if given, runs after
+    the last checkpoint is saved, before the algorithm stops. Ray is shut down at the end
+    only if this call started it.
+    """
+    import ray
+    import torch
+
+    if iterations is None and timesteps is None:
+        iterations = 10
+    out = Path(out)
+    overrides = dict(overrides or {})
+    if address is not None:
+        check_address(address)  # before anything is written or started
+    torch.set_num_threads(threads)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "metrics.csv").unlink(missing_ok=True)
+    env_vars = {"NUMBA_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+    started = init_ray(address, num_cpus or max(1, env_runners) + 1, env_vars)
+    config = build_config(
+        algo, scenario, overrides, seed, env_runners, envs_per_runner, train_batch,
+        minibatch, epochs, lr,
+    )  # fmt: skip
+    from torch.utils.tensorboard import SummaryWriter
+
+    writer = SummaryWriter(str(out / "tb"))
+    algorithm = config.build_algo()
+    start = time.perf_counter()
+    last = (start, 0)
+    iteration, row = 0, {}
+    try:
+        while True:
+            result = algorithm.train()
+            iteration += 1
+            row = _row(result, iteration, start, last)
+            last = (time.perf_counter(), row["agent_steps"])
+            _append_csv(out / "metrics.csv", row)
+            _log_scalars(writer, result, row["agent_steps"])
+            if verbose:
+                print(_progress_line(algo, row), flush=True)
+            if checkpoint_every and iteration % checkpoint_every == 0:
+                algorithm.save_to_path(str((out / "checkpoints" / f"iter_{iteration}").resolve()))
+            if iterations is not None and iteration >= iterations:
+                break
+            if timesteps is not None and row["agent_steps"] >= timesteps:
+                break
+        checkpoint = (out / "checkpoint").resolve()
+        algorithm.save_to_path(str(checkpoint))
+        wall = time.perf_counter() - start
+        run = {
+            "algo": algo,
+            "scenario": scenario,
+            "overrides": overrides,
+            "seed": seed,
+            "iterations": iteration,
+            "timesteps": row.get("agent_steps", 0),
+            "env_steps": row.get("env_steps", 0),
+            "env_runners": env_runners,
+            "envs_per_runner": envs_per_runner,
+            "train_batch": train_batch,
+            "minibatch": minibatch,
+            "epochs": epochs,
+            "lr": lr,
+            "critic_input": "local observation + env.state()" if algo == "mappo" else "local",
+            "wall_clock_s": round(wall, 2),
+            "agent_steps_per_s": round(row.get("agent_steps", 0) / max(wall, 1e-9), 1),
+            "ray_version": ray.__version__,
+            "checkpoint": "checkpoint",  # relative to the run folder
+        }
+        (out / "run.json").write_text(json.dumps(run, indent=2, default=_jsonable))
+        if callback is not None:
+            callback(algorithm)
+    finally:
+        writer.close()
+        algorithm.stop()
+        if started:
+            ray.shutdown()
+    return {**run, "run_dir": str(out.resolve()), "checkpoint": str(checkpoint)}
+
+
+def _log_scalars(writer, result: dict, step: int, prefix: str = "") -> None:
+    """Every numeric entry of RLlib's nested result dict, as TensorBoard scalars."""
+    for key, value in result.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, dict):
+            _log_scalars(writer, value, step, name + "/")
+        elif isinstance(value, (int, float, np.number)) and not isinstance(value, bool):
+            writer.add_scalar(name, float(value), step)
+
+
+def _progress_line(algo: str, row: dict) -> str:
+    return (
+        f"[{algo}] iter {row['iteration']:4d}  env-steps {row['env_steps']:8d}  "
+        f"agent-steps {row['agent_steps']:9d}  return {row['episode_return_mean']:10.2f}  "
+        f"{row['agent_steps_per_s']:7.0f} agent-steps/s  {row['wall_clock_s']:7.1f} s"
+    )
+
+
+def _append_csv(path: Path, row: dict) -> None:
+    new = not path.exists()
+    with path.open("a", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(row))
+        if new:
+            writer.writeheader()
+        writer.writerow(row)
+
+
+def _jsonable(value):
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, tuple):
+        return list(value)
+    raise TypeError(f"not JSON serializable: {value!r}")
+
+
+# --- evaluation: a restored checkpoint as a calt_env Policy ---------------------------------
+class RLlibPolicy:
+    """The shared RLModule of an RLlib run acting for all B x N agents (deterministic: the
+    mean of its Gaussian, clipped to [-1, 1]).
+
+    Each agent's observation goes through that agent's frozen MeanStdFilter statistics, as
+    in training; the actor reads only the local observation, so the policy runs from
+    calt_env.evaluation.rollout's (B, N, obs_dim) arrays (decentralized execution).
+    """
+
+    def __init__(self, module, mean: np.ndarray, std: np.ndarray, clip: float | None) -> None:
+        import torch
+
+        self.module, self.torch = module, torch
+        self.mean, self.std, self.clip = mean, std, clip  # (N, obs_dim) each
+        self.local_dim = mean.shape[1]
+        self.full_dim = int(module.observation_space.shape[0])
+        self.spec = None
+
+    def reset(self, spec, n_envs: int, seed: int | None = None) -> None:
+        if spec.obs_dim != self.local_dim or spec.n_agents != self.mean.shape[0]:
+            raise ValueError(
+                f"policy trained on N = {self.mean.shape[0]}, obs_dim = {self.local_dim}; "
+                f"got N = {spec.n_agents}, obs_dim = {spec.obs_dim}"
+            )
+        self.spec, self.n_envs = spec, n_envs
+
+    def reset_envs(self, mask: np.ndarray) -> None:  # memoryless
+        pass
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        from ray.rllib.core.columns import Columns
+
+        x = (np.asarray(obs, dtype=np.float64) - self.mean) / self.std
+        if self.clip:
+            x = np.clip(x, -self.clip, self.clip)
+        B, N, _ = x.shape
+        flat = np.zeros((B * N, self.full_dim), dtype=np.float32)
+        flat[:, : self.local_dim] = x.reshape(B * N, -1)  # the actor reads only this slice
+        with self.torch.no_grad():
+            out = self.module.forward_inference({Columns.OBS: self.torch.from_numpy(flat)})
+        logits = out[Columns.ACTION_DIST_INPUTS].numpy()
+        mean = logits[:, : logits.shape[1] // 2]
+        return np.clip(mean.astype(float), -1.0, 1.0).reshape(B, N, -1)
+
+
+def _filter_stats(filter_state: dict, agents: list[str], local_dim: int):
+    """(mean, std, clip) of a per-agent MeanStdFilter state, the local slice only; std has
+    RLlib's SMALL_NUMBER added, as the filter divides by it."""
+    from ray.rllib.utils.filter import RunningStat
+    from ray.rllib.utils.numpy import SMALL_NUMBER
+
+    means, stds = [], []
+    for agent in agents:
+        (stats,) = filter_state[agent]["running_stats"]
+        rs = RunningStat.from_state(stats)
+        means.append(np.asarray(rs.mean, dtype=np.float64)[:local_dim])
+        stds.append(np.asarray(rs.std, dtype=np.float64)[:local_dim] + SMALL_NUMBER)
+    return np.stack(means), np.stack(stds), filter_state[agents[0]]["clip_by_value"]
+
+
+def _policy(module, filter_state: dict, env_config: dict) -> RLlibPolicy:
+    import calt_env
+    from train.ppo import as_tuples
+
+    par = calt_env.parallel_env(env_config["scenario"], **as_tuples(env_config["overrides"]))
+    mean, std, clip = _filter_stats(filter_state, par.possible_agents, par.task_spec.obs_dim)
+    return RLlibPolicy(module, mean, std, clip)
+
+
+def policy_from_algorithm(algorithm) -> RLlibPolicy:
+    """The RLlibPolicy of a live Algorithm: its learner's module, and the filter statistics
+    of its local env runner (synchronized with the remote ones after every iteration, and
+    the ones a checkpoint stores)."""
+    from ray.rllib.connectors.env_to_module import MeanStdFilter
+
+    module = algorithm.get_module(MODULE_ID)
+    pipeline = algorithm.env_runner_group.local_env_runner._env_to_module
+    (stats,) = [c for c in pipeline.connectors if isinstance(c, MeanStdFilter)]
+    return _policy(module, stats.get_state(), algorithm.config.env_config)
+
+
+def load_rllib_policy(run_dir: Path | str) -> RLlibPolicy:
+    """The calt_env Policy of a run folder written by train_rllib (no Ray cluster needed):
+    the shared RLModule and the MeanStdFilter restored from the run's last checkpoint."""
+    from gymnasium import spaces
+    from ray.rllib.connectors.env_to_module import MeanStdFilter
+    from ray.rllib.core.rl_module.rl_module import RLModule
+
+    run_dir = Path(run_dir)
+    run = json.loads((run_dir / "run.json").read_text())
+    ckpt = run_dir / run["checkpoint"]
+    module = RLModule.from_checkpoint(ckpt / "learner_group" / "learner" / "rl_module" / MODULE_ID)
+    module.eval()
+    import calt_env
+    from train.ppo import as_tuples
+
+    agents = calt_env.parallel_env(run["scenario"], **as_tuples(run["overrides"])).possible_agents
+    space = spaces.Dict({a: module.observation_space for a in agents})
+    # (MeanStdFilter(input_observation_space=...) fails in RLlib 2.61: the space is set
+    # before clip_by_value; setting it afterwards works.)
+    stats = MeanStdFilter(multi_agent=True)
+    stats.input_observation_space = space
+    stats.restore_from_path(ckpt / "env_runner" / "env_to_module_connector" / "MeanStdFilter")
+    return _policy(module, stats.get_state(), run)
+
+
+# --- command line -------------------------------------------------------------------------
+def main(argv: list[str] | None = None) -> None:
+    from train.ppo import parse_overrides
+
+    parser = argparse.ArgumentParser(
+        prog="python -m train.rllib",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    parser.add_argument("--algo", choices=ALGOS, default="mappo")
+    parser.add_argument("--scenario", default="paper-5.1")
+    parser.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="a TransportConfig override (repeatable)",
+    )
+    parser.add_argument("--env-runners", type=int, default=1, help="0: sample in the driver")
+    parser.add_argument("--envs-per-runner", type=int, default=1)
+    parser.add_argument("--iterations", type=int, default=None)
+    parser.add_argument("--timesteps", type=int, default=None, help="agent-steps")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--out", type=Path, required=True)
+    parser.add_argument("--train-batch", type=int, default=2000, help="env-steps per iteration")
+    parser.add_argument("--minibatch", type=int, default=256)
+    parser.add_argument("--epochs", type=int, default=10)
+    parser.add_argument("--lr", type=float, default=3e-4)
+    parser.add_argument(
+        "--address", default=None, help="HOST:PORT of a running Ray cluster (default: local)"
+    )
+    parser.add_argument("--num-cpus", type=int, default=None, help="local Ray's logical CPUs")
+    parser.add_argument("--threads", type=int, default=1, help="torch threads of the learner")
+    parser.add_argument("--checkpoint-every", type=int, default=0, help="iterations (0: last)")
+    args = parser.parse_args(argv)
+    try:
+        run = train_rllib(
+            algo=args.algo,
+            scenario=args.scenario,
+            out=args.out,
+            seed=args.seed,
+            overrides=parse_overrides(args.overrides),
+            iterations=args.iterations,
+            timesteps=args.timesteps,
+            env_runners=args.env_runners,
+            envs_per_runner=args.envs_per_runner,
+            train_batch=args.train_batch,
+            minibatch=args.minibatch,
+            epochs=args.epochs,
+            lr=args.lr,
+            address=args.address,
+            num_cpus=args.num_cpus,
+            threads=args.threads,
+            checkpoint_every=args.checkpoint_every,
+        )
+    except (ClusterUnreachableError, ValueError) as exc:
+        raise SystemExit(f"train.rllib: {exc}") from None
+    print(json.dumps(run, indent=2, default=_jsonable))
+
+
+if __name__ == "__main__":
+    os.environ.setdefault("RAY_DEDUP_LOGS", "0")
+    main()
