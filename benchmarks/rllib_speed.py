@@ -1,0 +1,144 @@
+"""RLlib PPO's training speed beside SB3 PPO's, on one setting, in one run.
+
+    python -m benchmarks.rllib_speed [--iterations 4] [--write docs/benchmarks.md]
+
+Setting: paper-5.1 (N = 2), PPO with 4,000 agent-steps (2,000 env-steps) per update, 10
+epochs, minibatches of 256, a 64-64 tanh MLP, 1 torch thread. SB3: train.ppo.build_model
+on make_vec_env(16) with n_steps = 125. RLlib (train.rllib.build_config): IPPO with 1 and 2
+env runners (1 env each), 1 runner with 4 envs, and MAPPO with 1 runner. Each RLlib row's
+agent-steps/s is taken over the iterations after the first (which holds the warm-up); the
+sampling share columns come from RLlib's own timers of the last iteration. Needs the
+`rllib` and `train` extras (make setup-rllib). Writes its section between its markers.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+from pathlib import Path
+
+from benchmarks.report import describe, write_section
+
+START, END = "<!-- rllib-speed:start -->", "<!-- rllib-speed:end -->"
+SCENARIO = "paper-5.1"
+TRAIN_BATCH, MINIBATCH, EPOCHS = 2000, 256, 10  # env-steps; agent-steps; passes
+ROWS = (("ippo", 1, 1), ("ippo", 2, 1), ("ippo", 1, 4), ("mappo", 1, 1))
+
+
+def sb3_fps(iterations: int) -> float:
+    """SB3 PPO agent-steps/s over `iterations` updates after a warm-up update."""
+    import torch
+    from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
+
+    import calt_env
+    from train.ppo import build_model
+
+    torch.set_num_threads(1)
+    venv = calt_env.make_vec_env(SCENARIO, n_envs=16, seed=0)
+    venv = VecNormalize(VecMonitor(venv), norm_obs=True, norm_reward=True, gamma=0.99)
+    n_steps = 2 * TRAIN_BATCH // venv.num_envs  # 4,000 agent-steps per update
+    model = build_model("none", venv, 0, None, n_steps, batch_size=MINIBATCH, n_epochs=EPOCHS)
+    per_update = n_steps * venv.num_envs
+    model.learn(per_update)  # warm-up: numba, torch
+    start = time.perf_counter()
+    model.learn(per_update * iterations, reset_num_timesteps=False)
+    return per_update * iterations / (time.perf_counter() - start)
+
+
+def rllib_rates(algo: str, runners: int, envs: int, iterations: int) -> dict:
+    """agent-steps/s of training, and the env's share of a runner's sampling time."""
+    import ray
+
+    from train.rllib import build_config, init_ray
+
+    init_ray(None, runners + 1, {"NUMBA_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"})
+    try:
+        config = build_config(algo, SCENARIO, {}, 0, runners, envs, TRAIN_BATCH, MINIBATCH, EPOCHS)
+        algorithm = config.build_algo()
+        algorithm.train()  # warm-up iteration
+        first = _agent_steps(algorithm.train())
+        start = time.perf_counter()
+        for _ in range(iterations - 1):
+            result = algorithm.train()
+        wall = time.perf_counter() - start
+        rate = (_agent_steps(result) - first) / wall
+        timers, runner = result["timers"], result["env_runners"]
+        sample = float(timers["env_runner_sampling_timer"])
+        learn = float(timers["learner_update_timer"])
+        # env_step_timer times one (vector) step of one runner: envs env-steps.
+        vector_steps = int(runner["num_env_steps_sampled"]) / (max(1, runners) * envs)
+        env_share = float(runner["env_step_timer"]) * vector_steps / float(runner["sample"])
+        algorithm.stop()
+    finally:
+        ray.shutdown()
+    return {
+        "rate": rate,
+        "sample_share": sample / (sample + learn),
+        "env_share": env_share,
+    }
+
+
+def _agent_steps(result: dict) -> int:
+    value = result["env_runners"]["num_agent_steps_sampled_lifetime"]
+    return int(sum(value.values())) if isinstance(value, dict) else int(value)
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(prog="python -m benchmarks.rllib_speed", description=__doc__)
+    parser.add_argument("--iterations", type=int, default=4, help="timed updates per row + 1")
+    parser.add_argument("--write", type=Path, default=None)
+    args = parser.parse_args(argv)
+    import ray
+
+    load_before = os.getloadavg()
+    sb3 = sb3_fps(args.iterations - 1)
+    rows = [(algo, r, e, rllib_rates(algo, r, e, args.iterations)) for algo, r, e in ROWS]
+    load_after = os.getloadavg()
+    lines = [
+        START,
+        "## RLlib beside SB3: training speed",
+        "",
+        f"`python -m benchmarks.rllib_speed`: {SCENARIO} (N = 2), {2 * TRAIN_BATCH:,} "
+        f"agent-steps per PPO update, {EPOCHS} epochs, minibatch {MINIBATCH}, 64-64 MLP, "
+        f"1 torch thread; Ray {ray.__version__}, local. {describe()}.",
+        "",
+        f"Load average (1 min) {load_before[0]:.2f} before, {load_after[0]:.2f} after: the "
+        "machine was shared with other training jobs, so these figures are orders of "
+        "magnitude, not a ranking to three digits.",
+        "",
+        "| trainer | env runners x envs | agent-steps/s | ratio to SB3 | sampling share "
+        "| env share of sampling |",
+        "| --- | --- | --- | --- | --- | --- |",
+        f"| SB3 PPO (make_vec_env, 16 envs) | 1 process | {sb3:,.0f} | 1.00x | | |",
+    ]
+    for algo, r, e, m in rows:
+        lines.append(
+            f"| RLlib {algo.upper()} | {r} x {e} | {m['rate']:,.0f} | {m['rate'] / sb3:.3f}x "
+            f"| {m['sample_share']:.0%} | {m['env_share']:.0%} |"
+        )
+    lines += [
+        "",
+        "Sampling share: the env runners' sampling time over sampling + learner update "
+        "(RLlib's timers). Env share: RLlib's env_step_timer (one MultiAgentEnv.step of the "
+        "calt_env ParallelEnv, or of the runner's vector of them) times the steps, over the "
+        "runner's sampling time; the rest is RLlib's per-step work (connectors, module "
+        "inference, episode bookkeeping).",
+        "",
+        "On one 2-core machine RLlib is for scale-out, not for speed: its per-step overhead "
+        "in the env runner dominates, and a second env runner competes with the learner for "
+        "the same two cores. Replacing the env copies of one runner by one TransportBatch "
+        "would remove at most the env share above; it needs a VectorMultiAgentEnv over "
+        "TransportBatch and an env runner subclass whose make_env builds it (RLlib 2.61's "
+        "MultiAgentEnvRunner builds its vector env with gymnasium's SYNC mode only), and is "
+        "not built.",
+        END,
+    ]
+    body = "\n".join(lines)
+    print(body)
+    if args.write:
+        write_section(args.write, START, END, body)
+
+
+if __name__ == "__main__":
+    main()
