@@ -26,9 +26,11 @@ TRAIN_BATCH, MINIBATCH, EPOCHS = 2000, 256, 10  # env-steps; agent-steps; passes
 ROWS = (("ippo", 1, 1), ("ippo", 2, 1), ("ippo", 1, 4), ("mappo", 1, 1))
 
 
-def sb3_fps(iterations: int) -> float:
-    """SB3 PPO agent-steps/s over `iterations` updates after a warm-up update."""
+def sb3_fps(iterations: int) -> tuple[float, float]:
+    """SB3 PPO agent-steps/s over `iterations` updates after a warm-up update: of the whole
+    training, and of its rollouts alone."""
     import torch
+    from stable_baselines3.common.callbacks import BaseCallback
     from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
 
     import calt_env
@@ -41,9 +43,23 @@ def sb3_fps(iterations: int) -> float:
     model = build_model("none", venv, 0, None, n_steps, batch_size=MINIBATCH, n_epochs=EPOCHS)
     per_update = n_steps * venv.num_envs
     model.learn(per_update)  # warm-up: numba, torch
+
+    class RolloutTimer(BaseCallback):
+        seconds = 0.0
+
+        def _on_rollout_start(self) -> None:
+            self.t0 = time.perf_counter()
+
+        def _on_rollout_end(self) -> None:
+            RolloutTimer.seconds += time.perf_counter() - self.t0
+
+        def _on_step(self) -> bool:
+            return True
+
     start = time.perf_counter()
-    model.learn(per_update * iterations, reset_num_timesteps=False)
-    return per_update * iterations / (time.perf_counter() - start)
+    model.learn(per_update * iterations, callback=RolloutTimer(), reset_num_timesteps=False)
+    work = per_update * iterations
+    return work / (time.perf_counter() - start), work / RolloutTimer.seconds
 
 
 def rllib_rates(algo: str, runners: int, envs: int, iterations: int) -> dict:
@@ -75,6 +91,7 @@ def rllib_rates(algo: str, runners: int, envs: int, iterations: int) -> dict:
     return {
         "rate": rate,
         "sample_share": sample / (sample + learn),
+        "sample_rate": 2 * TRAIN_BATCH / sample,
         "env_share": env_share,
     }
 
@@ -86,13 +103,13 @@ def _agent_steps(result: dict) -> int:
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(prog="python -m benchmarks.rllib_speed", description=__doc__)
-    parser.add_argument("--iterations", type=int, default=4, help="timed updates per row + 1")
+    parser.add_argument("--iterations", type=int, default=3, help="timed updates per row + 1")
     parser.add_argument("--write", type=Path, default=None)
     args = parser.parse_args(argv)
     import ray
 
     load_before = os.getloadavg()
-    sb3 = sb3_fps(args.iterations - 1)
+    sb3, sb3_sampling = sb3_fps(args.iterations - 1)
     rows = [(algo, r, e, rllib_rates(algo, r, e, args.iterations)) for algo, r, e in ROWS]
     load_after = os.getloadavg()
     lines = [
@@ -108,19 +125,22 @@ def main(argv: list[str] | None = None) -> None:
         "magnitude, not a ranking to three digits.",
         "",
         "| trainer | env runners x envs | agent-steps/s | ratio to SB3 | sampling share "
-        "| env share of sampling |",
-        "| --- | --- | --- | --- | --- | --- |",
-        f"| SB3 PPO (make_vec_env, 16 envs) | 1 process | {sb3:,.0f} | 1.00x | | |",
+        "| agent-steps/s while sampling | env share of sampling |",
+        "| --- | --- | --- | --- | --- | --- | --- |",
+        f"| SB3 PPO (make_vec_env, 16 envs) | 1 process | {sb3:,.0f} | 1.00x | "
+        f"{sb3 / sb3_sampling:.0%} | {sb3_sampling:,.0f} | |",
     ]
     for algo, r, e, m in rows:
         lines.append(
             f"| RLlib {algo.upper()} | {r} x {e} | {m['rate']:,.0f} | {m['rate'] / sb3:.3f}x "
-            f"| {m['sample_share']:.0%} | {m['env_share']:.0%} |"
+            f"| {m['sample_share']:.0%} | {m['sample_rate']:,.0f} | {m['env_share']:.0%} |"
         )
     lines += [
         "",
-        "Sampling share: the env runners' sampling time over sampling + learner update "
-        "(RLlib's timers). Env share: RLlib's env_step_timer (one MultiAgentEnv.step of the "
+        "agent-steps/s: the whole training loop (sampling and PPO updates). Sampling share: "
+        "the time spent collecting rollouts over the total (RLlib: its sampling and learner "
+        "timers of the last iteration; SB3: collect_rollouts), and the rate while sampling. "
+        "Env share: RLlib's env_step_timer (one MultiAgentEnv.step of the "
         "calt_env ParallelEnv, or of the runner's vector of them) times the steps, over the "
         "runner's sampling time; the rest is RLlib's per-step work (connectors, module "
         "inference, episode bookkeeping).",

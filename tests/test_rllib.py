@@ -148,6 +148,14 @@ def test_restored_policy_runs_in_the_evaluation_harness(runs):
         rollout(policy, "ring", seed=0, n_envs=1, n_agents=4)
 
 
+def test_train_evaluate_scores_an_rllib_run_beside_the_baselines(runs):
+    from train.evaluate import evaluate_run
+
+    results, run = evaluate_run(Path(runs["mappo", 0]["run_dir"]), episodes=2)
+    assert list(results)[0] == "RLlib MAPPO" and "AdaptiveController" in results
+    assert np.isfinite(results["RLlib MAPPO"]["payload_velocity_rmse"])
+
+
 def test_unreachable_address_fails_fast_with_a_clear_message(tmp_path):
     with socket.socket() as s:  # a loopback port with nobody listening
         s.bind(("127.0.0.1", 0))

@@ -67,14 +67,20 @@ def format_rows(results: dict[str, dict[str, float]]) -> str:
 
 
 def evaluate_run(run_dir: Path, episodes: int = 100, seed: int = EVAL_SEED):
-    """Results of the run's model and of the baselines, on the run's scenario."""
-    model, normalizer, run = load(run_dir)
-    model_kw = env_overrides(as_tuples(run["overrides"]), run["memory"])
-    base_kw = env_overrides(as_tuples(run["overrides"]), "none")
-    label = f"PPO ({run['memory']})"
-    results = evaluate_policies(
-        {label: ModelPolicy(model, normalizer)}, run["scenario"], model_kw, seed, episodes
-    )
+    """Results of the run's model and of the baselines, on the run's scenario. The run is
+    train.ppo's, or train.rllib's (its run.json has "algo")."""
+    run = json.loads((Path(run_dir) / "run.json").read_text())
+    if "algo" in run:  # train.rllib: the overrides already hold any memory option
+        from train.rllib import load_rllib_policy
+
+        policy, label = load_rllib_policy(run_dir), f"RLlib {run['algo'].upper()}"
+        model_kw = base_kw = as_tuples(run["overrides"])
+    else:
+        model, normalizer, run = load(run_dir)
+        policy, label = ModelPolicy(model, normalizer), f"PPO ({run['memory']})"
+        model_kw = env_overrides(as_tuples(run["overrides"]), run["memory"])
+        base_kw = env_overrides(as_tuples(run["overrides"]), "none")
+    results = evaluate_policies({label: policy}, run["scenario"], model_kw, seed, episodes)
     results.update(
         evaluate_policies(
             baseline_policies(run["scenario"], base_kw, seed, episodes),

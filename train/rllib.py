@@ -475,12 +475,13 @@ def policy_from_algorithm(algorithm) -> RLlibPolicy:
     """The RLlibPolicy of a live Algorithm: its learner's module, and the filter statistics
     of its local env runner (synchronized with the remote ones after every iteration, and
     the ones a checkpoint stores)."""
-    from ray.rllib.connectors.env_to_module import MeanStdFilter
+    from ray.rllib.core import COMPONENT_ENV_TO_MODULE_CONNECTOR
 
     module = algorithm.get_module(MODULE_ID)
-    pipeline = algorithm.env_runner_group.local_env_runner._env_to_module
-    (stats,) = [c for c in pipeline.connectors if isinstance(c, MeanStdFilter)]
-    return _policy(module, stats.get_state(), algorithm.config.env_config)
+    runner = algorithm.env_runner_group.local_env_runner
+    pipeline = runner.get_state(components=COMPONENT_ENV_TO_MODULE_CONNECTOR)
+    (stats,) = [v for k, v in pipeline[COMPONENT_ENV_TO_MODULE_CONNECTOR].items() if "MeanStd" in k]
+    return _policy(module, stats, algorithm.config.env_config)
 
 
 def load_rllib_policy(run_dir: Path | str) -> RLlibPolicy:
