@@ -33,7 +33,7 @@ def ray_local():
     import ray
 
     env_vars = {"NUMBA_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False,
+    ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False,
              runtime_env={"env_vars": env_vars})  # fmt: skip
     yield
     ray.shutdown()

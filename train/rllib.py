@@ -51,8 +51,10 @@ class ClusterUnreachableError(ConnectionError):
 def make_multi_agent_env(env_config: dict[str, Any]):
     """An RLlib MultiAgentEnv over calt_env.parallel_env.
 
-    env_config: scenario, overrides (dict), critic ("local" or "state"). With critic
-    "state", each agent's observation is its local observation followed by env.state().
+    env_config: scenario, overrides (dict), critic ("local" or "state"), reward_scale
+    (default 1; rewards are multiplied by it, RLlib having no reward normalization of its
+    own). With critic "state", each agent's observation is its local observation followed by
+    env.state().
     """
     from gymnasium import spaces
     from ray.rllib.env.multi_agent_env import MultiAgentEnv
@@ -67,6 +69,7 @@ def make_multi_agent_env(env_config: dict[str, Any]):
                 config.get("scenario", "paper-5.1"), **config.get("overrides", {})
             )
             self.with_state = config.get("critic", "local") == "state"
+            self.reward_scale = float(config.get("reward_scale", 1.0))
             self.local_dim = self.par_env.task_spec.obs_dim
             dim = self.local_dim + (self.par_env.state_space.shape[0] if self.with_state else 0)
             self.possible_agents = list(self.par_env.possible_agents)
@@ -90,6 +93,8 @@ def make_multi_agent_env(env_config: dict[str, Any]):
         def step(self, action_dict):
             actions = {a: np.asarray(v, dtype=np.float64) for a, v in action_dict.items()}
             obs, rewards, terms, truncs, infos = self.par_env.step(actions)
+            if self.reward_scale != 1.0:
+                rewards = {a: r * self.reward_scale for a, r in rewards.items()}
             terms["__all__"] = all(terms.values())
             truncs["__all__"] = all(truncs.values())
             self.agents = list(self.par_env.agents)
@@ -144,6 +149,7 @@ def init_ray(address: str | None, num_cpus: int, env_vars: dict[str, str]) -> bo
     runtime_env = {"env_vars": env_vars}
     if address is None:
         ray.init(
+            address="local",  # a new local instance, even if a cluster runs on this machine
             num_cpus=num_cpus,
             include_dashboard=False,
             log_to_driver=False,
@@ -167,6 +173,7 @@ def build_config(
     minibatch: int,
     epochs: int,
     lr: float = 3e-4,
+    reward_scale: float = 1.0,
 ):
     """RLlib PPOConfig of one run."""
     from ray.rllib.algorithms.ppo import PPOConfig
@@ -185,6 +192,7 @@ def build_config(
         "scenario": scenario,
         "overrides": dict(overrides),
         "critic": "state" if algo == "mappo" else "local",
+        "reward_scale": reward_scale,
     }
     local_dim = calt_env.parallel_env(scenario, **overrides).task_spec.obs_dim
     if algo == "mappo":
@@ -210,30 +218,25 @@ def build_config(
             policy_mapping_fn=lambda agent_id, episode, **kw: MODULE_ID,
         )
         .rl_module(rl_module_spec=MultiRLModuleSpec(rl_module_specs={MODULE_ID: spec}))
-        .training(
+        .training(  # train.ppo's PPO (SB3's defaults) where RLlib's differ
             train_batch_size_per_learner=train_batch,
             minibatch_size=minibatch,
             num_epochs=epochs,
             lr=lr,
             gamma=0.99,
             lambda_=0.95,
+            clip_param=0.2,
+            use_kl_loss=False,
+            vf_loss_coeff=0.5,
+            vf_clip_param=float("inf"),  # SB3 does not clip the value loss
+            grad_clip=0.5,
+            grad_clip_by="global_norm",
         )
         .debugging(seed=seed, log_level="ERROR")
     )
 
 
 # --- training -----------------------------------------------------------------------------
-PROGRESS_KEYS = (
-    "iteration",
-    "env_steps",
-    "agent_steps",
-    "episode_return_mean",
-    "episode_len_mean",
-    "agent_steps_per_s",
-    "wall_clock_s",
-)
-
-
 def _row(result: dict, iteration: int, start: float, last: tuple[float, int]) -> dict:
     runners = result.get("env_runners", {})
     agent_steps = _total(runners)
@@ -276,6 +279,7 @@ def train_rllib(
     minibatch: int = 256,
     epochs: int = 10,
     lr: float = 3e-4,
+    reward_scale: float = 1.0,
     address: str | None = None,
     num_cpus: int | None = None,
     threads: int = 1,
@@ -307,7 +311,7 @@ def train_rllib(
     started = init_ray(address, num_cpus or max(1, env_runners) + 1, env_vars)
     config = build_config(
         algo, scenario, overrides, seed, env_runners, envs_per_runner, train_batch,
-        minibatch, epochs, lr,
+        minibatch, epochs, lr, reward_scale,
     )  # fmt: skip
     from torch.utils.tensorboard import SummaryWriter
 
@@ -349,6 +353,7 @@ def train_rllib(
             "minibatch": minibatch,
             "epochs": epochs,
             "lr": lr,
+            "reward_scale": reward_scale,
             "critic_input": "local observation + env.state()" if algo == "mappo" else "local",
             "wall_clock_s": round(wall, 2),
             "agent_steps_per_s": round(row.get("agent_steps", 0) / max(wall, 1e-9), 1),
@@ -539,6 +544,9 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--epochs", type=int, default=10)
     parser.add_argument("--lr", type=float, default=3e-4)
     parser.add_argument(
+        "--reward-scale", type=float, default=1.0, help="multiplies every reward (default 1)"
+    )
+    parser.add_argument(
         "--address", default=None, help="HOST:PORT of a running Ray cluster (default: local)"
     )
     parser.add_argument("--num-cpus", type=int, default=None, help="local Ray's logical CPUs")
@@ -560,6 +568,7 @@ def main(argv: list[str] | None = None) -> None:
             minibatch=args.minibatch,
             epochs=args.epochs,
             lr=args.lr,
+            reward_scale=args.reward_scale,
             address=args.address,
             num_cpus=args.num_cpus,
             threads=args.threads,
