@@ -1,11 +1,12 @@
 """RLlib PPO's training speed beside SB3 PPO's, on one setting, in one run.
 
-    python -m benchmarks.rllib_speed [--iterations 4] [--write docs/benchmarks.md]
+    python -m benchmarks.rllib_speed [--iterations 3] [--write docs/benchmarks.md]
 
 Setting: paper-5.1 (N = 2), PPO with 4,000 agent-steps (2,000 env-steps) per update, 10
-epochs, minibatches of 256, a 64-64 tanh MLP, 1 torch thread. SB3: train.ppo.build_model
-on make_vec_env(16) with n_steps = 125. RLlib (train.rllib.build_config): IPPO with 1 and 2
-env runners (1 env each), 1 runner with 4 envs, and MAPPO with 1 runner. Each RLlib row's
+epochs, minibatches of 256, a 64-64 tanh MLP, 1 torch thread. SB3: PPO("MlpPolicy") on
+make_vec_env(16) behind VecNormalize, n_steps = 125, as train.ppo builds it. RLlib
+(train.rllib.build_config): IPPO with 1 and 2 env runners (1 env each), 1 runner with 4
+envs, and MAPPO with 1 runner. Each RLlib row's
 agent-steps/s is taken over the iterations after the first (which holds the warm-up); the
 sampling share columns come from RLlib's own timers of the last iteration. Needs the
 `rllib` and `train` extras (make setup-rllib). Writes its section between its markers.
@@ -30,17 +31,20 @@ def sb3_fps(iterations: int) -> tuple[float, float]:
     """SB3 PPO agent-steps/s over `iterations` updates after a warm-up update: of the whole
     training, and of its rollouts alone."""
     import torch
+    from stable_baselines3 import PPO
     from stable_baselines3.common.callbacks import BaseCallback
     from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
 
     import calt_env
-    from train.ppo import build_model
 
     torch.set_num_threads(1)
     venv = calt_env.make_vec_env(SCENARIO, n_envs=16, seed=0)
     venv = VecNormalize(VecMonitor(venv), norm_obs=True, norm_reward=True, gamma=0.99)
     n_steps = 2 * TRAIN_BATCH // venv.num_envs  # 4,000 agent-steps per update
-    model = build_model("none", venv, 0, None, n_steps, batch_size=MINIBATCH, n_epochs=EPOCHS)
+    model = PPO(
+        "MlpPolicy", venv, n_steps=n_steps, batch_size=MINIBATCH, n_epochs=EPOCHS,
+        learning_rate=3e-4, gamma=0.99, gae_lambda=0.95, seed=0, device="cpu", verbose=0,
+    )  # fmt: skip
     per_update = n_steps * venv.num_envs
     model.learn(per_update)  # warm-up: numba, torch
 

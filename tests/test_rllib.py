@@ -142,6 +142,7 @@ def test_restored_policy_runs_in_the_evaluation_harness(runs):
     from calt_env.evaluation import metrics, rollout, summarize
 
     policy = rllib.load_rllib_policy(runs["ippo", 1]["run_dir"])
+    assert policy.run["algo"] == "ippo" and policy.env_overrides == {}
     summary = summarize(metrics(rollout(policy, "paper-5.1", seed=10_000, n_envs=3)))
     assert np.isfinite(summary["payload_velocity_rmse"])
     with pytest.raises(ValueError, match="trained on N = 2"):

@@ -491,19 +491,26 @@ def policy_from_algorithm(algorithm) -> RLlibPolicy:
 
 def load_rllib_policy(run_dir: Path | str) -> RLlibPolicy:
     """The calt_env Policy of a run folder written by train_rllib (no Ray cluster needed):
-    the shared RLModule and the MeanStdFilter restored from the run's last checkpoint."""
+    the shared RLModule and the MeanStdFilter restored from the run's last checkpoint.
+    `policy.run` holds run.json and `policy.env_overrides` the config overrides its
+    observations need, as train.ppo's load_policy gives them.
+
+        policy = load_rllib_policy("runs/m")
+        record = rollout(policy, policy.run["scenario"], seed=0, n_envs=10,
+                         **policy.env_overrides)
+    """
     from gymnasium import spaces
     from ray.rllib.connectors.env_to_module import MeanStdFilter
     from ray.rllib.core.rl_module.rl_module import RLModule
+
+    import calt_env
+    from train.ppo import as_tuples
 
     run_dir = Path(run_dir)
     run = json.loads((run_dir / "run.json").read_text())
     ckpt = run_dir / run["checkpoint"]
     module = RLModule.from_checkpoint(ckpt / "learner_group" / "learner" / "rl_module" / MODULE_ID)
     module.eval()
-    import calt_env
-    from train.ppo import as_tuples
-
     agents = calt_env.parallel_env(run["scenario"], **as_tuples(run["overrides"])).possible_agents
     space = spaces.Dict({a: module.observation_space for a in agents})
     # (MeanStdFilter(input_observation_space=...) fails in RLlib 2.61: the space is set
@@ -511,7 +518,9 @@ def load_rllib_policy(run_dir: Path | str) -> RLlibPolicy:
     stats = MeanStdFilter(multi_agent=True)
     stats.input_observation_space = space
     stats.restore_from_path(ckpt / "env_runner" / "env_to_module_connector" / "MeanStdFilter")
-    return _policy(module, stats.get_state(), run)
+    policy = _policy(module, stats.get_state(), run)
+    policy.run, policy.env_overrides = run, as_tuples(run["overrides"])
+    return policy
 
 
 # --- command line -------------------------------------------------------------------------
