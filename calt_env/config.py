@@ -21,6 +21,7 @@ from calt_env.physics.contact import CONTACT_MODELS
 from calt_env.schedules import VelocitySchedule
 
 ACTION_MODES = ("velocity", "force")
+PROPAGATORS = ("exact", "rk4")
 # Most random-piecewise v_d segments an episode may draw (they are drawn at reset).
 MAX_SEGMENTS = 100_000
 GRAVITY = 9.81  # m/s^2, as in the authors' code (M_c g = 4.905 N for 0.5 kg)
@@ -109,6 +110,9 @@ class TransportConfig:
     max_damping: float = 0.1
     dt: float = 0.01  # s, control step
     substeps: int | None = None  # physics sub-steps per control step; None: derived
+    # "exact": the closed-form velocity-level step where it holds (RK4 sub-steps where it
+    # does not, decided per environment and step; docs/physics.md); "rk4": always RK4.
+    propagator: str = "exact"
     max_steps: int = 200  # control steps before truncation
     # --- randomization --------------------------------------------------------------------
     initial_position_noise: float = 0.0  # m, std of each quadrotor-position coordinate
@@ -210,6 +214,7 @@ class TransportConfig:
                 raise ValueError(
                     f"substeps: must be None or an integer >= 1, got {self.substeps!r}"
                 ) from None
+        choice("propagator", self.propagator, PROPAGATORS, "propagator")
         set_(self, "max_steps", integer("max_steps", self.max_steps, minimum=1))
         schedule = self.desired_velocity
         if schedule.kind == "random-piecewise":

@@ -76,8 +76,11 @@ class TransportSim:
         }
         # Its arrays are the ones reset() and apply_failure() write in place.
         self._physics_arguments = self.params.kernel_arguments(
-            self._project_velocity, self.h, self.n_substeps
+            self._project_velocity, self.h, self.n_substeps, exact=config.propagator == "exact"
         )
+        # Control steps per environment since construction, by path: [:, kernel.EXACT] the
+        # closed-form step, [:, kernel.RK4] the RK4 sub-steps (counted by the kernel).
+        self.path_counts = self._physics_arguments[-1]
         horizon = config.max_steps * config.dt
         self.schedule_params = config.desired_velocity.draw(np.random.default_rng(0), B, horizon)
         self._constant_v_d = None

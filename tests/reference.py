@@ -194,3 +194,29 @@ def task_reward(config, sim, action: np.ndarray, terminated: np.ndarray) -> np.n
     steps_left = np.maximum(config.max_steps - sim.steps + 1, 1)
     end = cap * steps_left + config.termination_penalty
     return -cost - np.where(terminated, end, 0.0)[:, None]
+
+
+def held_command_step(
+    state: State, command: np.ndarray, p: DynamicsParams, dt: float, tol: float = 1e-13
+) -> State:
+    """y(dt) of the coupled ODE (derivatives) under the held command (B, N, 3), by solve_ivp
+    (DOP853, rtol = tol, atol = tol / 10): the oracle of the exact propagator."""
+    from scipy.integrate import solve_ivp
+
+    shapes = [np.shape(a) for a in state]
+    sizes = [int(np.prod(s)) for s in shapes]
+
+    def unpack(y):
+        out, i = [], 0
+        for shape, size in zip(shapes, sizes):
+            out.append(y[i : i + size].reshape(shape))
+            i += size
+        return tuple(out)
+
+    def rhs(t, y):
+        return np.concatenate([d.ravel() for d in derivatives(unpack(y), command, p)])
+
+    y0 = np.concatenate([np.ravel(a) for a in state])
+    sol = solve_ivp(rhs, (0.0, dt), y0, method="DOP853", rtol=tol, atol=tol / 10)
+    assert sol.success, sol.message
+    return unpack(sol.y[:, -1])

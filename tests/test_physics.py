@@ -5,6 +5,7 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from calt_env import scenarios
+from calt_env.physics import kernel
 from calt_env.physics.integration import MAX_H_OMEGA, fastest_mode
 from calt_env.sim import TransportSim
 from tests.reference import closed_loop_rhs
@@ -120,15 +121,19 @@ def test_closed_loop_converges_to_the_continuous_one_as_dt_shrinks():
 
 @pytest.mark.parametrize("dt", [0.005, 0.01, 0.02, 0.05])
 @pytest.mark.parametrize("v_d", [(0.2, 0.0, 0.0), (0.15, -0.1, 0.0)])
-def test_steady_state_payload_velocity_equals_v_d_for_any_dt(dt, v_d):
+@pytest.mark.parametrize("propagator", ["exact", "rk4"])
+def test_steady_state_payload_velocity_equals_v_d_for_any_dt(dt, v_d, propagator):
     """The observed force is the force on the payload at that instant, so the discrete
-    closed loop has the continuous one's equilibrium: no k K |v_d| dt offset."""
-    cfg = scenarios.make("paper-5.1", dt=dt, desired_velocity=v_d)
+    closed loop has the continuous one's equilibrium: no k K |v_d| dt offset. Both
+    propagators: the exact one takes every step here, the RK4 one none."""
+    cfg = scenarios.make("paper-5.1", dt=dt, desired_velocity=v_d, propagator=propagator)
     law = known_mass_law(cfg)
     sim = TransportSim(cfg, n_envs=1)
     sim.reset(np.random.default_rng(0))
     for _ in range(int(round(10.0 / dt))):
         sim.step(law(sim.contact_force[0], sim.ee_velocity[0])[None])
+    other = kernel.RK4 if propagator == "exact" else kernel.EXACT
+    assert sim.path_counts[0, other] == 0
     assert np.abs(sim.payload_velocity[0] - np.asarray(v_d)).max() < 1e-6
     assert np.abs(sim.ee_velocity[0] - np.asarray(v_d)).max() < 1e-6
     assert abs(sim.contact_force[0, :, 2].sum() - cfg.payload_mass * cfg.gravity) < 1e-6

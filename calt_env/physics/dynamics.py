@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from calt_env.physics.contact import ContactModel
-from calt_env.physics.kernel import CONTACT_KINDS
+from calt_env.physics.kernel import CONTACT_KINDS, NO_CLOSED_FORM, closed_form_family
 from calt_env.physics.manipulator import ArmGeometry
 
 
@@ -39,9 +39,16 @@ class DynamicsParams:
     singular_threshold: float
     max_damping: float
 
-    def kernel_arguments(self, project_velocity: bool, h: float, n_substeps: int) -> tuple:
+    def kernel_arguments(
+        self, project_velocity: bool, h: float, n_substeps: int, exact: bool = False
+    ) -> tuple:
         """The `physics` tuple of physics/kernel.py: these parameters, the sub-step h (s) and
-        count, and whether force mode projects vee onto the realizable velocity."""
+        count, whether force mode projects vee onto the realizable velocity, the closed-form
+        family of the exact propagator (NO_CLOSED_FORM unless `exact`, velocity mode, the
+        linear contact and coordinates that admit it) and a fresh path_counts (B, 2) int64."""
+        family = NO_CLOSED_FORM
+        if exact and not self.force_level and self.contact.name == "linear":
+            family = closed_form_family(self.coordinates)
         return (
             self.offsets,
             self.stiffness,
@@ -58,4 +65,6 @@ class DynamicsParams:
             float(self.max_damping),
             float(h),
             int(n_substeps),
+            int(family),
+            np.zeros((self.payload_mass.shape[0], 2), dtype=np.int64),
         )

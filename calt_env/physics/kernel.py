@@ -335,6 +335,192 @@ def _apply(J, r):
 
 
 # ------------------------------------------------------------------------------------------
+# The exact propagator of the velocity level (docs/physics.md, "The exact propagator")
+# ------------------------------------------------------------------------------------------
+NO_CLOSED_FORM, POSITIONS, TWO_POSITIONS_ONE_ANGLE = 0, 1, 2  # closed_form_family
+EXACT, RK4 = 0, 1  # columns of path_counts
+# The exact step's end-effectors must land on x_i + u_i dt to this (m, relative to 1 + |x|):
+# the inverse kinematics is checked, not trusted.
+_LANDING_TOL = 1e-11
+
+
+def closed_form_family(coordinates) -> int:
+    """Which closed-form inverse kinematics the coordinates admit: POSITIONS (all three are
+    quadrotor-position indices), TWO_POSITIONS_ONE_ANGLE (two positions and one angle: the
+    third axis is a cos + b sin = c in that angle), else NO_CLOSED_FORM."""
+    positions = sum(1 for c in coordinates if c < 3)
+    if positions == 3:
+        return POSITIONS
+    if positions == 2:
+        return TWO_POSITIONS_ONE_ANGLE
+    return NO_CLOSED_FORM
+
+
+@njit(cache=True)
+def _pose(qv, a1, a2, p12, p2T, c0, c1, c2):
+    """End-effector x (42), J_s (row-major 9-tuple), R and the world axis of each angle's
+    rotation, at the configuration qv (8-tuple). Returns (x, J, axes (5 3-tuples))."""
+    cps, sps = math.cos(qv[3]), math.sin(qv[3])
+    cth, sth = math.cos(qv[4]), math.sin(qv[4])
+    cph, sph = math.cos(qv[5]), math.sin(qv[5])
+    ce1, se1 = math.cos(qv[6]), math.sin(qv[6])
+    arm = _arm(a1, a2, p12, p2T, ce1, se1, math.cos(qv[7]), math.sin(qv[7]))
+    R = _rotation(cps, sps, cth, sth, cph, sph)
+    x, J = _outer((qv[0], qv[1], qv[2]), R, arm, cps, sps, cth, sth, c0, c1, c2)
+    # joint 2's axis in the body frame, g = R01 a2 (Rodrigues)
+    cr0 = a1[1] * a2[2] - a1[2] * a2[1]
+    cr1 = a1[2] * a2[0] - a1[0] * a2[2]
+    cr2 = a1[0] * a2[1] - a1[1] * a2[0]
+    dot = (a1[0] * a2[0] + a1[1] * a2[1] + a1[2] * a2[2]) * (1.0 - ce1)
+    g = (
+        a2[0] * ce1 + cr0 * se1 + a1[0] * dot,
+        a2[1] * ce1 + cr1 * se1 + a1[1] * dot,
+        a2[2] * ce1 + cr2 * se1 + a1[2] * dot,
+    )
+    axes = (
+        (0.0, 0.0, 1.0),  # psi: about the world z
+        (-sps, cps, 0.0),  # theta: about Rz(psi) y
+        (cps * cth, sps * cth, -sth),  # phi: about Rz Ry x
+        _apply(R, a1),  # eta1: R a1
+        _apply(R, g),  # eta2: R R01 a2
+    )
+    return x, J, axes
+
+
+@njit(cache=True)
+def _exact_env(
+    b, q, xc, vc, command, offsets, stiffness, payload_mass, axes, links, coords, family,
+    gravity, limit2, dt, new,
+):  # fmt: skip
+    """The exact velocity-level step of environment b over dt, in place, if it holds.
+
+    With J_s invertible along the step the end-effector moves on x_i + u_i t exactly. The
+    chosen coordinates follow in closed form: three positions move by u_i dt; two positions
+    and one angle theta: x(theta0 + delta) = x0 + c sin(delta) + (n x c)(1 - cos(delta)),
+    c the angle's J_s column, n its unit world axis (Rodrigues), so the third axis k gives
+    c_k sin(delta) - d_k cos(delta) = u_k dt - d_k (d = n x c): the root on the branch through
+    delta = 0 (continuous with the current angle), and the positions take up the rest. The
+    payload on linear springs, driven by anchors moving linearly in time, is an oscillator
+    about x_eq(t) = P + Q t, solved in closed form. `new` (N, 3) is scratch.
+
+    Returns False, with nothing written, where the closed form does not hold: sigma_min(J_s)
+    < 1.1 singular_threshold at either end (the damped inverse may act within the step), no
+    root, an end-effector off its line by more than _LANDING_TOL, a payload without springs
+    (sum k_i = 0) or a non-finite result."""
+    N = q.shape[1]
+    c0, c1, c2 = coords[0], coords[1], coords[2]
+    jm = 0  # index within coords of the angle (family 2), and the axis it must move alone
+    for m in range(3):
+        if coords[m] >= 3:
+            jm = m
+    j = coords[jm]
+    kk = 3 - (coords[(jm + 1) % 3] + coords[(jm + 2) % 3])  # the position index not chosen
+    x_c0, x_c1, x_c2 = xc[b, 0], xc[b, 1], xc[b, 2]
+    K, kz0, kz1, kz2, ku0, ku1, ku2 = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+    for n in range(N):
+        a1 = (axes[n, 0, 0], axes[n, 0, 1], axes[n, 0, 2])
+        a2 = (axes[n, 1, 0], axes[n, 1, 1], axes[n, 1, 2])
+        p12 = (links[n, 0, 0], links[n, 0, 1], links[n, 0, 2])
+        p2T = (links[n, 1, 0], links[n, 1, 1], links[n, 1, 2])
+        qv = (
+            q[b, n, 0], q[b, n, 1], q[b, n, 2], q[b, n, 3],
+            q[b, n, 4], q[b, n, 5], q[b, n, 6], q[b, n, 7],
+        )  # fmt: skip
+        x, J, ax = _pose(qv, a1, a2, p12, p2T, c0, c1, c2)
+        if _is_near(J, limit2):
+            return False
+        u0, u1, u2 = command[b, n, 0], command[b, n, 1], command[b, n, 2]
+        d0, d1, d2 = u0 * dt, u1 * dt, u2 * dt  # the end-effector's displacement
+        if family == POSITIONS:
+            for m in range(3):
+                c = coords[m]
+                new[n, m] = qv[c] + (d0 if c == 0 else d1 if c == 1 else d2)
+        else:
+            col = (J[jm], J[3 + jm], J[6 + jm])
+            w = ax[j - 3]
+            dn = (
+                w[1] * col[2] - w[2] * col[1],
+                w[2] * col[0] - w[0] * col[2],
+                w[0] * col[1] - w[1] * col[0],
+            )
+            target = d0 if kk == 0 else d1 if kk == 1 else d2
+            ca, sb = -dn[kk], col[kk]  # ca cos(delta) + sb sin(delta) = rhs
+            rhs = target - dn[kk]
+            disc = ca * ca + sb * sb - rhs * rhs
+            if not disc >= 0.0:  # out of reach, or NaN
+                return False
+            root = math.sqrt(disc)
+            sgn = 1.0 if sb > 0.0 else -1.0
+            delta = math.atan2(sb * rhs - sgn * ca * root, ca * rhs + sgn * sb * root)
+            sd = math.sin(delta)
+            half = math.sin(0.5 * delta)
+            omc = 2.0 * half * half  # 1 - cos(delta)
+            for m in range(3):
+                c = coords[m]
+                if m == jm:
+                    new[n, m] = qv[c] + delta
+                else:
+                    dc = d0 if c == 0 else d1 if c == 1 else d2
+                    new[n, m] = qv[c] + (dc - (col[c] * sd + dn[c] * omc))
+        qe = (
+            new[n, 0] if c0 == 0 else new[n, 1] if c1 == 0 else new[n, 2] if c2 == 0 else qv[0],
+            new[n, 0] if c0 == 1 else new[n, 1] if c1 == 1 else new[n, 2] if c2 == 1 else qv[1],
+            new[n, 0] if c0 == 2 else new[n, 1] if c1 == 2 else new[n, 2] if c2 == 2 else qv[2],
+            new[n, 0] if c0 == 3 else new[n, 1] if c1 == 3 else new[n, 2] if c2 == 3 else qv[3],
+            new[n, 0] if c0 == 4 else new[n, 1] if c1 == 4 else new[n, 2] if c2 == 4 else qv[4],
+            new[n, 0] if c0 == 5 else new[n, 1] if c1 == 5 else new[n, 2] if c2 == 5 else qv[5],
+            new[n, 0] if c0 == 6 else new[n, 1] if c1 == 6 else new[n, 2] if c2 == 6 else qv[6],
+            new[n, 0] if c0 == 7 else new[n, 1] if c1 == 7 else new[n, 2] if c2 == 7 else qv[7],
+        )
+        xe, Je, _ = _pose(qe, a1, a2, p12, p2T, c0, c1, c2)
+        if _is_near(Je, limit2):
+            return False
+        e0, e1, e2 = xe[0] - (x[0] + d0), xe[1] - (x[1] + d1), xe[2] - (x[2] + d2)
+        scale = 1.0 + abs(x[0]) + abs(x[1]) + abs(x[2])
+        if not math.sqrt(e0 * e0 + e1 * e1 + e2 * e2) <= _LANDING_TOL * scale:
+            return False
+        k = stiffness[b, n]
+        K += k
+        kz0 += k * (x[0] - (x_c0 + offsets[b, n, 0]))
+        kz1 += k * (x[1] - (x_c1 + offsets[b, n, 1]))
+        kz2 += k * (x[2] - (x_c2 + offsets[b, n, 2]))
+        ku0 += k * u0
+        ku1 += k * u1
+        ku2 += k * u2
+    if not K > 0.0:
+        return False
+    # Payload (7) with x_i = x_i0 + u_i t: M x_c'' = -K (x_c - P - Q t), P = (sum k_i (x_i0 -
+    # r_i) - M g e3) / K, Q = sum k_i u_i / K. e = x_c - P - Q t obeys e'' = -omega^2 e.
+    mass = payload_mass[b]
+    omega = math.sqrt(K / mass)
+    e0, e1, e2 = -kz0 / K, -kz1 / K, -kz2 / K + mass * gravity / K  # e(0) = x_c - P
+    Q0, Q1, Q2 = ku0 / K, ku1 / K, ku2 / K
+    f0, f1, f2 = vc[b, 0] - Q0, vc[b, 1] - Q1, vc[b, 2] - Q2  # e'(0)
+    wt = omega * dt
+    sw, cw = math.sin(wt), math.cos(wt)
+    half = math.sin(0.5 * wt)
+    cm1 = -2.0 * half * half  # cos(wt) - 1
+    sinc = sw / omega
+    nx0 = x_c0 + Q0 * dt + e0 * cm1 + f0 * sinc
+    nx1 = x_c1 + Q1 * dt + e1 * cm1 + f1 * sinc
+    nx2 = x_c2 + Q2 * dt + e2 * cm1 + f2 * sinc
+    nv0 = Q0 - e0 * omega * sw + f0 * cw
+    nv1 = Q1 - e1 * omega * sw + f1 * cw
+    nv2 = Q2 - e2 * omega * sw + f2 * cw
+    if not (
+        math.isfinite(nx0) and math.isfinite(nx1) and math.isfinite(nx2)
+        and math.isfinite(nv0) and math.isfinite(nv1) and math.isfinite(nv2)
+    ):  # fmt: skip
+        return False
+    for n in range(N):
+        for m in range(3):
+            q[b, n, coords[m]] = new[n, m]
+    xc[b, 0], xc[b, 1], xc[b, 2] = nx0, nx1, nx2
+    vc[b, 0], vc[b, 1], vc[b, 2] = nv0, nv1, nv2
+    return True
+
+
+# ------------------------------------------------------------------------------------------
 # advance: one environment
 # ------------------------------------------------------------------------------------------
 # Columns of the per-environment scratch array (N, _NCOL).
@@ -683,7 +869,11 @@ def _observe_env(
 #              axes (N, 2, 3) unit, links (N, 2, 3), coords int64 (3,), contact_kind 0 linear
 #              / 1 stiffening, force_level: command is a force and vee is integrated,
 #              project_velocity: after each sub-step vee <- J_s J_s^+ vee, gravity,
-#              singular_threshold, max_damping, h s, n_substeps);
+#              singular_threshold, max_damping, h s, n_substeps, family: the
+#              closed_form_family the exact propagator uses, NO_CLOSED_FORM for RK4 only
+#              (force mode and the stiffening contact always take RK4),
+#              path_counts (B, 2) int64: steps taken by the exact / the RK4 path, counted up
+#              by advance);
 #   derived = (out_x, out_elbow (B, N, 3): end-effector (42) and elbow positions;
 #              out_velocity: J_s J_s^+ v realized from v = vee (force_level) or command;
 #              out_deformation: z = x - (xc + offsets); out_force: the contact force on the
@@ -691,11 +881,23 @@ def _observe_env(
 #              at CONDITION_CAP), written by observe.
 @njit(cache=True)
 def advance_env(b, state, command, physics):
-    """n_substeps RK4 steps of h seconds of environment b's coupled ODE, in place."""
+    """One control step of h n_substeps seconds of environment b's coupled ODE, in place:
+    the exact propagator where `family` admits it and it holds (_exact_env), else
+    n_substeps RK4 steps; path_counts[b, EXACT] or path_counts[b, RK4] counts the step."""
     q, xc, vc, vee = state
     offsets, stiffness, payload_mass, agent_mass, axes, links, coords = physics[:7]
     contact_kind, force_level, project_velocity, gravity = physics[7:11]
-    thr, md, h, n_substeps = physics[11:]
+    thr, md, h, n_substeps, family, path_counts = physics[11:]
+    if family != NO_CLOSED_FORM:
+        new = np.empty((q.shape[1], 3))
+        limit2 = (1.1 * thr) ** 2
+        if _exact_env(
+            b, q, xc, vc, command, offsets, stiffness, payload_mass, axes, links, coords,
+            family, gravity, limit2, h * n_substeps, new,
+        ):  # fmt: skip
+            path_counts[b, EXACT] += 1
+            return
+    path_counts[b, RK4] += 1
     _advance_env(
         b, q, xc, vc, vee, command, offsets, stiffness, payload_mass, agent_mass, axes, links,
         coords, contact_kind, force_level, project_velocity, gravity, thr, md, h, n_substeps,
