@@ -357,14 +357,22 @@ def closed_form_family(coordinates) -> int:
 
 
 @njit(cache=True)
-def _pose(qv, a1, a2, p12, p2T, c0, c1, c2):
-    """End-effector x (42), J_s (row-major 9-tuple), R and the world axis of each angle's
-    rotation, at the configuration qv (8-tuple). Returns (x, J, axes (5 3-tuples))."""
-    cps, sps = math.cos(qv[3]), math.sin(qv[3])
-    cth, sth = math.cos(qv[4]), math.sin(qv[4])
-    cph, sph = math.cos(qv[5]), math.sin(qv[5])
-    ce1, se1 = math.cos(qv[6]), math.sin(qv[6])
-    arm = _arm(a1, a2, p12, p2T, ce1, se1, math.cos(qv[7]), math.sin(qv[7]))
+def _trig(qv):
+    """(cos, sin) of psi, theta, phi, eta1, eta2 of the configuration qv (8-tuple)."""
+    return (
+        math.cos(qv[3]), math.sin(qv[3]), math.cos(qv[4]), math.sin(qv[4]),
+        math.cos(qv[5]), math.sin(qv[5]), math.cos(qv[6]), math.sin(qv[6]),
+        math.cos(qv[7]), math.sin(qv[7]),
+    )  # fmt: skip
+
+
+@njit(cache=True)
+def _pose(qv, t, a1, a2, p12, p2T, c0, c1, c2):
+    """End-effector x (42), J_s (row-major 9-tuple) and the unit world axis of each angle's
+    rotation (5 3-tuples: psi, theta, phi, eta1, eta2) at the configuration qv (8-tuple),
+    given t = _trig(qv). Returns (x, J, axes)."""
+    cps, sps, cth, sth, cph, sph, ce1, se1, ce2, se2 = t
+    arm = _arm(a1, a2, p12, p2T, ce1, se1, ce2, se2)
     R = _rotation(cps, sps, cth, sth, cph, sph)
     x, J = _outer((qv[0], qv[1], qv[2]), R, arm, cps, sps, cth, sth, c0, c1, c2)
     # joint 2's axis in the body frame, g = R01 a2 (Rodrigues)
@@ -426,12 +434,13 @@ def _exact_env(
             q[b, n, 0], q[b, n, 1], q[b, n, 2], q[b, n, 3],
             q[b, n, 4], q[b, n, 5], q[b, n, 6], q[b, n, 7],
         )  # fmt: skip
-        x, J, ax = _pose(qv, a1, a2, p12, p2T, c0, c1, c2)
+        t = _trig(qv)
+        x, J, ax = _pose(qv, t, a1, a2, p12, p2T, c0, c1, c2)
         if _is_near(J, limit2):
             return False
         u0, u1, u2 = command[b, n, 0], command[b, n, 1], command[b, n, 2]
         d0, d1, d2 = u0 * dt, u1 * dt, u2 * dt  # the end-effector's displacement
-        if family == POSITIONS:
+        if family == POSITIONS:  # J_s a constant permutation: x moves by exactly d
             for m in range(3):
                 c = coords[m]
                 new[n, m] = qv[c] + (d0 if c == 0 else d1 if c == 1 else d2)
@@ -462,23 +471,31 @@ def _exact_env(
                 else:
                     dc = d0 if c == 0 else d1 if c == 1 else d2
                     new[n, m] = qv[c] + (dc - (col[c] * sd + dn[c] * omc))
-        qe = (
-            new[n, 0] if c0 == 0 else new[n, 1] if c1 == 0 else new[n, 2] if c2 == 0 else qv[0],
-            new[n, 0] if c0 == 1 else new[n, 1] if c1 == 1 else new[n, 2] if c2 == 1 else qv[1],
-            new[n, 0] if c0 == 2 else new[n, 1] if c1 == 2 else new[n, 2] if c2 == 2 else qv[2],
-            new[n, 0] if c0 == 3 else new[n, 1] if c1 == 3 else new[n, 2] if c2 == 3 else qv[3],
-            new[n, 0] if c0 == 4 else new[n, 1] if c1 == 4 else new[n, 2] if c2 == 4 else qv[4],
-            new[n, 0] if c0 == 5 else new[n, 1] if c1 == 5 else new[n, 2] if c2 == 5 else qv[5],
-            new[n, 0] if c0 == 6 else new[n, 1] if c1 == 6 else new[n, 2] if c2 == 6 else qv[6],
-            new[n, 0] if c0 == 7 else new[n, 1] if c1 == 7 else new[n, 2] if c2 == 7 else qv[7],
-        )
-        xe, Je, _ = _pose(qe, a1, a2, p12, p2T, c0, c1, c2)
-        if _is_near(Je, limit2):
-            return False
-        e0, e1, e2 = xe[0] - (x[0] + d0), xe[1] - (x[1] + d1), xe[2] - (x[2] + d2)
-        scale = 1.0 + abs(x[0]) + abs(x[1]) + abs(x[2])
-        if not math.sqrt(e0 * e0 + e1 * e1 + e2 * e2) <= _LANDING_TOL * scale:
-            return False
+            qe = (
+                new[n, 0] if c0 == 0 else new[n, 1] if c1 == 0 else new[n, 2] if c2 == 0 else qv[0],
+                new[n, 0] if c0 == 1 else new[n, 1] if c1 == 1 else new[n, 2] if c2 == 1 else qv[1],
+                new[n, 0] if c0 == 2 else new[n, 1] if c1 == 2 else new[n, 2] if c2 == 2 else qv[2],
+                qv[3] + delta if j == 3 else qv[3],
+                qv[4] + delta if j == 4 else qv[4],
+                qv[5] + delta if j == 5 else qv[5],
+                qv[6] + delta if j == 6 else qv[6],
+                qv[7] + delta if j == 7 else qv[7],
+            )  # fmt: skip
+            ce, se = math.cos(qe[j]), math.sin(qe[j])  # only the angle j moved
+            te = (
+                ce if j == 3 else t[0], se if j == 3 else t[1],
+                ce if j == 4 else t[2], se if j == 4 else t[3],
+                ce if j == 5 else t[4], se if j == 5 else t[5],
+                ce if j == 6 else t[6], se if j == 6 else t[7],
+                ce if j == 7 else t[8], se if j == 7 else t[9],
+            )  # fmt: skip
+            xe, Je, _ = _pose(qe, te, a1, a2, p12, p2T, c0, c1, c2)
+            if _is_near(Je, limit2):
+                return False
+            e0, e1, e2 = xe[0] - (x[0] + d0), xe[1] - (x[1] + d1), xe[2] - (x[2] + d2)
+            scale = 1.0 + abs(x[0]) + abs(x[1]) + abs(x[2])
+            if not math.sqrt(e0 * e0 + e1 * e1 + e2 * e2) <= _LANDING_TOL * scale:
+                return False
         k = stiffness[b, n]
         K += k
         kz0 += k * (x[0] - (x_c0 + offsets[b, n, 0]))
