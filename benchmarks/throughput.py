@@ -8,7 +8,11 @@ Measures, in this one process:
      B in (1, 64, 1024, 4096, 16384) and N in (2, 4, 8) ("ring", velocity mode);
   3. the same shapes on VMAS's "transport" scenario on CPU, and one env of MPE2's
      simple_spread (optional: skipped with a message when vmas / mpe2 are not installed);
-  4. PPO training fps on make_vec_env against SuperSuit's path.
+  4. PPO training fps on make_vec_env against SuperSuit's path;
+  5. the per-agent-step time of TransportBatch.step on one thread with each physics path
+     (propagator "exact", which falls back to RK4 per environment and step where the closed
+     form does not hold, and "rk4"), and the fraction of steps that fell back to RK4 under
+     the random actions (also per B, N in the batched table).
 It prints a table with the ratios and writes it, with a scaling plot, between this
 command's markers in --write. Thread counts of torch and numpy are recorded.
 """
@@ -93,11 +97,14 @@ def parallel_env_rate(n_agents: int, mode: str, budget: float) -> float:
     return rate(step, 1.0, budget)
 
 
-def batch_rate(B: int, N: int, budget: float) -> float:
-    """agent-steps/s of TransportBatch.step, ended environments reset by autoreset()."""
+def batch_rate(B: int, N: int, budget: float, propagator: str = "exact") -> tuple[float, float]:
+    """(agent-steps/s of TransportBatch.step, ended environments reset by autoreset(); the
+    fraction of environment-steps that took the RK4 path, warm-up included)."""
     from calt_env.batch import TransportBatch
+    from calt_env.physics import kernel
 
-    batch = TransportBatch(calt_env.scenarios.make("ring", n_agents=N, max_steps=10**9), B)
+    config = calt_env.scenarios.make("ring", n_agents=N, max_steps=10**9, propagator=propagator)
+    batch = TransportBatch(config, B)
     batch.reset(0)
     rng = np.random.default_rng(0)
     actions = _cycle([rng.uniform(-1.0, 1.0, (B, N, 3)) for _ in range(POOL)])
@@ -108,7 +115,30 @@ def batch_rate(B: int, N: int, budget: float) -> float:
         if ended.any():
             batch.autoreset(out, ended)
 
-    return rate(step, B * N, budget)
+    counts = batch.sim.path_counts
+    counts[:] = 0
+    per_second = rate(step, B * N, budget)
+    total = counts.sum(axis=0)
+    return per_second, float(total[kernel.RK4] / max(total.sum(), 1))
+
+
+def path_times(N: int, budget: float, B: int = 1024) -> tuple[float, float, float, float]:
+    """Per-agent-step time (ns) of TransportBatch.step on one numba thread, ring, B
+    environments of N agents, random actions: (propagator "exact" as run, i.e. with its
+    fallbacks; the exact path alone, (t_run - f t_rk4) / (1 - f); "rk4"; the fallback
+    fraction f of the "exact" run)."""
+    import numba
+
+    threads_before = numba.get_num_threads()
+    numba.set_num_threads(1)
+    try:
+        mixed, fraction = batch_rate(B, N, budget, "exact")
+        rk4, _ = batch_rate(B, N, budget, "rk4")
+    finally:
+        numba.set_num_threads(threads_before)
+    t_mixed, t_rk4 = 1e9 / mixed, 1e9 / rk4
+    t_exact = (t_mixed - fraction * t_rk4) / (1.0 - fraction) if fraction < 1.0 else float("nan")
+    return t_mixed, t_exact, t_rk4, fraction
 
 
 def info_floor_rate(B: int, N: int, budget: float) -> float:
@@ -282,13 +312,17 @@ def _run(args: argparse.Namespace, command: str) -> None:
         " autoreset(). Info floor: building the B x N empty info dicts an SB3 VecEnv returns,"
         f" and nothing else. Every env steps under a pool of {POOL} uniformly random actions.",
         "",
-        "| B | N | TransportBatch | make_vec_env | VMAS transport | vec / VMAS"
-        " | info floor / VMAS |",
-        "| --- | --- | --- | --- | --- | --- | --- |",
+        "| B | N | TransportBatch | make_vec_env | VMAS transport | batch / VMAS | vec / VMAS"
+        " | info floor / VMAS | RK4 fallback |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
+    batch_ratios: list[float] = []
+    vec_ratios: list[float] = []
+    fallback: list[float] = []
     for N in AGENTS:
         for B in BATCHES:
-            ours = batch_rate(B, N, budget)
+            ours, rk4_fraction = batch_rate(B, N, budget)
+            fallback.append(rk4_fraction)
             vec = vec_env_rate(B, N, budget)
             floor = info_floor_rate(B, N, budget)
             peer = vmas_rate(B, N, budget)
@@ -296,12 +330,39 @@ def _run(args: argparse.Namespace, command: str) -> None:
             if (B, N) == (4096, 4):
                 vec_4096_4, floor_4096_4, vmas_4096_4 = vec, floor, peer
             peer_text = f"{peer:,.0f}" if peer else "not installed"
+            if peer:
+                batch_ratios.append(ours / peer)
+                vec_ratios.append(vec / peer)
+            batch_ratio = f"{ours / peer:.2f}x" if peer else "-"
             ratio = f"{vec / peer:.2f}x" if peer else "-"
             floor_ratio = f"{floor / peer:.1f}x" if peer else "-"
             lines.append(
-                f"| {B} | {N} | {ours:,.0f} | {vec:,.0f} | {peer_text} | {ratio} | {floor_ratio} |"
+                f"| {B} | {N} | {ours:,.0f} | {vec:,.0f} | {peer_text} | {batch_ratio} | {ratio}"
+                f" | {floor_ratio} | {rk4_fraction:.2%} |"
             )
             print(lines[-1], flush=True)
+    lines += [
+        "",
+        "RK4 fallback: the fraction of environment-steps the exact velocity-level propagator"
+        " handed to the RK4 sub-steps (docs/physics.md), under the random actions; over the"
+        f" grid {min(fallback):.2%} to {max(fallback):.2%}.",
+        "",
+        "### Per-agent-step time of each physics path, one thread (ring, B = 1024)",
+        "",
+        'TransportBatch.step with numba on one thread, random actions. "exact": the'
+        ' propagator as run, RK4 fallbacks included; "exact path": the closed-form steps'
+        " alone, (t - f t_RK4) / (1 - f), f the fallback fraction.",
+        "",
+        "| N | exact (as run), ns | exact path, ns | RK4, ns | RK4 / exact path | fallback |",
+        "| --- | --- | --- | --- | --- | --- |",
+    ]
+    for N in AGENTS:
+        t_mixed, t_exact, t_rk4, fraction = path_times(N, budget)
+        lines.append(
+            f"| {N} | {t_mixed:.0f} | {t_exact:.0f} | {t_rk4:.0f} | {t_rk4 / t_exact:.2f}x"
+            f" | {fraction:.2%} |"
+        )
+        print(lines[-1], flush=True)
     lines.append("")
 
     if not args.no_ppo:
@@ -322,6 +383,8 @@ def _run(args: argparse.Namespace, command: str) -> None:
         vec_4096_4 / vmas_4096_4 if vmas_4096_4 and vec_4096_4 else None,
         floor_4096_4 / vmas_4096_4 if vmas_4096_4 and floor_4096_4 else None,
         share,
+    ) + _grid_targets(
+        min(batch_ratios) if batch_ratios else None, min(vec_ratios) if vec_ratios else None
     )
     if args.write:
         plot = args.write.parent / "throughput_scaling.png"
@@ -373,6 +436,25 @@ def _targets(
             f"{share or 0:.1%}",
             share is not None and share < 0.05,
         ),
+        "",
+    ]
+
+
+def _grid_targets(batch: float | None, vec: float | None) -> list[str]:
+    """Issue 12's targets over the whole B x N grid: the minimum ratios to VMAS transport."""
+
+    def row(target: str, value: float | None, goal: float) -> str:
+        if value is None:
+            return f"| {target} | - | not measured |"
+        return f"| {target} | {value:.2f}x | {'met' if value >= goal else 'not met'} |"
+
+    return [
+        "### Targets (issue 12), minimum over the B x N grid, from this run",
+        "",
+        "| target | this run | verdict |",
+        "| --- | --- | --- |",
+        row("TransportBatch >= 2x VMAS transport at every B and N", batch, 2.0),
+        row("make_vec_env >= 1.2x VMAS transport at every B and N", vec, 1.2),
         "",
     ]
 

@@ -1,6 +1,6 @@
 """The throughput benchmark's own logic: its timing helper and its verdicts on the targets."""
 
-from benchmarks.throughput import _targets, rate
+from benchmarks.throughput import _grid_targets, _targets, batch_rate, path_times, rate
 
 
 def test_rate_reports_work_per_second_of_the_fastest_window():
@@ -23,3 +23,17 @@ def test_target_verdicts():
     assert "the dicts alone take 80% of the time a 10x step may take" in "".join(near)
     missing = _targets(parallel=None, vec=None, floor=None, share=None)
     assert sum("not measured" in r for r in missing) == 3
+
+
+def test_grid_target_verdicts():
+    rows = "".join(_grid_targets(batch=2.5, vec=1.1))
+    assert "| 2.50x | met |" in rows and "| 1.10x | not met |" in rows
+    assert "".join(_grid_targets(None, None)).count("not measured") == 2
+
+
+def test_batch_rate_reports_the_rk4_fallback_fraction():
+    per_second, fraction = batch_rate(8, 2, 0.03)
+    assert per_second > 0.0 and 0.0 <= fraction <= 1.0
+    assert batch_rate(8, 2, 0.03, "rk4")[1] == 1.0
+    t_mixed, t_exact, t_rk4, f = path_times(2, 0.03, B=8)
+    assert min(t_mixed, t_rk4) > 0.0 and 0.0 <= f <= 1.0
