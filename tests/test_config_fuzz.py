@@ -16,7 +16,6 @@ from hypothesis import strategies as st
 import calt_env
 from calt_env import TransportConfig
 from calt_env.scenarios import ring_geometry
-from calt_env.task import REWARD_FLOOR
 
 FIELDS = {f.name for f in dataclasses.fields(TransportConfig)}
 STEPS = 3
@@ -67,6 +66,7 @@ SCALARS = {
     "max_damping": _positive(1e-3, 1.0),
     "dt": _positive(1e-4, 0.1),
     "substeps": st.one_of(st.none(), st.none(), st.integers(1, 3000)),
+    "propagator": st.sampled_from(["exact", "rk4"]),
     "max_steps": st.integers(1, 1000),
     "initial_position_noise": st.floats(0.0, 0.1),
     "initial_angle_noise": st.floats(0.0, 0.1),
@@ -78,6 +78,7 @@ SCALARS = {
     "w_squeeze": st.floats(0.0, 10.0),
     "w_action": st.floats(0.0, 10.0),
     "termination_penalty": st.floats(0.0, 1e3),
+    "max_step_cost": _positive(0.1, 100.0),
     "max_deformation": _positive(0.01, 1.0),
     "min_separation": st.floats(0.0, 0.5),
     "max_roll": _positive(0.1, 3.0),
@@ -148,8 +149,12 @@ def _check(kw: dict, seed: int) -> None:
             break
         actions = {a: rng.uniform(-1.0, 1.0, 3).astype(np.float32) for a in env.agents}
         obs, rewards, *_ = env.step(actions)
+        # a step costs at most max_step_cost; a terminating one also every step left at
+        # that cap (at most max_steps) and the termination penalty
+        floor = -config.max_step_cost * (config.max_steps + 1) - config.termination_penalty
+        floor *= 1.0 + 1e-12  # the kernel sums in another order
         for r in rewards.values():
-            assert REWARD_FLOOR - config.termination_penalty <= r <= 0.0
+            assert floor <= r <= 0.0
     assert np.all(np.isfinite(env.state()))
     elapsed = time.perf_counter() - start
     assert elapsed < STEP_BUDGET_S, f"{elapsed:.2f} s for {config.n_substeps} sub-steps: {kw}"

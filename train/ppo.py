@@ -220,7 +220,7 @@ def train(
     scenario: str,
     timesteps: int,
     seed: int,
-    out: Path,
+    out: Path | str,
     memory: str = "none",
     overrides: dict[str, Any] | None = None,
     hp: PPOSettings | dict[str, Any] | None = None,
@@ -259,6 +259,7 @@ def train(
     env_kw = check_run_inputs(scenario, memory, overrides or {})
     torch.set_num_threads(threads)
     numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))  # the env kernel too
+    out = Path(out)  # docs/training.md passes a str
     out.mkdir(parents=True, exist_ok=True)
     (out / "eval.csv").unlink(missing_ok=True)
     venv = calt_env.make_vec_env(scenario, n_envs=hp.n_envs, seed=seed, **env_kw)
