@@ -367,32 +367,27 @@ def _trig(qv):
 
 
 @njit(cache=True)
-def _pose(qv, t, a1, a2, p12, p2T, c0, c1, c2):
-    """End-effector x (42), J_s (row-major 9-tuple) and the unit world axis of each angle's
-    rotation (5 3-tuples: psi, theta, phi, eta1, eta2) at the configuration qv (8-tuple),
-    given t = _trig(qv). Returns (x, J, axes)."""
-    cps, sps, cth, sth, cph, sph, ce1, se1, ce2, se2 = t
-    arm = _arm(a1, a2, p12, p2T, ce1, se1, ce2, se2)
-    R = _rotation(cps, sps, cth, sth, cph, sph)
-    x, J = _outer((qv[0], qv[1], qv[2]), R, arm, cps, sps, cth, sth, c0, c1, c2)
-    # joint 2's axis in the body frame, g = R01 a2 (Rodrigues)
-    cr0 = a1[1] * a2[2] - a1[2] * a2[1]
-    cr1 = a1[2] * a2[0] - a1[0] * a2[2]
-    cr2 = a1[0] * a2[1] - a1[1] * a2[0]
+def _angle_axis(j, R, a1, a2, t):
+    """The unit world axis about which angle j (3..7 of q) rotates the end-effector, the
+    others held: world z (psi), Rz(psi) y (theta), Rz Ry x (phi), R a1 (eta1), R R01 a2
+    (eta2); t = _trig(q), R the body rotation."""
+    cps, sps, cth, sth = t[0], t[1], t[2], t[3]
+    if j == 3:
+        return (0.0, 0.0, 1.0)
+    if j == 4:
+        return (-sps, cps, 0.0)
+    if j == 5:
+        return (cps * cth, sps * cth, -sth)
+    if j == 6:
+        return _apply(R, a1)
+    ce1, se1 = t[6], t[7]  # joint 2's axis in the body frame, g = R01 a2 (Rodrigues)
     dot = (a1[0] * a2[0] + a1[1] * a2[1] + a1[2] * a2[2]) * (1.0 - ce1)
     g = (
-        a2[0] * ce1 + cr0 * se1 + a1[0] * dot,
-        a2[1] * ce1 + cr1 * se1 + a1[1] * dot,
-        a2[2] * ce1 + cr2 * se1 + a1[2] * dot,
+        a2[0] * ce1 + (a1[1] * a2[2] - a1[2] * a2[1]) * se1 + a1[0] * dot,
+        a2[1] * ce1 + (a1[2] * a2[0] - a1[0] * a2[2]) * se1 + a1[1] * dot,
+        a2[2] * ce1 + (a1[0] * a2[1] - a1[1] * a2[0]) * se1 + a1[2] * dot,
     )
-    axes = (
-        (0.0, 0.0, 1.0),  # psi: about the world z
-        (-sps, cps, 0.0),  # theta: about Rz(psi) y
-        (cps * cth, sps * cth, -sth),  # phi: about Rz Ry x
-        _apply(R, a1),  # eta1: R a1
-        _apply(R, g),  # eta2: R R01 a2
-    )
-    return x, J, axes
+    return _apply(R, g)
 
 
 @njit(cache=True)
@@ -435,7 +430,9 @@ def _exact_env(
             q[b, n, 4], q[b, n, 5], q[b, n, 6], q[b, n, 7],
         )  # fmt: skip
         t = _trig(qv)
-        x, J, ax = _pose(qv, t, a1, a2, p12, p2T, c0, c1, c2)
+        arm = _arm(a1, a2, p12, p2T, t[6], t[7], t[8], t[9])
+        R = _rotation(t[0], t[1], t[2], t[3], t[4], t[5])
+        x, J = _outer((qv[0], qv[1], qv[2]), R, arm, t[0], t[1], t[2], t[3], c0, c1, c2)
         if _is_near(J, limit2):
             return False
         u0, u1, u2 = command[b, n, 0], command[b, n, 1], command[b, n, 2]
@@ -446,7 +443,7 @@ def _exact_env(
                 new[n, m] = qv[c] + (d0 if c == 0 else d1 if c == 1 else d2)
         else:
             col = (J[jm], J[3 + jm], J[6 + jm])
-            w = ax[j - 3]
+            w = _angle_axis(j, R, a1, a2, t)
             dn = (
                 w[1] * col[2] - w[2] * col[1],
                 w[2] * col[0] - w[0] * col[2],
@@ -489,7 +486,12 @@ def _exact_env(
                 ce if j == 6 else t[6], se if j == 6 else t[7],
                 ce if j == 7 else t[8], se if j == 7 else t[9],
             )  # fmt: skip
-            xe, Je, _ = _pose(qe, te, a1, a2, p12, p2T, c0, c1, c2)
+            if j < 6:  # the body turned, the arm did not
+                R = _rotation(te[0], te[1], te[2], te[3], te[4], te[5])
+            else:
+                arm = _arm(a1, a2, p12, p2T, te[6], te[7], te[8], te[9])
+            pe = (qe[0], qe[1], qe[2])
+            xe, Je = _outer(pe, R, arm, te[0], te[1], te[2], te[3], c0, c1, c2)
             if _is_near(Je, limit2):
                 return False
             e0, e1, e2 = xe[0] - (x[0] + d0), xe[1] - (x[1] + d1), xe[2] - (x[2] + d2)
