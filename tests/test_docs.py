@@ -60,7 +60,10 @@ def test_readme_has_blocks_and_skipped_blocks_are_few():
         for line, _, reason in python_blocks(p)
         if reason
     ]
-    assert skipped == []  # none today; a new skip must be added here on purpose
+    # a new skip must be added here on purpose
+    assert [(path, reason.split(",")[0]) for path, _, reason in skipped] == [
+        ("docs/training.md", "needs Ray")
+    ]
 
 
 def test_a_broken_block_fails(tmp_path):
