@@ -41,7 +41,9 @@ $(RSTAMP): pyproject.toml
 demo: $(STAMP)
 	$(PY) -m calt_env.baselines paper --out out/paper
 
-test: test-main test-rllib
+# The two venvs are set up and tested side by side (one core each): about half the wall time.
+test:
+	$(MAKE) -j2 test-main test-rllib
 
 test-main: $(STAMP)
 	$(VENV)/bin/ruff check .
