@@ -189,12 +189,7 @@ def make_eval_callback(
                 self.logger.record(f"eval/{key}", value)
             wall = time.perf_counter() - self.start
             row = {"timesteps": self.num_timesteps, "wall_clock_s": round(wall, 2), **summary}
-            new = not csv_path.exists()
-            with csv_path.open("a", newline="") as f:
-                writer = csv.DictWriter(f, fieldnames=list(row))
-                if new:
-                    writer.writeheader()
-                writer.writerow(row)
+            append_csv(csv_path, row)
             if log is not None:
                 log(
                     f"{self.num_timesteps:>10,}/{total:,} agent-steps  eval return "
@@ -204,6 +199,16 @@ def make_eval_callback(
             return on_eval is None or on_eval(self.num_timesteps, summary) is not False
 
     return EvalMetrics()
+
+
+def append_csv(path: Path, row: dict[str, Any]) -> None:
+    """Append `row` to the CSV file at `path`, writing its header first if the file is new."""
+    new = not path.exists()
+    with path.open("a", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(row))
+        if new:
+            writer.writeheader()
+        writer.writerow(row)
 
 
 def check_run_inputs(scenario: str, memory: str, overrides: dict[str, Any]) -> dict[str, Any]:

@@ -27,7 +27,6 @@ as train.ppo does. Without --address Ray starts locally with --num-cpus logical 
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import os
 import socket
@@ -36,6 +35,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from train.ppo import append_csv
 
 ALGOS = ("ippo", "mappo")
 MODULE_ID = "shared"
@@ -326,7 +327,7 @@ def train_rllib(
             iteration += 1
             row = _row(result, iteration, start, last)
             last = (time.perf_counter(), row["agent_steps"])
-            _append_csv(out / "metrics.csv", row)
+            append_csv(out / "metrics.csv", row)
             _log_scalars(writer, result, row["agent_steps"])
             if verbose:
                 print(_progress_line(algo, row), flush=True)
@@ -387,15 +388,6 @@ def _progress_line(algo: str, row: dict) -> str:
         f"agent-steps {row['agent_steps']:9d}  return {row['episode_return_mean']:10.2f}  "
         f"{row['agent_steps_per_s']:7.0f} agent-steps/s  {row['wall_clock_s']:7.1f} s"
     )
-
-
-def _append_csv(path: Path, row: dict) -> None:
-    new = not path.exists()
-    with path.open("a", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=list(row))
-        if new:
-            writer.writeheader()
-        writer.writerow(row)
 
 
 def _jsonable(value):
