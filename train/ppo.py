@@ -381,6 +381,18 @@ def _has_progress_bar() -> bool:
     return True
 
 
+def add_overrides_argument(parser: argparse.ArgumentParser) -> None:
+    """--set KEY=VALUE (repeatable) into args.overrides, for parse_overrides."""
+    parser.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="a TransportConfig override, a Python literal (repeatable)",
+    )
+
+
 def add_ppo_arguments(parser: argparse.ArgumentParser) -> None:
     """One --flag per PPOSettings field (default: the tuned value for --setting, else the
     field's default)."""
@@ -405,9 +417,11 @@ def ppo_settings_from_args(args: argparse.Namespace, base: dict[str, Any]) -> PP
 
 
 def main(argv: list[str] | None = None) -> None:
+    from calt_env.cli import CliParser
     from train.protocol import LEARNERS, setting, tuned_hyperparameters
 
-    parser = argparse.ArgumentParser(
+    # CliParser: one-line errors; the help strings state their own defaults.
+    parser = CliParser(
         prog="python -m train.ppo",
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
@@ -429,14 +443,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument(
         "--memory", choices=MEMORY, default="none", help="memory option (default %(default)s)"
     )
-    parser.add_argument(
-        "--set",
-        dest="overrides",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="a TransportConfig override, a Python literal (repeatable)",
-    )
+    add_overrides_argument(parser)
     parser.add_argument(
         "--threads", type=int, default=1, help="torch and numba threads (default %(default)s)"
     )

@@ -36,7 +36,7 @@ from typing import Any
 
 import numpy as np
 
-from train.ppo import append_csv
+from train.ppo import add_overrides_argument, append_csv
 
 ALGOS = ("ippo", "mappo")
 MODULE_ID = "shared"
@@ -526,14 +526,7 @@ def main(argv: list[str] | None = None) -> None:
     )
     parser.add_argument("--algo", choices=ALGOS, default="mappo")
     parser.add_argument("--scenario", default="paper-5.1")
-    parser.add_argument(
-        "--set",
-        dest="overrides",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="a TransportConfig override (repeatable)",
-    )
+    add_overrides_argument(parser)
     parser.add_argument("--env-runners", type=int, default=1, help="0: sample in the driver")
     parser.add_argument("--envs-per-runner", type=int, default=1)
     parser.add_argument("--iterations", type=int, default=None)
