@@ -162,6 +162,27 @@ def vec_env_rate(B: int, N: int, budget: float) -> float:
     return rate(step, B * N, budget)
 
 
+def gym_vec_rate(B: int, N: int, budget: float) -> float:
+    """agent-steps/s of the Gymnasium vector env, gymnasium.make_vec with the registered
+    vector entry point (one joint action per environment; autoreset SAME_STEP)."""
+    import gymnasium
+
+    venv = gymnasium.make_vec(
+        "calt_env/CooperativeTransport-v0",
+        num_envs=B,
+        vectorization_mode="vector_entry_point",
+        scenario="ring",
+        n_agents=N,
+        max_steps=10**9,
+        max_episode_steps=10**9,
+    )
+    venv.reset(seed=0)
+    rng = np.random.default_rng(0)
+    shape = venv.action_space.shape
+    actions = _cycle([rng.uniform(-1.0, 1.0, shape).astype(np.float32) for _ in range(POOL)])
+    return rate(lambda: venv.step(actions()), B * N, budget)
+
+
 def vmas_rate(B: int, N: int, budget: float) -> float | None:
     """agent-steps/s of VMAS transport on CPU (its step does not reset; its episodes end
     only when the package reaches the goal)."""
@@ -312,17 +333,20 @@ def _run(args: argparse.Namespace, command: str) -> None:
         " autoreset(). Info floor: building the B x N empty info dicts an SB3 VecEnv returns,"
         f" and nothing else. Every env steps under a pool of {POOL} uniformly random actions.",
         "",
-        "| B | N | TransportBatch | make_vec_env | VMAS transport | batch / VMAS | vec / VMAS"
-        " | info floor / VMAS | RK4 fallback |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+        "| B | N | TransportBatch | gymnasium.make_vec | make_vec_env | VMAS transport"
+        " | batch / VMAS | make_vec / VMAS | make_vec_env / VMAS | info floor / VMAS"
+        " | RK4 fallback |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     batch_ratios: list[float] = []
     vec_ratios: list[float] = []
+    gym_ratios: list[float] = []
     fallback: list[float] = []
     for N in AGENTS:
         for B in BATCHES:
             ours, rk4_fraction = batch_rate(B, N, budget)
             fallback.append(rk4_fraction)
+            gym_vec = gym_vec_rate(B, N, budget)
             vec = vec_env_rate(B, N, budget)
             floor = info_floor_rate(B, N, budget)
             peer = vmas_rate(B, N, budget)
@@ -333,12 +357,14 @@ def _run(args: argparse.Namespace, command: str) -> None:
             if peer:
                 batch_ratios.append(ours / peer)
                 vec_ratios.append(vec / peer)
+                gym_ratios.append(gym_vec / peer)
             batch_ratio = f"{ours / peer:.2f}x" if peer else "-"
+            gym_ratio = f"{gym_vec / peer:.2f}x" if peer else "-"
             ratio = f"{vec / peer:.2f}x" if peer else "-"
             floor_ratio = f"{floor / peer:.1f}x" if peer else "-"
             lines.append(
-                f"| {B} | {N} | {ours:,.0f} | {vec:,.0f} | {peer_text} | {batch_ratio} | {ratio}"
-                f" | {floor_ratio} | {rk4_fraction:.2%} |"
+                f"| {B} | {N} | {ours:,.0f} | {gym_vec:,.0f} | {vec:,.0f} | {peer_text}"
+                f" | {batch_ratio} | {gym_ratio} | {ratio} | {floor_ratio} | {rk4_fraction:.2%} |"
             )
             print(lines[-1], flush=True)
     lines += [
@@ -384,7 +410,9 @@ def _run(args: argparse.Namespace, command: str) -> None:
         floor_4096_4 / vmas_4096_4 if vmas_4096_4 and floor_4096_4 else None,
         share,
     ) + _grid_targets(
-        min(batch_ratios) if batch_ratios else None, min(vec_ratios) if vec_ratios else None
+        min(batch_ratios) if batch_ratios else None,
+        min(gym_ratios) if gym_ratios else None,
+        min(vec_ratios) if vec_ratios else None,
     )
     if args.write:
         plot = args.write.parent / "throughput_scaling.png"
@@ -412,7 +440,7 @@ def _targets(
     elif floor is not None:
         floor_note = f"the dicts alone take {10 / floor:.0%} of the time a 10x step may take"
     return [
-        "### Targets (issue 5), from this run",
+        "### Targets, from this run",
         "",
         "| target | this run | verdict |",
         "| --- | --- | --- |",
@@ -423,24 +451,19 @@ def _targets(
             (parallel or 0) >= 10,
         ),
         row(
-            "make_vec_env ring B = 4096, N = 4, >= 10x VMAS transport",
-            vec,
-            f"{vec or 0:.2f}x",
-            (vec or 0) >= 10,
-        ),
-        f"| the info-dict floor at B = 4096, N = 4, against VMAS | "
-        f"{f'{floor:.1f}x' if floor is not None else '-'} | {floor_note} |",
-        row(
-            "environment share of PPO wall time < 5 %",
+            "environment share of PPO wall time < 2 %",
             share,
             f"{share or 0:.1%}",
-            share is not None and share < 0.05,
+            share is not None and share < 0.02,
         ),
+        f"| (withdrawn in issue 12: make_vec_env >= 10x VMAS) B = 4096, N = 4 | "
+        f"{f'{vec:.2f}x' if vec is not None else '-'} | the info-dict floor alone is "
+        f"{f'{floor:.1f}x' if floor is not None else '-'} VMAS: {floor_note} |",
         "",
     ]
 
 
-def _grid_targets(batch: float | None, vec: float | None) -> list[str]:
+def _grid_targets(batch: float | None, gym_vec: float | None, vec: float | None) -> list[str]:
     """Issue 12's targets over the whole B x N grid: the minimum ratios to VMAS transport."""
 
     def row(target: str, value: float | None, goal: float) -> str:
@@ -454,6 +477,7 @@ def _grid_targets(batch: float | None, vec: float | None) -> list[str]:
         "| target | this run | verdict |",
         "| --- | --- | --- |",
         row("TransportBatch >= 2x VMAS transport at every B and N", batch, 2.0),
+        row("gymnasium.make_vec >= 2x VMAS transport at every B and N", gym_vec, 2.0),
         row("make_vec_env >= 1.2x VMAS transport at every B and N", vec, 1.2),
         "",
     ]

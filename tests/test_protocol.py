@@ -145,3 +145,30 @@ def test_benchmark_quick_pipeline(tmp_path):
     result = json.loads((tmp_path / "models" / "b_integral_s1" / "result.json").read_text())
     assert result["run"]["seed"] == 1 and result["run"]["test_seed"] == protocol.TEST_SEED
     assert len(result["episodes"]["return"]) == benchmark.QUICK["episodes"]
+
+
+def test_benchmark_names_the_missing_extra_for_rllib_learners(capsys):
+    """Without Ray, asking for an RLlib learner is a one-line error naming the extra and the
+    learners that would run; the SB3 learners alone still parse."""
+    try:
+        import ray  # noqa: F401
+    except ImportError:
+        pass
+    else:
+        pytest.skip("Ray is installed here (the error path needs its absence)")
+    from train import benchmark
+
+    with pytest.raises(SystemExit):
+        benchmark.parse_args(["--only", "b", "--learners", "none,mappo"])
+    err = capsys.readouterr().err
+    assert "rllib" in err and "--learners none" in err
+    args = benchmark.parse_args(["--only", "b,d", "--learners", "none"])
+    assert args.learners == ["none"]
+
+
+def test_rllib_learners_run_on_their_settings_only():
+    from train import benchmark
+
+    assert protocol.RLLIB_SETTINGS == ("b", "d")
+    assert benchmark.learners_of("a", ["none", "ippo"]) == ["none"]
+    assert benchmark.learners_of("b", ["none", "ippo"]) == ["none", "ippo"]

@@ -179,3 +179,37 @@ def test_unreachable_address_fails_fast_with_a_clear_message(tmp_path):
 def test_address_format_is_checked():
     with pytest.raises(ValueError, match="HOST:PORT"):
         rllib.check_address("nonsense")
+
+
+@pytest.mark.timeout(900)
+def test_benchmark_quick_pipeline_with_rllib_learners(tmp_path):
+    """train.benchmark --quick with an RLlib learner: it trains on the RLlib settings only,
+    writes a learning curve, is scored on the held-out episodes beside the SB3 learner and
+    the baselines, keeps its checkpoint, and stays out of the all-settings aggregate (it did
+    not run on every setting)."""
+    from train import benchmark, protocol
+
+    doc = tmp_path / "doc.md"
+    doc.write_text("# title\n")
+    benchmark.main(
+        ["--quick", "--only", "a,b", "--learners", "none,ippo", "--seeds", "1", "--workers", "1",
+         "--runs", str(tmp_path / "runs"), "--models", str(tmp_path / "models"),
+         "--doc", str(doc)]
+    )  # fmt: skip
+    text = doc.read_text()
+    section_a = text[text.index("### (a)") : text.index("### (b)")]
+    section_b = text[text.index("### (b)") : text.index("### All settings")]
+    aggregate = text[text.index("### All settings") :]
+    label = protocol.RLLIB_LEARNERS["ippo"]
+    assert label not in section_a and label in section_b and label not in aggregate
+    assert protocol.LEARNERS["none"] in aggregate
+    kept = sorted(p.name for p in (tmp_path / "models").iterdir())
+    assert kept == ["a_none_s0", "b_ippo_s0", "b_none_s0"]
+    run_dir = tmp_path / "models" / "b_ippo_s0"
+    assert (run_dir / "checkpoint").is_dir()
+    with (run_dir / "eval.csv").open() as f:
+        curve = list(csv.DictReader(f))
+    assert len(curve) >= 2 and all(np.isfinite(float(r["return"])) for r in curve)
+    result = json.loads((run_dir / "result.json").read_text())
+    assert result["run"]["algo"] == "ippo" and result["job"]["learner"] == "ippo"
+    assert len(result["episodes"]["return"]) == benchmark.QUICK["episodes"]

@@ -37,14 +37,18 @@ import numpy as np
 
 from benchmarks.report import write_section
 from train.protocol import (
-    LEARNERS,
+    ALL_LEARNERS,
     RECURRENT_SHARE,
+    RLLIB_LEARNERS,
+    RLLIB_SETTINGS,
+    RLLIB_SHARE,
     SETTINGS,
     TEST_EPISODES,
     TEST_SEED,
     TRAIN_SEEDS,
     VALIDATION_SEED,
     Setting,
+    hyperparameter_source,
     tuned_hyperparameters,
 )
 
@@ -61,6 +65,7 @@ KEPT = (
 QUICK = dict(
     seeds=2, episodes=4, eval_episodes=2, timesteps=1024, n_envs=2, n_steps=32, reps=200,
     tune_episodes=4, tune_grid=(0.1, 0.3, 1.0),
+    rllib=dict(envs_per_runner=1, train_batch=256, minibatch=64, epochs=1),
 )  # fmt: skip
 FULL = dict(reps=5_000, tune_episodes=32, tune_grid=None)
 
@@ -87,28 +92,18 @@ def run_job(job: Job) -> dict[str, Any]:
     import torch
 
     from calt_env.evaluation import metrics, rollout
-    from train.ppo import load_policy, train
 
     torch.set_num_threads(1)
     run_dir = Path(job.run_dir)
     result_path = run_dir / "result.json"
     if job.reuse and result_path.exists():
-        return {**json.loads(result_path.read_text()), "reused": True}
+        stored = json.loads(result_path.read_text())
+        if _same_job(stored["job"], asdict(job)):
+            return {**stored, "reused": True}
     setting = SETTINGS[job.setting]
     start = time.perf_counter()
-    train(
-        setting.scenario,
-        job.timesteps,
-        job.seed,
-        run_dir,
-        job.learner,
-        setting.overrides,
-        job.hyperparameters,
-        eval_freq=job.eval_freq,
-        eval_episodes=job.eval_episodes,
-        progress_bar=False,
-    )
-    policy = load_policy(run_dir)
+    train_job = train_rllib_job if job.learner in RLLIB_LEARNERS else train_sb3_job
+    policy = train_job(job, setting)
     record = rollout(
         policy, setting.scenario, seed=TEST_SEED, n_envs=job.test_episodes, **policy.env_overrides
     )
@@ -121,6 +116,80 @@ def run_job(job: Job) -> dict[str, Any]:
     }
     result_path.write_text(json.dumps(result))
     return result
+
+
+def _same_job(stored: dict, job: dict) -> bool:
+    """True when a stored run was trained as `job` would be (setting, learner, seed, budget,
+    hyperparameters, evaluation sizes): only then does --reuse take it."""
+    ignore = ("reuse", "run_dir")
+    return {k: v for k, v in stored.items() if k not in ignore} == {
+        k: v for k, v in job.items() if k not in ignore
+    }
+
+
+def train_sb3_job(job: Job, setting: Setting):
+    """Train one SB3 run (train.ppo); its final policy."""
+    from train.ppo import load_policy, train
+
+    train(
+        setting.scenario,
+        job.timesteps,
+        job.seed,
+        job.run_dir,
+        job.learner,
+        setting.overrides,
+        job.hyperparameters,
+        eval_freq=job.eval_freq,
+        eval_episodes=job.eval_episodes,
+        progress_bar=False,
+    )
+    return load_policy(job.run_dir)
+
+
+def train_rllib_job(job: Job, setting: Setting):
+    """Train one RLlib run (train.rllib, local Ray) with the learning curve train.ppo writes
+    (eval.csv: validation episodes every eval_freq agent-steps and at the end); its final
+    policy, restored from the run's checkpoint."""
+    from train.ppo import append_csv, evaluate_policy
+    from train.rllib import load_rllib_policy, policy_from_algorithm, train_rllib
+
+    curve = Path(job.run_dir) / "eval.csv"
+    curve.unlink(missing_ok=True)
+    state = {"next": 0, "last": -1, "row": {}, "start": time.perf_counter()}
+
+    def evaluate(algorithm, steps: int) -> None:
+        summary = evaluate_policy(
+            policy_from_algorithm(algorithm), setting.scenario, setting.overrides,
+            job.eval_episodes, VALIDATION_SEED,
+        )  # fmt: skip
+        wall = round(time.perf_counter() - state["start"], 2)
+        append_csv(curve, {"timesteps": steps, "wall_clock_s": wall, **summary})
+        state["last"] = steps
+
+    def on_iteration(algorithm, row: dict) -> None:
+        state["row"] = row
+        if row["agent_steps"] >= state["next"]:
+            state["next"] += job.eval_freq
+            evaluate(algorithm, row["agent_steps"])
+
+    def at_end(algorithm) -> None:
+        steps = state["row"].get("agent_steps", 0)
+        if state["last"] != steps:
+            evaluate(algorithm, steps)
+
+    train_rllib(
+        algo=job.learner,
+        scenario=setting.scenario,
+        out=job.run_dir,
+        seed=job.seed,
+        overrides=setting.overrides,
+        timesteps=job.timesteps,
+        verbose=False,
+        callback=at_end,
+        on_iteration=on_iteration,
+        **job.hyperparameters,
+    )
+    return load_rllib_policy(job.run_dir)
 
 
 def _finite_or_none(value: float) -> float | None:
@@ -225,14 +294,18 @@ def setting_section(
         pooled = {k: [v for r in runs for v in r["episodes"][k]] for k in KEPT}
         summary = summarize_episodes(pooled)
         summary["worst_success"] = min(s["success"] for s in summaries)
-        rows.append((learner, LEARNERS[learner], summary, len(runs)))
+        rows.append((learner, ALL_LEARNERS[learner], summary, len(runs)))
     iqm = iqm_with_ci({k: v[:, None] for k, v in scores.items()}, reps=reps)
     lines = [
         f"### ({setting.key}) {setting.title}",
         "",
         f"`{setting.scenario}` with `{_overrides_text(setting.overrides)}`. Agent-steps per "
         "training run: "
-        + ", ".join(f"{LEARNERS[k]} {runs[0]['run']['timesteps']:,}" for k, runs in results.items())
+        + ", ".join(
+            f"{ALL_LEARNERS[k]} {runs[0]['run']['timesteps']:,}" for k, runs in results.items()
+        )
+        + ". Hyperparameters: "
+        + "; ".join(f"{ALL_LEARNERS[k]}: {hyperparameter_source(setting.key, k)}" for k in results)
         + ".",
         "",
         "| policy | runs | score IQM [95 % CI] | return | success (worst run) | "
@@ -286,7 +359,7 @@ def aggregate_section(
         poi = "-"
         if name in learners:
             poi = _fmt_ci(*probability_of_improvement(matrix, matrices[ADAPTIVE], reps=reps))
-        label = LEARNERS.get(
+        label = ALL_LEARNERS.get(
             name, {ADAPTIVE: "adaptive law", PAPER_REF: "true-mass law, paper gain"}.get(name, name)
         )
         lines.append(f"| {label} | {_fmt_ci(*iqm[name])} | {poi} |")
@@ -315,7 +388,7 @@ def plot_curves(
         values = np.stack([np.interp(grid, steps, ret) for steps, ret in curves])
         score = normalized_score(values, *scale)
         mid, low, high = iqm_curve_with_ci(score, reps=reps)
-        (line,) = ax.plot(grid, mid, label=f"{LEARNERS[learner]} ({len(runs)} seeds)")
+        (line,) = ax.plot(grid, mid, label=f"{ALL_LEARNERS[learner]} ({len(runs)} seeds)")
         ax.fill_between(grid, low, high, color=line.get_color(), alpha=0.25)
     ax.axhline(1.0, color="k", ls="--", lw=1, label="true-mass law, tuned gain (1)")
     ax.axhline(0.0, color="tab:gray", ls="--", lw=1, label="zero action (0)")
@@ -336,16 +409,25 @@ def _read_curve(path: Path) -> tuple[np.ndarray, np.ndarray]:
     )
 
 
+def learners_of(key: str, learners: list[str]) -> list[str]:
+    """The learners that run on setting `key`: RLlib's on RLLIB_SETTINGS only."""
+    return [k for k in learners if k not in RLLIB_LEARNERS or key in RLLIB_SETTINGS]
+
+
 def plan(args) -> list[Job]:
     """Every (setting, learner, seed) job of this invocation, the longest first."""
     jobs = []
     for key in args.only:
         setting = SETTINGS[key]
-        for learner in args.learners:
-            share = RECURRENT_SHARE if learner == "recurrent" else 1.0
-            timesteps = args.timesteps or max(1, int(setting.timesteps * args.scale * share))
+        for learner in learners_of(key, args.learners):
+            share = {"recurrent": RECURRENT_SHARE, **dict.fromkeys(RLLIB_LEARNERS, RLLIB_SHARE)}
+            timesteps = args.timesteps or max(
+                1, int(setting.timesteps * args.scale * share.get(learner, 1.0))
+            )
             hp = tuned_hyperparameters(key, learner)
-            if args.quick:
+            if args.quick and learner in RLLIB_LEARNERS:
+                hp.update(QUICK["rllib"])
+            elif args.quick:
                 hp.update(n_envs=QUICK["n_envs"], n_steps=QUICK["n_steps"])
             for seed in TRAIN_SEEDS[: args.seeds]:
                 jobs.append(
@@ -362,7 +444,7 @@ def plan(args) -> list[Job]:
                         reuse=args.reuse,
                     )
                 )
-    cost = {"recurrent": 3.0}
+    cost = {"recurrent": 3.0, **dict.fromkeys(RLLIB_LEARNERS, 10.0)}
     return sorted(jobs, key=lambda j: -j.timesteps * cost.get(j.learner, 1.0))
 
 
@@ -392,13 +474,19 @@ def run_jobs(jobs: list[Job], workers: int) -> list[dict]:
 
 
 def keep_models(results: list[dict], models: Path) -> None:
-    """Copy each run's model, statistics, run.json, eval.csv and result.json to `models`."""
+    """Copy each run's model, statistics, run.json, eval.csv and result.json to `models`
+    (an RLlib run's checkpoint folder in place of model.zip and vecnormalize.pkl)."""
     for result in results:
         src = Path(result["job"]["run_dir"])
         dst = models / src.name
         dst.mkdir(parents=True, exist_ok=True)
-        for name in ("model.zip", "vecnormalize.pkl", "run.json", "eval.csv", "result.json"):
-            shutil.copy(src / name, dst / name)
+        rllib = result["job"]["learner"] in RLLIB_LEARNERS
+        model = ("checkpoint",) if rllib else ("model.zip", "vecnormalize.pkl")
+        for name in (*model, "run.json", "eval.csv", "result.json"):
+            if (src / name).is_dir():
+                shutil.copytree(src / name, dst / name, dirs_exist_ok=True)
+            else:
+                shutil.copy(src / name, dst / name)
 
 
 def write_doc(args, sections: list[str], wall: float, results: list[dict]) -> None:
@@ -445,8 +533,11 @@ def write_doc(args, sections: list[str], wall: float, results: list[dict]) -> No
             "termination.",
             "- **Learners.** PPO (SB3) with one policy shared by the agents, local observations; "
             "hyperparameters: `train/hyperparameters.json` where tuned (python -m train.tune), "
-            "else train.ppo.PPOSettings' defaults; each run's run.json lists them "
-            f"(`{args.models}/<setting>_<learner>_s<seed>/`).",
+            "else train.ppo.PPOSettings' defaults. RLlib (train.rllib, on settings "
+            f"{', '.join(RLLIB_SETTINGS)}): PPO on the new API stack with one shared module, "
+            f"{RLLIB_SHARE:.0%} of the setting's budget, train.protocol.RLLIB_HYPERPARAMETERS "
+            "(untuned), observations through RLlib's MeanStdFilter, rewards unscaled. Each "
+            f"run's run.json lists its settings (`{args.models}/<setting>_<learner>_s<seed>/`).",
             "",
             *sections,
             END,
@@ -463,7 +554,10 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     )
     parser.add_argument("--only", default="a,b,c,d", help="settings (default %(default)s)")
     parser.add_argument(
-        "--learners", default=",".join(LEARNERS), help="learners (default %(default)s)"
+        "--learners",
+        default=",".join(ALL_LEARNERS),
+        help="learners (default %(default)s; RLlib's run on settings "
+        f"{','.join(RLLIB_SETTINGS)} only and need the rllib extra)",
     )
     parser.add_argument("--seeds", type=int, default=len(TRAIN_SEEDS), help="training seeds")
     parser.add_argument("--scale", type=float, default=1.0, help="factor on every budget")
@@ -484,8 +578,19 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         if key not in SETTINGS:
             parser.error(f"--only: unknown setting {key!r}; known: {','.join(SETTINGS)}")
     for learner in args.learners:
-        if learner not in LEARNERS:
-            parser.error(f"--learners: unknown learner {learner!r}; known: {','.join(LEARNERS)}")
+        if learner not in ALL_LEARNERS:
+            known = ",".join(ALL_LEARNERS)
+            parser.error(f"--learners: unknown learner {learner!r}; known: {known}")
+    rllib = [k for k in args.learners if k in RLLIB_LEARNERS]
+    if rllib and any(k in RLLIB_SETTINGS for k in args.only):
+        try:
+            import ray  # noqa: F401
+        except ImportError:
+            sb3 = ",".join(k for k in args.learners if k not in RLLIB_LEARNERS)
+            parser.error(
+                f"--learners: {','.join(rllib)} need Ray RLlib (pip install -e '.[rllib]'), "
+                f"which is not installed; without them: --learners {sb3}"
+            )
     if not 1 <= args.seeds <= len(TRAIN_SEEDS):
         parser.error(f"--seeds: must lie in 1..{len(TRAIN_SEEDS)}, got {args.seeds}")
     if args.quick:
@@ -516,7 +621,7 @@ def main(argv: list[str] | None = None) -> None:
                 ),
                 key=lambda r: r["job"]["seed"],
             )
-            for learner in args.learners
+            for learner in learners_of(key, args.learners)
         }
         baselines = baseline_rows(setting, TEST_SEED, args.episodes, tuning)
         curve = args.doc.parent / f"learning_curve_{key}.png"
@@ -527,7 +632,8 @@ def main(argv: list[str] | None = None) -> None:
         )
         print(text, flush=True)
         sections.append(text)
-    sections.append(aggregate_section(all_scores, args.learners, reps=tuning["reps"]))
+    everywhere = [k for k in args.learners if all(k in learners_of(s, [k]) for s in args.only)]
+    sections.append(aggregate_section(all_scores, everywhere, reps=tuning["reps"]))
     write_doc(args, sections, time.perf_counter() - start, results)
 
 

@@ -145,12 +145,17 @@ def build_model(memory: str, venv, seed: int, tb_log: str | None, hp: PPOSetting
 
 def evaluate_model(model, normalizer, scenario: str, overrides: dict, episodes: int, seed: int):
     """calt_env.evaluation metrics of the model's deterministic policy on seeded episodes."""
-    from calt_env.evaluation import metrics, rollout, summarize
     from train.policies import ModelPolicy
 
-    record = rollout(
-        ModelPolicy(model, normalizer), scenario, seed=seed, n_envs=episodes, **overrides
-    )
+    return evaluate_policy(ModelPolicy(model, normalizer), scenario, overrides, episodes, seed)
+
+
+def evaluate_policy(policy, scenario: str, overrides: dict, episodes: int, seed: int):
+    """Mean calt_env.evaluation metrics of a calt_env Policy on the `seed` episodes: the
+    learning curves' evaluation, shared by train.ppo and the RLlib runs of train.benchmark."""
+    from calt_env.evaluation import metrics, rollout, summarize
+
+    record = rollout(policy, scenario, seed=seed, n_envs=episodes, **overrides)
     return summarize(metrics(record))
 
 

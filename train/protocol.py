@@ -22,15 +22,36 @@ VARIETY = {
     "initial_deformation_noise": 0.005,
 }
 
-LEARNERS = {
+LEARNERS = {  # SB3 learners, named by train.ppo's --memory option
     "none": "PPO, memoryless",
     "integral": "PPO + error integral",
     "recurrent": "RecurrentPPO (LSTM)",
 }
+# RLlib learners (train.rllib, the `rllib` extra), named by its --algo option; they run on
+# RLLIB_SETTINGS only, with RLLIB_SHARE of each setting's budget and RLLIB_HYPERPARAMETERS.
+RLLIB_LEARNERS = {
+    "ippo": "RLlib IPPO (local critic)",
+    "mappo": "RLlib MAPPO (critic: local obs + env.state())",
+}
+ALL_LEARNERS = {**LEARNERS, **RLLIB_LEARNERS}
+RLLIB_SETTINGS = ("b", "d")
 # RecurrentPPO trains at about a third of PPO's agent-steps/s here (docs/benchmarks.md); in
 # the benchmark it gets this share of each setting's budget, so that the whole protocol runs
 # in the time stated there. The table says so.
 RECURRENT_SHARE = 0.5
+# RLlib's PPO trains at a fraction of SB3's agent-steps/s on one machine (its per-step env
+# runner overhead; docs/benchmarks.md, "RLlib beside SB3"); it gets this share of the budget.
+RLLIB_SHARE = 0.1
+# train.rllib.train_rllib's PPO settings for the benchmark: sampling in the learner's own
+# process (0 env runners, one core per run, as the SB3 runs have), 8 envs stepped together.
+RLLIB_HYPERPARAMETERS = {
+    "env_runners": 0,
+    "envs_per_runner": 8,
+    "train_batch": 2048,
+    "minibatch": 256,
+    "epochs": 10,
+    "lr": 3e-4,
+}
 TRAIN_SEEDS = (0, 1, 2, 3, 4)
 TEST_SEED = 10_000  # the held-out episodes of the table
 VALIDATION_SEED = 20_000  # learning curves, tuning, the tuned reference's gain
@@ -59,7 +80,7 @@ class Setting:
 SETTINGS = {
     s.key: s
     for s in (
-        Setting("a", "paper-5.1, fixed mass 0.5 kg", "paper-5.1", dict(VARIETY), 150_000),
+        Setting("a", "paper-5.1, fixed mass 0.5 kg", "paper-5.1", dict(VARIETY), 300_000),
         Setting(
             "b",
             "unknown mass 0.2-2 kg (paper-5.1, altitude inverse)",
@@ -67,8 +88,8 @@ SETTINGS = {
             {"payload_mass": (0.2, 2.0), "inverse_coordinates": (0, 1, 2), **VARIETY},
             1_000_000,
         ),
-        Setting("c", "the 5.2 turn", "paper-5.2", dict(VARIETY), 250_000),
-        Setting("d", "N = 4 ring", "ring", {"n_agents": 4, **VARIETY}, 300_000),
+        Setting("c", "the 5.2 turn", "paper-5.2", dict(VARIETY), 600_000),
+        Setting("d", "N = 4 ring", "ring", {"n_agents": 4, **VARIETY}, 600_000),
     )
 }
 
@@ -82,12 +103,35 @@ def setting(key: str) -> Setting:
 
 def tuned_hyperparameters(key: str, learner: str, path: Path = HYPERPARAMETERS) -> dict:
     """The PPO hyperparameters `python -m train.tune` found for the setting: those tuned for
-    this learner, else those tuned for another learner on the same setting (the PPO part of
-    the search space is the same), else {} (train.ppo.PPOSettings' defaults)."""
+    this learner, else those tuned for another SB3 learner on the same setting (the PPO part
+    of the search space is the same), else {} (train.ppo.PPOSettings' defaults). An RLlib
+    learner gets RLLIB_HYPERPARAMETERS (train.tune tunes SB3 only)."""
+    if learner in RLLIB_LEARNERS:
+        return dict(RLLIB_HYPERPARAMETERS)
     if not path.exists():
         return {}
-    entries = json.loads(path.read_text()).get(key, {})
+    table = json.loads(path.read_text())
+    entries = table.get(key, {})
     for name in (learner, *LEARNERS):
         if name in entries:
-            return dict(entries[name]["params"])
+            entry = entries[name]
+            if "same_as" in entry:  # parameters tuned on another setting, used here too
+                other_key, other_learner = entry["same_as"]
+                entry = table[other_key][other_learner]
+            return dict(entry["params"])
     return {}
+
+
+def hyperparameter_source(key: str, learner: str, path: Path = HYPERPARAMETERS) -> str:
+    """Where tuned_hyperparameters(key, learner) comes from, in words, for the tables."""
+    if learner in RLLIB_LEARNERS:
+        return "train.protocol.RLLIB_HYPERPARAMETERS (untuned)"
+    table = json.loads(path.read_text()) if path.exists() else {}
+    entries = table.get(key, {})
+    for name in (learner, *LEARNERS):
+        if name in entries:
+            if "same_as" in entries[name]:
+                other_key, other_learner = entries[name]["same_as"]
+                return f"tuned on ({other_key}), {LEARNERS[other_learner]}; not tuned here"
+            return f"tuned on this setting, {LEARNERS[name]}"
+    return "train.ppo.PPOSettings' defaults (untuned)"

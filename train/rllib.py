@@ -287,14 +287,16 @@ def train_rllib(
     checkpoint_every: int = 0,
     verbose: bool = True,
     callback=None,
+    on_iteration=None,
 ) -> dict[str, Any]:
     """Train one RLlib run and write its folder; returns the contents of run.json.
 
     Stops after `iterations`, or once `timesteps` agent-steps were sampled (one of them, or
     10 iterations when neither is given). The returned dict is run.json's contents plus
     "run_dir" and "checkpoint" (absolute paths). `callback(algorithm)`, if given, runs after
-    the last checkpoint is saved, before the algorithm stops. Ray is shut down at the end
-    only if this call started it.
+    the last checkpoint is saved, before the algorithm stops; `on_iteration(algorithm,
+    row)` after every iteration, row being that iteration's metrics.csv row (a learning
+    curve's evaluation, say). Ray is shut down at the end only if this call started it.
     """
     import ray
     import torch
@@ -331,6 +333,8 @@ def train_rllib(
             _log_scalars(writer, result, row["agent_steps"])
             if verbose:
                 print(_progress_line(algo, row), flush=True)
+            if on_iteration is not None:
+                on_iteration(algorithm, row)
             if checkpoint_every and iteration % checkpoint_every == 0:
                 algorithm.save_to_path(str((out / "checkpoints" / f"iter_{iteration}").resolve()))
             if iterations is not None and iteration >= iterations:
