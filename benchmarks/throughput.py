@@ -202,11 +202,17 @@ def vmas_rate(B: int, N: int, budget: float) -> float | None:
 
 def mpe2_rate(budget: float) -> float | None:
     """env-steps/s of one MPE2 simple_spread env; a new episode starts when one ends."""
-    try:
-        from mpe2 import simple_spread_v3
-    except ImportError:
+    import importlib
+
+    for version in ("v4", "v3"):  # mpe2 1.2 ships v4, earlier releases v3
+        try:
+            simple_spread = importlib.import_module(f"mpe2.simple_spread_{version}")
+            break
+        except ImportError:
+            continue
+    else:
         return None
-    env = simple_spread_v3.parallel_env(continuous_actions=True, max_cycles=10**9)
+    env = simple_spread.parallel_env(continuous_actions=True, max_cycles=10**9)
     env.reset(seed=0)
     for i, agent in enumerate(env.possible_agents):
         env.action_space(agent).seed(i)

@@ -87,8 +87,10 @@ class Job:
 
 
 def run_job(job: Job) -> dict[str, Any]:
-    """Train (or reuse) one run and score its final policy on the held-out episodes; runs in
-    a worker process with one torch and one numba thread."""
+    """Train one run (or, with --reuse, take a finished run trained as `job` asks) and score
+    its final policy on the held-out episodes. A reused run is scored again, so that every
+    row of a table comes from the same evaluation code. Runs in a worker process with one
+    torch and one numba thread."""
     import torch
 
     from calt_env.evaluation import metrics, rollout
@@ -96,14 +98,20 @@ def run_job(job: Job) -> dict[str, Any]:
     torch.set_num_threads(1)
     run_dir = Path(job.run_dir)
     result_path = run_dir / "result.json"
+    setting = SETTINGS[job.setting]
+    stored = None
     if job.reuse and result_path.exists():
         stored = json.loads(result_path.read_text())
-        if _same_job(stored["job"], asdict(job)):
-            return {**stored, "reused": True}
-    setting = SETTINGS[job.setting]
+        if not _same_job(stored["job"], asdict(job)):
+            stored = None
     start = time.perf_counter()
-    train_job = train_rllib_job if job.learner in RLLIB_LEARNERS else train_sb3_job
-    policy = train_job(job, setting)
+    if stored is None:
+        train_job = train_rllib_job if job.learner in RLLIB_LEARNERS else train_sb3_job
+        policy = train_job(job, setting)
+        wall = round(time.perf_counter() - start, 1)
+    else:
+        policy = load_job_policy(job)
+        wall = stored["wall_clock_s"]  # the training run's own time
     record = rollout(
         policy, setting.scenario, seed=TEST_SEED, n_envs=job.test_episodes, **policy.env_overrides
     )
@@ -111,11 +119,22 @@ def run_job(job: Job) -> dict[str, Any]:
     result = {
         "job": asdict(job),
         "run": policy.run,
-        "wall_clock_s": round(time.perf_counter() - start, 1),
+        "wall_clock_s": wall,
         "episodes": {k: [_finite_or_none(v) for v in per_episode[k]] for k in KEPT},
     }
     result_path.write_text(json.dumps(result))
-    return result
+    return {**result, "reused": stored is not None}
+
+
+def load_job_policy(job: Job):
+    """The final policy of a finished run folder, SB3's or RLlib's."""
+    if job.learner in RLLIB_LEARNERS:
+        from train.rllib import load_rllib_policy
+
+        return load_rllib_policy(job.run_dir)
+    from train.ppo import load_policy
+
+    return load_policy(job.run_dir)
 
 
 def _same_job(stored: dict, job: dict) -> bool:
@@ -129,7 +148,7 @@ def _same_job(stored: dict, job: dict) -> bool:
 
 def train_sb3_job(job: Job, setting: Setting):
     """Train one SB3 run (train.ppo); its final policy."""
-    from train.ppo import load_policy, train
+    from train.ppo import train
 
     train(
         setting.scenario,
@@ -143,7 +162,7 @@ def train_sb3_job(job: Job, setting: Setting):
         eval_episodes=job.eval_episodes,
         progress_bar=False,
     )
-    return load_policy(job.run_dir)
+    return load_job_policy(job)
 
 
 def train_rllib_job(job: Job, setting: Setting):
@@ -151,7 +170,7 @@ def train_rllib_job(job: Job, setting: Setting):
     (eval.csv: validation episodes every eval_freq agent-steps and at the end); its final
     policy, restored from the run's checkpoint."""
     from train.ppo import append_csv, evaluate_policy
-    from train.rllib import load_rllib_policy, policy_from_algorithm, train_rllib
+    from train.rllib import policy_from_algorithm, train_rllib
 
     curve = Path(job.run_dir) / "eval.csv"
     curve.unlink(missing_ok=True)
@@ -189,7 +208,7 @@ def train_rllib_job(job: Job, setting: Setting):
         on_iteration=on_iteration,
         **job.hyperparameters,
     )
-    return load_rllib_policy(job.run_dir)
+    return load_job_policy(job)
 
 
 def _finite_or_none(value: float) -> float | None:
@@ -245,11 +264,11 @@ def tuned_gain(key: str, episodes: int = 32, grid: tuple[float, ...] | None = No
 
 def validation_scale(
     setting: Setting, episodes: int, tuning: dict[str, Any] = FULL
-) -> tuple[float, float]:
-    """Mean validation return of the zero policy and of the tuned reference on the
-    `episodes` validation episodes the learning curves are evaluated on."""
+) -> tuple[float, float, float]:
+    """Mean validation return of the zero policy, of the tuned reference and of the adaptive
+    law on the `episodes` validation episodes the learning curves are evaluated on."""
     rows = baseline_rows(setting, VALIDATION_SEED, episodes, tuning)
-    return _mean(rows[ZERO]["episodes"]["return"]), _mean(rows[TUNED_REF]["episodes"]["return"])
+    return tuple(_mean(rows[k]["episodes"]["return"]) for k in (ZERO, TUNED_REF, ADAPTIVE))
 
 
 def _mean(values: list[float | None]) -> float:
@@ -369,11 +388,12 @@ def aggregate_section(
 def plot_curves(
     setting: Setting,
     results: dict[str, list[dict]],
-    scale: tuple[float, float],
+    scale: tuple[float, float, float],
     path: Path,
     reps: int = 1_000,
 ) -> None:
-    """Validation score against agent-steps: IQM over seeds with its 95 % CI band."""
+    """Validation score against agent-steps: IQM over seeds with its 95 % CI band; scale is
+    validation_scale's (zero, reference, adaptive) returns, the adaptive law a line."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
@@ -386,10 +406,12 @@ def plot_curves(
         curves = [_read_curve(Path(r["job"]["run_dir"]) / "eval.csv") for r in runs]
         grid = np.unique(np.concatenate([c[0] for c in curves]))
         values = np.stack([np.interp(grid, steps, ret) for steps, ret in curves])
-        score = normalized_score(values, *scale)
+        score = normalized_score(values, *scale[:2])
         mid, low, high = iqm_curve_with_ci(score, reps=reps)
         (line,) = ax.plot(grid, mid, label=f"{ALL_LEARNERS[learner]} ({len(runs)} seeds)")
         ax.fill_between(grid, low, high, color=line.get_color(), alpha=0.25)
+    adaptive = float(normalized_score(np.array([scale[2]]), *scale[:2])[0])
+    ax.axhline(adaptive, color="tab:red", ls=":", lw=1.5, label=f"adaptive law ({adaptive:.2f})")
     ax.axhline(1.0, color="k", ls="--", lw=1, label="true-mass law, tuned gain (1)")
     ax.axhline(0.0, color="tab:gray", ls="--", lw=1, label="zero action (0)")
     ax.set_xlabel("agent-steps")
@@ -448,12 +470,13 @@ def plan(args) -> list[Job]:
     return sorted(jobs, key=lambda j: -j.timesteps * cost.get(j.learner, 1.0))
 
 
-def run_jobs(jobs: list[Job], workers: int) -> list[dict]:
+def run_jobs(jobs: list[Job], workers: int) -> tuple[list[dict], list[float]]:
     """Run the jobs on `workers` spawned processes (fork is avoided on purpose: torch's
-    OpenMP state must not be inherited); print a line per finished job."""
+    OpenMP state must not be inherited); print a line per finished job. Returns the results
+    and the 1-minute load average seen at each finished job (how busy the machine was)."""
     import multiprocessing
 
-    done = []
+    done, loads = [], []
     start = time.perf_counter()
     context = multiprocessing.get_context("spawn")
     with ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
@@ -462,6 +485,7 @@ def run_jobs(jobs: list[Job], workers: int) -> list[dict]:
             job = futures[future]
             result = future.result()
             done.append(result)
+            loads.append(os.getloadavg()[0])
             ret = _mean(result["episodes"]["return"])
             success = _mean(result["episodes"]["success"])
             print(
@@ -470,7 +494,7 @@ def run_jobs(jobs: list[Job], workers: int) -> list[dict]:
                 f"success {success:.0%}, {result['wall_clock_s']:.0f} s",
                 flush=True,
             )
-    return done
+    return done, loads
 
 
 def keep_models(results: list[dict], models: Path) -> None:
@@ -489,12 +513,16 @@ def keep_models(results: list[dict], models: Path) -> None:
                 shutil.copy(src / name, dst / name)
 
 
-def write_doc(args, sections: list[str], wall: float, results: list[dict]) -> None:
+def write_doc(
+    args, sections: list[str], wall: float, results: list[dict], loads: list[float]
+) -> None:
     quick = " --quick" if args.quick else ""
     total_steps = sum(r["run"]["timesteps"] for r in results)
     run_hours = sum(r["wall_clock_s"] for r in results) / 3600.0
     reused = sum(r.get("reused", False) for r in results)
     reused = f" ({reused} runs reused from an earlier invocation, with --reuse)" if reused else ""
+    rllib = any(k in RLLIB_LEARNERS for k in args.learners)
+    python = ".venv-rllib/bin/python" if rllib else "python"  # RLlib's pinned Gymnasium
     options = (
         f"--workers {args.workers} --only {','.join(args.only)} --learners "
         f"{','.join(args.learners)} --seeds {args.seeds} --scale {args.scale:g}{quick}"
@@ -504,20 +532,23 @@ def write_doc(args, sections: list[str], wall: float, results: list[dict]) -> No
             START,
             "## RL against the paper's adaptive controller",
             "",
-            f"Generated by `python -m train.benchmark {options}` on this machine "
+            f"Generated by `{python} -m train.benchmark {options}` on this machine "
             f"({os.cpu_count()} cores, {args.workers} training processes with 1 thread each): "
             f"{len(results)} training runs, {total_steps:,} agent-steps in all. The runs took "
             f"{run_hours:.1f} process-hours (each run's own wall time, summed), about "
             f"{run_hours * 60 / args.workers:.0f} min of wall time on {args.workers} processes; "
-            f"this invocation took {wall / 60:.0f} min{reused}. The machine ran other work at "
-            "the same time, so these times are pessimistic.",
+            f"this invocation took {wall / 60:.0f} min{reused}. The 1-minute load average, "
+            f"read as each run finished, was {min(loads, default=0):.1f} to "
+            f"{max(loads, default=0):.1f} (mean {np.mean(loads) if loads else 0:.1f}; the "
+            f"training processes alone make {args.workers}).",
             "",
             f"- **Seeds.** Training seeds {list(TRAIN_SEEDS[: args.seeds])}; learning curves and "
             f"the tuned reference's gain use the validation episodes (seed {VALIDATION_SEED}, "
             f"{args.eval_episodes} episodes); every row is scored on the same {args.episodes} "
             f"held-out test episodes (seed {TEST_SEED}). Each setting draws every episode's "
             "initial positions, angles and payload offset (and in (b) the mass), so the test "
-            "episodes all differ.",
+            "episodes all differ. A run reused with --reuse is scored again by this invocation, "
+            "so every row comes from the same evaluation code.",
             "- **Score.** Normalized return: 0 is the zero action, 1 the true-mass law with its "
             "gain tuned on the reward (a stronger reference than the paper's gain). Return is "
             "per agent and episode. A termination costs the rest of the episode at the reward "
@@ -607,7 +638,7 @@ def main(argv: list[str] | None = None) -> None:
     start = time.perf_counter()
     jobs = plan(args)
     print(f"train.benchmark: {len(jobs)} training runs on {args.workers} processes", flush=True)
-    results = run_jobs(jobs, args.workers)
+    results, loads = run_jobs(jobs, args.workers)
     keep_models(results, args.models)
     sections, all_scores = [], {}
     for key in args.only:
@@ -634,7 +665,7 @@ def main(argv: list[str] | None = None) -> None:
         sections.append(text)
     everywhere = [k for k in args.learners if all(k in learners_of(s, [k]) for s in args.only)]
     sections.append(aggregate_section(all_scores, everywhere, reps=tuning["reps"]))
-    write_doc(args, sections, time.perf_counter() - start, results)
+    write_doc(args, sections, time.perf_counter() - start, results, loads)
 
 
 if __name__ == "__main__":
