@@ -169,6 +169,61 @@ def test_benchmark_names_the_missing_extra_for_rllib_learners(capsys):
 def test_rllib_learners_run_on_their_settings_only():
     from train import benchmark
 
-    assert protocol.RLLIB_SETTINGS == ("b", "d")
-    assert benchmark.learners_of("a", ["none", "ippo"]) == ["none"]
-    assert benchmark.learners_of("b", ["none", "ippo"]) == ["none", "ippo"]
+    outside = next(k for k in protocol.SETTINGS if k not in protocol.RLLIB_SETTINGS)
+    assert benchmark.learners_of(outside, ["none", "ippo"]) == ["none"]
+    inside = protocol.RLLIB_SETTINGS[0]
+    assert benchmark.learners_of(inside, ["none", "ippo"]) == ["none", "ippo"]
+
+
+def test_benchmark_refuses_a_learner_that_would_run_nowhere(capsys):
+    from train import benchmark
+
+    outside = next(k for k in protocol.SETTINGS if k not in protocol.RLLIB_SETTINGS)
+    with pytest.raises(SystemExit):
+        benchmark.parse_args(["--only", outside, "--learners", "none,ippo"])
+    assert "ippo run on settings" in capsys.readouterr().err
+
+
+def test_same_as_entries_resolve_and_broken_links_are_named(tmp_path):
+    path = tmp_path / "hp.json"
+    params = {"learning_rate": 1e-3}
+    table = {
+        "b": {"integral": {"params": params}},
+        "a": {"integral": {"same_as": ["b", "integral"], "note": "transferred"}},
+        "c": {"integral": {"same_as": ["b", "none"]}},
+        "d": {"integral": {"same_as": ["a", "integral"]}},
+    }
+    path.write_text(json.dumps(table))
+    assert protocol.tuned_hyperparameters("a", "recurrent", path) == params
+    assert "tuned on (b)" in protocol.hyperparameter_source("a", "none", path)
+    assert "tuned on this setting" in protocol.hyperparameter_source("b", "none", path)
+    assert "defaults" in protocol.hyperparameter_source("a", "none", tmp_path / "absent.json")
+    with pytest.raises(ValueError, match="c/integral same_as .* names no entry"):
+        protocol.tuned_hyperparameters("c", "integral", path)
+    with pytest.raises(ValueError, match="may not chain"):
+        protocol.tuned_hyperparameters("d", "integral", path)
+
+
+def test_the_shipped_hyperparameter_file_resolves_for_every_setting_and_learner():
+    for key in protocol.SETTINGS:
+        for learner in protocol.ALL_LEARNERS:
+            assert isinstance(protocol.tuned_hyperparameters(key, learner), dict)
+
+
+def test_reuse_takes_only_a_run_trained_as_the_job_asks():
+    """A job compared with its own JSON round trip is the same (test episodes aside: a
+    reused run is scored again); another budget or hyperparameter is not."""
+    from dataclasses import asdict, replace
+
+    from train import benchmark
+
+    job = benchmark.Job(
+        setting="b", learner="integral", seed=1, timesteps=1000, run_dir="runs/x",
+        hyperparameters={"learning_rate": 1e-3, "net_width": 128}, eval_freq=100,
+        eval_episodes=4, test_episodes=10, reuse=True,
+    )  # fmt: skip
+    stored = json.loads(json.dumps(asdict(job)))
+    assert benchmark._same_job(stored, asdict(replace(job, test_episodes=50, reuse=False)))
+    assert not benchmark._same_job(stored, asdict(replace(job, timesteps=2000)))
+    other = replace(job, hyperparameters={"learning_rate": 3e-4, "net_width": 128})
+    assert not benchmark._same_job(stored, asdict(other))

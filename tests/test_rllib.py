@@ -201,8 +201,12 @@ def test_benchmark_quick_pipeline_with_rllib_learners(tmp_path):
     section_b = text[text.index("### (b)") : text.index("### All settings")]
     aggregate = text[text.index("### All settings") :]
     label = protocol.RLLIB_LEARNERS["ippo"]
-    assert label not in section_a and label in section_b and label not in aggregate
-    assert protocol.LEARNERS["none"] in aggregate
+    assert label not in section_a
+    assert f"| {label} | 1 |" in section_b  # its row, one run
+    rows = [line for line in aggregate.splitlines() if line.startswith("| ")]
+    assert any(line.startswith(f"| {protocol.LEARNERS['none']} |") for line in rows)
+    assert not any(line.startswith(f"| {label} |") for line in rows)
+    assert f"{label} ran on some settings only" in aggregate
     kept = sorted(p.name for p in (tmp_path / "models").iterdir())
     assert kept == ["a_none_s0", "b_ippo_s0", "b_none_s0"]
     run_dir = tmp_path / "models" / "b_ippo_s0"

@@ -5,9 +5,11 @@
 
 The protocol (train/protocol.py):
   * settings (a)-(d), each drawing every episode's initial condition (and in (b) the mass);
-  * learners: PPO memoryless, PPO with the velocity-error integral observation, RecurrentPPO;
-    hyperparameters from train/hyperparameters.json (python -m train.tune) where tuned, else
-    train.ppo.PPOSettings' defaults;
+  * learners: PPO memoryless, PPO with the velocity-error integral observation, RecurrentPPO
+    (SB3; hyperparameters from train/hyperparameters.json, python -m train.tune, where an
+    entry names them, else train.ppo.PPOSettings' defaults), and RLlib's IPPO and MAPPO
+    (train.rllib; on RLLIB_SETTINGS only, with RLLIB_SHARE of the budget; they need the
+    `rllib` extra, i.e. run this from .venv-rllib);
   * TRAIN_SEEDS training runs per (setting, learner); the final policy of each is scored on
     the TEST_SEED held-out episodes, the same ones every scripted controller is scored on;
     learning curves and the tuned reference's gain use the VALIDATION_SEED episodes;
@@ -91,11 +93,13 @@ def run_job(job: Job) -> dict[str, Any]:
     its final policy on the held-out episodes. A reused run is scored again, so that every
     row of a table comes from the same evaluation code. Runs in a worker process with one
     torch and one numba thread."""
+    import numba
     import torch
 
     from calt_env.evaluation import metrics, rollout
 
     torch.set_num_threads(1)
+    numba.set_num_threads(1)  # the evaluations too (RLlib's runs sample in this process)
     run_dir = Path(job.run_dir)
     result_path = run_dir / "result.json"
     setting = SETTINGS[job.setting]
@@ -106,6 +110,7 @@ def run_job(job: Job) -> dict[str, Any]:
             stored = None
     start = time.perf_counter()
     if stored is None:
+        result_path.unlink(missing_ok=True)  # an interrupted retrain must not look finished
         train_job = train_rllib_job if job.learner in RLLIB_LEARNERS else train_sb3_job
         policy = train_job(job, setting)
         wall = round(time.perf_counter() - start, 1)
@@ -138,12 +143,16 @@ def load_job_policy(job: Job):
 
 
 def _same_job(stored: dict, job: dict) -> bool:
-    """True when a stored run was trained as `job` would be (setting, learner, seed, budget,
-    hyperparameters, evaluation sizes): only then does --reuse take it."""
-    ignore = ("reuse", "run_dir")
-    return {k: v for k, v in stored.items() if k not in ignore} == {
-        k: v for k, v in job.items() if k not in ignore
-    }
+    """True when a stored run was trained as `job` would be: the same setting, learner, seed,
+    budget, hyperparameters and curve evaluations (both sides as JSON gives them back). Only
+    then does --reuse take it; the test episodes do not matter, as a reused run is scored
+    again."""
+    ignore = ("reuse", "run_dir", "test_episodes")
+
+    def key(values: dict) -> str:
+        return json.dumps({k: v for k, v in values.items() if k not in ignore}, sort_keys=True)
+
+    return key(stored) == key(json.loads(json.dumps(job)))
 
 
 def train_sb3_job(job: Job, setting: Setting):
@@ -187,9 +196,10 @@ def train_rllib_job(job: Job, setting: Setting):
 
     def on_iteration(algorithm, row: dict) -> None:
         state["row"] = row
-        if row["agent_steps"] >= state["next"]:
-            state["next"] += job.eval_freq
-            evaluate(algorithm, row["agent_steps"])
+        steps = row["agent_steps"]
+        if steps >= state["next"]:  # at most once per eval_freq, however long an iteration
+            state["next"] = (steps // job.eval_freq + 1) * job.eval_freq
+            evaluate(algorithm, steps)
 
     def at_end(algorithm) -> None:
         steps = state["row"].get("agent_steps", 0)
@@ -356,9 +366,14 @@ def _overrides_text(overrides: dict) -> str:
 
 
 def aggregate_section(
-    all_scores: dict[str, dict[str, np.ndarray]], learners: list[str], reps: int = FULL["reps"]
+    all_scores: dict[str, dict[str, np.ndarray]],
+    learners: list[str],
+    reps: int = FULL["reps"],
+    results_learners: list[str] = (),
 ) -> str:
-    """IQM over every (seed, setting) score, and P(better than adaptive) over settings."""
+    """IQM over every (seed, setting) score, and P(better than adaptive) over settings, for
+    the learners that ran on every setting (results_learners: all that ran, to name the
+    others)."""
     from train.stats import iqm_with_ci, probability_of_improvement
 
     keys = sorted(all_scores)
@@ -368,9 +383,20 @@ def aggregate_section(
         runs = min(len(c) for c in columns)
         matrices[name] = np.stack([c[:runs] for c in columns], axis=1)  # (runs, settings)
     iqm = iqm_with_ci(matrices, reps=reps)
+    left_out = [k for k in results_learners if k not in learners]
     lines = [
         f"### All settings ({', '.join(keys)})",
         "",
+        *(
+            [
+                "Learners that ran on every setting; "
+                + ", ".join(ALL_LEARNERS[k] for k in left_out)
+                + " ran on some settings only and are in their sections alone.",
+                "",
+            ]
+            if left_out
+            else []
+        ),
         "| policy | score IQM [95 % CI] | P(better than adaptive) [95 % CI] |",
         "| --- | --- | --- |",
     ]
@@ -485,7 +511,8 @@ def run_jobs(jobs: list[Job], workers: int) -> tuple[list[dict], list[float]]:
             job = futures[future]
             result = future.result()
             done.append(result)
-            loads.append(os.getloadavg()[0])
+            if not result["reused"]:
+                loads.append(os.getloadavg()[0])
             ret = _mean(result["episodes"]["return"])
             success = _mean(result["episodes"]["success"])
             print(
@@ -508,7 +535,8 @@ def keep_models(results: list[dict], models: Path) -> None:
         model = ("checkpoint",) if rllib else ("model.zip", "vecnormalize.pkl")
         for name in (*model, "run.json", "eval.csv", "result.json"):
             if (src / name).is_dir():
-                shutil.copytree(src / name, dst / name, dirs_exist_ok=True)
+                shutil.rmtree(dst / name, ignore_errors=True)
+                shutil.copytree(src / name, dst / name)
             else:
                 shutil.copy(src / name, dst / name)
 
@@ -563,12 +591,21 @@ def write_doc(
             "max(5 % |v_d|, 0.01 m/s); settling averages those that settled. Success: no "
             "termination.",
             "- **Learners.** PPO (SB3) with one policy shared by the agents, local observations; "
-            "hyperparameters: `train/hyperparameters.json` where tuned (python -m train.tune), "
-            "else train.ppo.PPOSettings' defaults. RLlib (train.rllib, on settings "
-            f"{', '.join(RLLIB_SETTINGS)}): PPO on the new API stack with one shared module, "
-            f"{RLLIB_SHARE:.0%} of the setting's budget, train.protocol.RLLIB_HYPERPARAMETERS "
-            "(untuned), observations through RLlib's MeanStdFilter, rewards unscaled. Each "
-            f"run's run.json lists its settings (`{args.models}/<setting>_<learner>_s<seed>/`).",
+            "each section names where its hyperparameters come from (train/hyperparameters.json, "
+            "written by python -m train.tune, else train.ppo.PPOSettings' defaults)."
+            + (
+                f" RLlib (train.rllib, on settings {', '.join(RLLIB_SETTINGS)} only): PPO on the "
+                "new API stack, one module shared by the agents, its log std starting at "
+                "train.rllib_module.LOG_STD_INIT, train.protocol.RLLIB_HYPERPARAMETERS "
+                "(untuned; rewards scaled by its reward_scale), observations through RLlib's "
+                "MeanStdFilter, and a share of the "
+                f"setting's budget (RLLIB_SHARE = {RLLIB_SHARE:g}; each section gives the "
+                "agent-steps per run)."
+                if rllib
+                else ""
+            )
+            + f" Each run's run.json lists its settings (`{args.models}/<setting>_<learner>_s"
+            "<seed>/`).",
             "",
             *sections,
             END,
@@ -618,10 +655,18 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
             import ray  # noqa: F401
         except ImportError:
             sb3 = ",".join(k for k in args.learners if k not in RLLIB_LEARNERS)
+            alternative = f"; or run the SB3 learners alone: --learners {sb3}" if sb3 else ""
             parser.error(
-                f"--learners: {','.join(rllib)} need Ray RLlib (pip install -e '.[rllib]'), "
-                f"which is not installed; without them: --learners {sb3}"
+                f"--learners: {','.join(rllib)} need Ray RLlib, not installed in this venv; "
+                "RLlib pins Gymnasium 1.2.2, so it has a venv of its own: make setup-rllib, "
+                f"then .venv-rllib/bin/python -m train.benchmark{alternative}"
             )
+    idle = [k for k in args.learners if not any(learners_of(s, [k]) for s in args.only)]
+    if idle:
+        parser.error(
+            f"--learners: {','.join(idle)} run on settings {','.join(RLLIB_SETTINGS)} only, "
+            f"none of which --only {','.join(args.only)} names"
+        )
     if not 1 <= args.seeds <= len(TRAIN_SEEDS):
         parser.error(f"--seeds: must lie in 1..{len(TRAIN_SEEDS)}, got {args.seeds}")
     if args.quick:
@@ -664,7 +709,9 @@ def main(argv: list[str] | None = None) -> None:
         print(text, flush=True)
         sections.append(text)
     everywhere = [k for k in args.learners if all(k in learners_of(s, [k]) for s in args.only)]
-    sections.append(aggregate_section(all_scores, everywhere, reps=tuning["reps"]))
+    sections.append(
+        aggregate_section(all_scores, everywhere, tuning["reps"], results_learners=args.learners)
+    )
     write_doc(args, sections, time.perf_counter() - start, results, loads)
 
 

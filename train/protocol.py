@@ -43,8 +43,12 @@ RECURRENT_SHARE = 0.5
 # runner overhead; docs/benchmarks.md, "RLlib beside SB3"); it gets this share of the budget.
 RLLIB_SHARE = 0.1
 # train.rllib.train_rllib's PPO settings for the benchmark: sampling in the learner's own
-# process (0 env runners, one core per run, as the SB3 runs have), 8 envs stepped together.
+# process (0 env runners, one core per run, as the SB3 runs have), 8 envs stepped together;
+# rewards x 0.01, since RLlib has no reward normalization and a termination costs thousands
+# (on (b), 50k agent-steps: IPPO's validation return -81 with it, about -340 without it and
+# with RLlib's log std starting at 0).
 RLLIB_HYPERPARAMETERS = {
+    "reward_scale": 0.01,
     "env_runners": 0,
     "envs_per_runner": 8,
     "train_batch": 2048,
@@ -114,12 +118,25 @@ def tuned_hyperparameters(key: str, learner: str, path: Path = HYPERPARAMETERS) 
     entries = table.get(key, {})
     for name in (learner, *LEARNERS):
         if name in entries:
-            entry = entries[name]
-            if "same_as" in entry:  # parameters tuned on another setting, used here too
-                other_key, other_learner = entry["same_as"]
-                entry = table[other_key][other_learner]
-            return dict(entry["params"])
+            return dict(_resolve(table, key, name)["params"])
     return {}
+
+
+def _resolve(table: dict, key: str, learner: str) -> dict:
+    """The entry of table[key][learner], following one `same_as: [setting, learner]` (the
+    parameters tuned on another setting, used here too); ValueError names a broken link."""
+    entry = table[key][learner]
+    if "same_as" not in entry:
+        return entry
+    where = f"{HYPERPARAMETERS.name}: {key}/{learner} same_as {entry['same_as']!r}"
+    try:
+        other_key, other_learner = entry["same_as"]
+        target = table[other_key][other_learner]
+    except (KeyError, TypeError, ValueError):
+        raise ValueError(f"{where} names no entry") from None
+    if "params" not in target:
+        raise ValueError(f"{where}: that entry has no params (a same_as may not chain)")
+    return target
 
 
 def hyperparameter_source(key: str, learner: str, path: Path = HYPERPARAMETERS) -> str:
@@ -132,6 +149,6 @@ def hyperparameter_source(key: str, learner: str, path: Path = HYPERPARAMETERS) 
         if name in entries:
             if "same_as" in entries[name]:
                 other_key, other_learner = entries[name]["same_as"]
-                return f"tuned on ({other_key}), {LEARNERS[other_learner]}; not tuned here"
-            return f"tuned on this setting, {LEARNERS[name]}"
+                return f"tuned on ({other_key}) for {LEARNERS[other_learner]}, not on this setting"
+            return f"tuned on this setting for {LEARNERS[name]}"
     return "train.ppo.PPOSettings' defaults (untuned)"

@@ -199,8 +199,13 @@ def build_config(
     if algo == "mappo":
         spec = central_critic_module_spec(local_dim)
     else:
-        spec = RLModuleSpec(
-            model_config=DefaultModelConfig(fcnet_hiddens=list(HIDDENS), fcnet_activation="tanh")
+        from train.rllib_module import LocalCriticRLModule
+
+        spec = RLModuleSpec(  # actor and critic apart, as SB3's MlpPolicy has them
+            module_class=LocalCriticRLModule,
+            model_config=DefaultModelConfig(
+                fcnet_hiddens=list(HIDDENS), fcnet_activation="tanh", vf_share_layers=False
+            ),
         )
     return (
         PPOConfig()
