@@ -138,10 +138,12 @@ def test_restored_checkpoint_acts_as_before_in_a_new_process(runs):
     np.testing.assert_array_equal(restored, runs["probe"])
 
 
-def test_restored_policy_runs_in_the_evaluation_harness(runs):
+def test_restored_policy_runs_in_the_evaluation_harness(runs, monkeypatch):
     from calt_env.evaluation import metrics, rollout, summarize
 
-    policy = rllib.load_rllib_policy(runs["ippo", 1]["run_dir"])
+    run_dir = Path(runs["ippo", 1]["run_dir"])
+    monkeypatch.chdir(run_dir.parent)  # a relative run folder, as train.benchmark passes
+    policy = rllib.load_rllib_policy(run_dir.name)
     assert policy.run["algo"] == "ippo" and policy.env_overrides == {}
     summary = summarize(metrics(rollout(policy, "paper-5.1", seed=10_000, n_envs=3)))
     assert np.isfinite(summary["payload_velocity_rmse"])

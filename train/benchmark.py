@@ -502,14 +502,19 @@ def run_jobs(jobs: list[Job], workers: int) -> tuple[list[dict], list[float]]:
     and the 1-minute load average seen at each finished job (how busy the machine was)."""
     import multiprocessing
 
-    done, loads = [], []
+    done, loads, failed = [], [], []
     start = time.perf_counter()
     context = multiprocessing.get_context("spawn")
     with ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
         futures = {pool.submit(run_job, job): job for job in jobs}
         for future in as_completed(futures):
             job = futures[future]
-            result = future.result()
+            try:
+                result = future.result()
+            except Exception as exc:  # say so now; the other runs go on, the doc is not written
+                failed.append(f"({job.setting}) {job.learner} seed {job.seed}: {exc!r}")
+                print(f"[FAILED] {failed[-1]}", flush=True)
+                continue
             done.append(result)
             if not result["reused"]:
                 loads.append(os.getloadavg()[0])
@@ -521,6 +526,8 @@ def run_jobs(jobs: list[Job], workers: int) -> tuple[list[dict], list[float]]:
                 f"success {success:.0%}, {result['wall_clock_s']:.0f} s",
                 flush=True,
             )
+    if failed:
+        raise RuntimeError(f"{len(failed)} training run(s) failed: " + "; ".join(failed))
     return done, loads
 
 

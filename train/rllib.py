@@ -507,7 +507,7 @@ def load_rllib_policy(run_dir: Path | str) -> RLlibPolicy:
     import calt_env
     from train.ppo import as_tuples
 
-    run_dir = Path(run_dir)
+    run_dir = Path(run_dir).resolve()  # RLlib reads a relative checkpoint path as a bad URI
     run = json.loads((run_dir / "run.json").read_text())
     ckpt = run_dir / run["checkpoint"]
     module = RLModule.from_checkpoint(ckpt / "learner_group" / "learner" / "rl_module" / MODULE_ID)
