@@ -10,25 +10,38 @@ def test_rate_reports_work_per_second_of_the_fastest_window():
     assert len(calls) > 3  # one warm-up, then calls in every window
 
 
-def test_target_verdicts():
-    rows = _targets(parallel=13.0, vec=0.5, floor=5.2, share=0.022)
+def _verdicts(rows: list[str]) -> dict[str, str]:
+    """{target: verdict} of a targets table's rows."""
     table = [r for r in rows if r.startswith("| ") and "target |" not in r and "---" not in r]
-    assert [r.rsplit("|", 2)[-2].strip() for r in table] == [
-        "met",
-        "not met",
-        "below 10x: no SB3 VecEnv of 16,384 entries meets the target here",
-        "met",
-    ]
+    return {r.split("|")[1].strip(): r.rsplit("|", 2)[-2].strip() for r in table}
+
+
+def test_target_verdicts():
+    verdicts = _verdicts(_targets(parallel=13.0, vec=0.5, floor=5.2, share=0.022))
+    parallel, share, withdrawn = verdicts.values()
+    assert parallel == "met" and share == "not met"  # 2.2 % against the 2 % bar
+    assert "below 10x: no SB3 VecEnv of 16,384 entries meets the target here" in withdrawn
+    assert list(_verdicts(_targets(13.0, 0.8, 12.5, 0.019)).values())[:2] == ["met", "met"]
     near = _targets(parallel=13.0, vec=0.8, floor=12.5, share=0.02)
     assert "the dicts alone take 80% of the time a 10x step may take" in "".join(near)
     missing = _targets(parallel=None, vec=None, floor=None, share=None)
-    assert sum("not measured" in r for r in missing) == 3
+    assert sum("not measured" in r for r in missing) == 2
 
 
 def test_grid_target_verdicts():
-    rows = "".join(_grid_targets(batch=2.5, vec=1.1))
-    assert "| 2.50x | met |" in rows and "| 1.10x | not met |" in rows
-    assert "".join(_grid_targets(None, None)).count("not measured") == 2
+    rows = "".join(_grid_targets(batch=2.5, gym_vec=1.9, vec=1.1))
+    assert "| 2.50x | met |" in rows and "| 1.90x | not met |" in rows
+    assert "| 1.10x | not met |" in rows
+    assert "".join(_grid_targets(None, None, None)).count("not measured") == 3
+
+
+def test_step_overheads_split_the_step_into_kernel_python_and_adapter():
+    from benchmarks.step_overheads import batch_shares, vec_env_shares
+
+    b = batch_shares(8, 3)
+    assert 0.0 < b["kernel"] <= b["step"] and b["autoreset"] >= 0.0
+    v = vec_env_shares(8, 3)
+    assert 0.0 <= v["adapter"] <= v["step_wait"]
 
 
 def test_batch_rate_reports_the_rk4_fallback_fraction():
