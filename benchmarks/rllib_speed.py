@@ -5,8 +5,9 @@
 Setting: paper-5.1 (N = 2), PPO with 4,000 agent-steps (2,000 env-steps) per update, 10
 epochs, minibatches of 256, a 64-64 tanh MLP, 1 torch thread. SB3: PPO("MlpPolicy") on
 make_vec_env(16) behind VecNormalize, n_steps = 125, as train.ppo builds it. RLlib
-(train.rllib.build_config): IPPO with 1 and 2 env runners (1 env each), 1 runner with 4
-envs, and MAPPO with 1 runner. Each RLlib row's
+(train.rllib.build_config): IPPO with 1 and 2 env runners (1 env each), 1 runner with 4 and
+with 16 envs, each both as RLlib's loop over env copies and as one TransportBatch
+(train.rllib_batched, --batched), and MAPPO with 1 runner. Each RLlib row's
 agent-steps/s is taken over the iterations after the first (which holds the warm-up); the
 sampling share columns come from RLlib's own timers of the last iteration. Needs the
 `rllib` and `train` extras (make setup-rllib). Writes its section between its markers.
@@ -24,7 +25,16 @@ from benchmarks.report import describe, write_section
 START, END = "<!-- rllib-speed:start -->", "<!-- rllib-speed:end -->"
 SCENARIO = "paper-5.1"
 TRAIN_BATCH, MINIBATCH, EPOCHS = 2000, 256, 10  # env-steps; agent-steps; passes
-ROWS = (("ippo", 1, 1), ("ippo", 2, 1), ("ippo", 1, 4), ("mappo", 1, 1))
+# (algo, env runners, envs per runner, batched: the runner's envs as one TransportBatch)
+ROWS = (
+    ("ippo", 1, 1, False),
+    ("ippo", 2, 1, False),
+    ("ippo", 1, 4, False),
+    ("ippo", 1, 4, True),
+    ("ippo", 1, 16, False),
+    ("ippo", 1, 16, True),
+    ("mappo", 1, 1, False),
+)
 
 
 def sb3_fps(iterations: int) -> tuple[float, float]:
@@ -66,7 +76,7 @@ def sb3_fps(iterations: int) -> tuple[float, float]:
     return work / (time.perf_counter() - start), work / RolloutTimer.seconds
 
 
-def rllib_rates(algo: str, runners: int, envs: int, iterations: int) -> dict:
+def rllib_rates(algo: str, runners: int, envs: int, batched: bool, iterations: int) -> dict:
     """agent-steps/s of training, and the env's share of a runner's sampling time."""
     import ray
 
@@ -74,7 +84,9 @@ def rllib_rates(algo: str, runners: int, envs: int, iterations: int) -> dict:
 
     init_ray(None, runners + 1, {"NUMBA_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"})
     try:
-        config = build_config(algo, SCENARIO, {}, 0, runners, envs, TRAIN_BATCH, MINIBATCH, EPOCHS)
+        config = build_config(
+            algo, SCENARIO, {}, 0, runners, envs, TRAIN_BATCH, MINIBATCH, EPOCHS, batched=batched
+        )
         algorithm = config.build_algo()
         algorithm.train()  # warm-up iteration
         first = _agent_steps(algorithm.train())
@@ -100,6 +112,25 @@ def rllib_rates(algo: str, runners: int, envs: int, iterations: int) -> dict:
     }
 
 
+def _batched_verdict(rows: list[tuple]) -> str:
+    """One sentence: one TransportBatch per runner against RLlib's env copies, per width."""
+    rate = {(algo, r, e, batched): m for algo, r, e, batched, m in rows}
+    parts = []
+    for (algo, r, e, batched), m in rate.items():
+        copies = rate.get((algo, r, e, False))
+        if batched and copies:
+            parts.append(
+                f"{r} x {e}: {m['rate'] / copies['rate']:.2f}x the training rate and "
+                f"{m['sample_rate'] / copies['sample_rate']:.2f}x the sampling rate of the copies"
+            )
+    if not parts:
+        return "No row compares one TransportBatch with RLlib's env copies."
+    return (
+        "One TransportBatch per env runner (train.rllib_batched; `--batched`) against "
+        "RLlib's loop over env copies: " + "; ".join(parts) + "."
+    )
+
+
 def _agent_steps(result: dict) -> int:
     value = result["env_runners"]["num_agent_steps_sampled_lifetime"]
     return int(sum(value.values())) if isinstance(value, dict) else int(value)
@@ -114,7 +145,7 @@ def main(argv: list[str] | None = None) -> None:
 
     load_before = os.getloadavg()
     sb3, sb3_sampling = sb3_fps(args.iterations - 1)
-    rows = [(algo, r, e, rllib_rates(algo, r, e, args.iterations)) for algo, r, e in ROWS]
+    rows = [(*row, rllib_rates(*row, args.iterations)) for row in ROWS]
     load_after = os.getloadavg()
     lines = [
         START,
@@ -124,9 +155,8 @@ def main(argv: list[str] | None = None) -> None:
         f"agent-steps per PPO update, {EPOCHS} epochs, minibatch {MINIBATCH}, 64-64 MLP, "
         f"1 torch thread; Ray {ray.__version__}, local. {describe()}.",
         "",
-        f"Load average (1 min) {load_before[0]:.2f} before, {load_after[0]:.2f} after: the "
-        "machine was shared with other training jobs, so these figures are orders of "
-        "magnitude, not a ranking to three digits.",
+        f"Load average (1 min) {load_before[0]:.2f} before, {load_after[0]:.2f} after (one "
+        "training process makes about 1, a run with an env runner about 2).",
         "",
         "| trainer | env runners x envs | agent-steps/s | ratio to SB3 | sampling share "
         "| agent-steps/s while sampling | env share of sampling |",
@@ -134,9 +164,11 @@ def main(argv: list[str] | None = None) -> None:
         f"| SB3 PPO (make_vec_env, 16 envs) | 1 process | {sb3:,.0f} | 1.00x | "
         f"{sb3 / sb3_sampling:.0%} | {sb3_sampling:,.0f} | |",
     ]
-    for algo, r, e, m in rows:
+    for algo, r, e, batched, m in rows:
+        kind = "one TransportBatch" if batched else "copies"
         lines.append(
-            f"| RLlib {algo.upper()} | {r} x {e} | {m['rate']:,.0f} | {m['rate'] / sb3:.3f}x "
+            f"| RLlib {algo.upper()} | {r} x {e} ({kind}) | {m['rate']:,.0f} | "
+            f"{m['rate'] / sb3:.3f}x "
             f"| {m['sample_share']:.0%} | {m['sample_rate']:,.0f} | {m['env_share']:.0%} |"
         )
     lines += [
@@ -151,11 +183,9 @@ def main(argv: list[str] | None = None) -> None:
         "",
         "On one 2-core machine RLlib is for scale-out, not for speed: its per-step overhead "
         "in the env runner dominates, and a second env runner competes with the learner for "
-        "the same two cores. Replacing the env copies of one runner by one TransportBatch "
-        "would remove at most the env share above; it needs a VectorMultiAgentEnv over "
-        "TransportBatch and an env runner subclass whose make_env builds it (RLlib 2.61's "
-        "MultiAgentEnvRunner builds its vector env with gymnasium's SYNC mode only), and is "
-        "not built.",
+        "the same two cores.",
+        "",
+        _batched_verdict(rows),
         END,
     ]
     body = "\n".join(lines)

@@ -50,3 +50,17 @@ def test_batch_rate_reports_the_rk4_fallback_fraction():
     assert batch_rate(8, 2, 0.03, "rk4")[1] == 1.0
     t_mixed, t_exact, t_rk4, f = path_times(2, 0.03, B=8)
     assert min(t_mixed, t_rk4) > 0.0 and 0.0 <= f <= 1.0
+
+
+def test_rllib_speed_compares_the_batched_runner_with_the_copies_of_the_same_width():
+    from benchmarks.rllib_speed import _batched_verdict
+
+    def m(rate, sample):
+        return {"rate": rate, "sample_rate": sample}
+
+    rows = [("ippo", 1, 4, False, m(300.0, 900.0)), ("ippo", 1, 4, True, m(330.0, 1350.0)),
+            ("ippo", 1, 16, False, m(400.0, 1000.0))]  # fmt: skip
+    text = _batched_verdict(rows)
+    assert "1 x 4: 1.10x the training rate and 1.50x the sampling rate" in text
+    assert "1 x 16" not in text  # no batched row of that width
+    assert "No row" in _batched_verdict(rows[:1])

@@ -219,3 +219,48 @@ def test_benchmark_quick_pipeline_with_rllib_learners(tmp_path):
     result = json.loads((run_dir / "result.json").read_text())
     assert result["run"]["algo"] == "ippo" and result["job"]["learner"] == "ippo"
     assert len(result["episodes"]["return"]) == benchmark.QUICK["episodes"]
+
+
+@pytest.mark.parametrize("critic", ["local", "state"])
+def test_batched_vector_env_matches_rllibs_loop_over_env_copies(critic):
+    """TransportVectorMultiAgentEnv (one TransportBatch) and RLlib's SyncVectorMultiAgentEnv
+    over copies of train.rllib's env give the same observations, rewards and ends, step by
+    step through episode ends and RLlib's next-step autoreset (short episodes, random
+    actions)."""
+    from ray.rllib.env.vector.sync_vector_multi_agent_env import SyncVectorMultiAgentEnv
+
+    from train.rllib_batched import TransportVectorMultiAgentEnv
+
+    config = {"scenario": "ring", "overrides": {"n_agents": 3, "max_steps": 7},
+              "critic": critic, "reward_scale": 0.5}  # fmt: skip
+    B = 4
+    batched = TransportVectorMultiAgentEnv(config, B)
+    copies = SyncVectorMultiAgentEnv([lambda: rllib.make_multi_agent_env(config)] * B)
+    assert batched.single_observation_space == copies.single_observation_space
+    obs_b, _ = batched.reset(seed=5)
+    obs_c, _ = copies.reset(seed=5)
+    rng = np.random.default_rng(0)
+    agents = batched.agents
+    ends = 0
+    for _ in range(20):
+        for b in range(B):
+            for a in agents:
+                np.testing.assert_allclose(obs_b[b][a], obs_c[b][a], rtol=1e-6, atol=1e-6)
+        actions = [{a: rng.uniform(-1, 1, 3).astype(np.float32) for a in agents} for _ in range(B)]
+        obs_b, rew_b, term_b, trunc_b, _ = batched.step(actions)
+        obs_c, rew_c, term_c, trunc_c, _ = copies.step(actions)
+        for b in range(B):
+            assert term_b[b] == term_c[b] and trunc_b[b] == trunc_c[b]
+            for a in agents:
+                assert rew_b[b][a] == pytest.approx(rew_c[b][a], rel=1e-6, abs=1e-9)
+            ends += trunc_b[b]["__all__"] or term_b[b]["__all__"]
+    assert ends >= B  # every environment went through at least one end and reset
+
+
+def test_batched_env_runner_trains_one_iteration(ray_local, tmp_path):
+    run = rllib.train_rllib("mappo", "paper-5.1", tmp_path, seed=0, iterations=1,
+                            env_runners=0, envs_per_runner=4, batched=True, **TINY)  # fmt: skip
+    assert run["batched"] is True and run["timesteps"] > 0
+    policy = rllib.load_rllib_policy(tmp_path)
+    policy.reset(calt_env.parallel_env("paper-5.1").task_spec, n_envs=len(PROBE))
+    assert np.all(np.isfinite(policy.act(PROBE)))

@@ -175,8 +175,10 @@ def build_config(
     epochs: int,
     lr: float = 3e-4,
     reward_scale: float = 1.0,
+    batched: bool = False,
 ):
-    """RLlib PPOConfig of one run."""
+    """RLlib PPOConfig of one run; batched: each env runner steps its environments as one
+    TransportBatch (train.rllib_batched) instead of RLlib's loop over env copies."""
     from ray.rllib.algorithms.ppo import PPOConfig
     from ray.rllib.connectors.env_to_module import MeanStdFilter
     from ray.rllib.core.rl_module.default_model_config import DefaultModelConfig
@@ -212,6 +214,7 @@ def build_config(
         .environment(ENV_NAME, env_config=env_config)
         .framework("torch")
         .env_runners(
+            env_runner_cls=_batched_runner() if batched else None,
             num_env_runners=env_runners,
             num_envs_per_env_runner=envs_per_runner,
             num_cpus_per_env_runner=1,
@@ -240,6 +243,12 @@ def build_config(
         )
         .debugging(seed=seed, log_level="ERROR")
     )
+
+
+def _batched_runner():
+    from train.rllib_batched import BatchedMultiAgentEnvRunner
+
+    return BatchedMultiAgentEnvRunner
 
 
 # --- training -----------------------------------------------------------------------------
@@ -281,6 +290,7 @@ def train_rllib(
     timesteps: int | None = None,
     env_runners: int = 1,
     envs_per_runner: int = 1,
+    batched: bool = False,
     train_batch: int = 2000,
     minibatch: int = 256,
     epochs: int = 10,
@@ -319,7 +329,7 @@ def train_rllib(
     started = init_ray(address, num_cpus or max(1, env_runners) + 1, env_vars)
     config = build_config(
         algo, scenario, overrides, seed, env_runners, envs_per_runner, train_batch,
-        minibatch, epochs, lr, reward_scale,
+        minibatch, epochs, lr, reward_scale, batched,
     )  # fmt: skip
     from torch.utils.tensorboard import SummaryWriter
 
@@ -359,6 +369,7 @@ def train_rllib(
             "env_steps": row.get("env_steps", 0),
             "env_runners": env_runners,
             "envs_per_runner": envs_per_runner,
+            "batched": batched,
             "train_batch": train_batch,
             "minibatch": minibatch,
             "epochs": epochs,
@@ -538,6 +549,11 @@ def main(argv: list[str] | None = None) -> None:
     add_overrides_argument(parser)
     parser.add_argument("--env-runners", type=int, default=1, help="0: sample in the driver")
     parser.add_argument("--envs-per-runner", type=int, default=1)
+    parser.add_argument(
+        "--batched",
+        action="store_true",
+        help="step each runner's envs as one TransportBatch (train.rllib_batched), not copies",
+    )
     parser.add_argument("--iterations", type=int, default=None)
     parser.add_argument("--timesteps", type=int, default=None, help="agent-steps")
     parser.add_argument("--seed", type=int, default=0)
@@ -567,6 +583,7 @@ def main(argv: list[str] | None = None) -> None:
             timesteps=args.timesteps,
             env_runners=args.env_runners,
             envs_per_runner=args.envs_per_runner,
+            batched=args.batched,
             train_batch=args.train_batch,
             minibatch=args.minibatch,
             epochs=args.epochs,

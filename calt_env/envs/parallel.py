@@ -185,20 +185,7 @@ class TransportParallelEnv(ParallelEnv):
         """Global state (float32) for a centralized critic: payload position and velocity,
         v_d, t, then every agent's q (8), end-effector position, velocity and contact force.
         Saturated at +-OBS_LIMIT like the observation; a non-finite entry reads 0."""
-        s = self.sim
-        parts = [
-            s.payload_position[0],
-            s.payload_velocity[0],
-            s.desired_velocity()[0],
-            s.time[:1],
-            s.q[0].ravel(),
-            s.ee_position[0].ravel(),
-            s.ee_velocity[0].ravel(),
-            s.contact_force[0].ravel(),
-        ]
-        state = np.concatenate(parts)  # float64: saturate before float32 could overflow
-        state = np.where(np.isfinite(state), np.clip(state, -OBS_LIMIT, OBS_LIMIT), 0.0)
-        return state.astype(np.float32)  # as the observation: saturated, non-finite reads 0
+        return batch_state(self.sim)[0]
 
     # --- rendering ----------------------------------------------------------------------
     def render(self) -> np.ndarray | None:
@@ -227,3 +214,24 @@ class TransportParallelEnv(ParallelEnv):
             }
             for i, a in enumerate(self.possible_agents)
         }
+
+
+def batch_state(sim) -> np.ndarray:
+    """The global state of every environment of a TransportSim, (B, 13 + 17 N) float32: what
+    ParallelEnv.state() returns for one (payload position and velocity, v_d, t, then every
+    agent's q, end-effector position, velocity and contact force), saturated at +-OBS_LIMIT
+    like the observation, a non-finite entry reading 0."""
+    B = sim.q.shape[0]
+    parts = [
+        sim.payload_position,
+        sim.payload_velocity,
+        sim.desired_velocity(),
+        sim.time[:, None],
+        sim.q.reshape(B, -1),
+        sim.ee_position.reshape(B, -1),
+        sim.ee_velocity.reshape(B, -1),
+        sim.contact_force.reshape(B, -1),
+    ]
+    state = np.concatenate(parts, axis=1)  # float64: saturate before float32 could overflow
+    state = np.where(np.isfinite(state), np.clip(state, -OBS_LIMIT, OBS_LIMIT), 0.0)
+    return state.astype(np.float32)
