@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from calt_env.checks import float_array
 from calt_env.policy import force_feedback_action
 from calt_env.task import TaskSpec
 
@@ -31,7 +32,12 @@ class KnownMassController:
     """
 
     def __init__(self, payload_mass: float | np.ndarray, gain: float | np.ndarray | None = None):
-        self.payload_mass = np.asarray(payload_mass, dtype=float)
+        self.payload_mass = float_array("payload_mass", payload_mass)  # "0.5" is refused
+        if self.payload_mass.ndim > 1:
+            raise ValueError(
+                f"payload_mass: expected a scalar or one mass per environment (B,), got shape "
+                f"{self.payload_mass.shape}"
+            )
         if np.any(self.payload_mass <= 0.0) or not np.all(np.isfinite(self.payload_mass)):
             raise ValueError(f"payload_mass: must be finite and > 0 kg, got {payload_mass!r}")
         self.gain = gain

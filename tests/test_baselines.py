@@ -438,3 +438,13 @@ def test_sb3_predictor_matches_batched_act_and_restarts_on_episode_start():
     np.testing.assert_array_equal(est[[0, 2]], ref.mass_estimates[[0, 2]])
     np.testing.assert_array_equal(est[1], fresh.mass_estimates[0])
     assert not np.array_equal(est[1], ref.mass_estimates[1])
+
+
+@pytest.mark.parametrize(
+    "mass, message",
+    [("0.5", "string"), (None, "expected numbers"), (True, "expected numbers"),
+     (np.ones((2, 2)), "one mass per environment"), (0.0, "> 0 kg"), (np.nan, "> 0 kg")],
+)  # fmt: skip
+def test_known_mass_refuses_a_mass_that_is_not_positive_numbers(mass, message):
+    with pytest.raises(ValueError, match=f"payload_mass: .*{message}"):
+        KnownMassController(mass)
