@@ -39,3 +39,11 @@ def write_section(path: Path, start: str, end: str, body: str) -> None:
     else:
         doc = doc.rstrip("\n") + "\n\n" + body + "\n"
     path.write_text(doc)
+
+
+def publish(body: str, path: Path | None, start: str, end: str) -> None:
+    """Print a benchmark's section (`body`, from `start` to `end`) and, when `path` is given,
+    write it into that markdown file (write_section)."""
+    print(body)
+    if path:
+        write_section(path, start, end, body)

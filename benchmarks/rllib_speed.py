@@ -20,7 +20,7 @@ import os
 import time
 from pathlib import Path
 
-from benchmarks.report import describe, write_section
+from benchmarks.report import describe, publish
 
 START, END = "<!-- rllib-speed:start -->", "<!-- rllib-speed:end -->"
 SCENARIO = "paper-5.1"
@@ -188,10 +188,7 @@ def main(argv: list[str] | None = None) -> None:
         _batched_verdict(rows),
         END,
     ]
-    body = "\n".join(lines)
-    print(body)
-    if args.write:
-        write_section(args.write, START, END, body)
+    publish("\n".join(lines), args.write, START, END)
 
 
 if __name__ == "__main__":

@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 import calt_env
-from benchmarks.report import describe, write_section
+from benchmarks.report import describe, publish
 from calt_env import task_kernel
 from calt_env.cli import CliParser, command_line, positive, run_cli, writable_file
 
@@ -137,10 +137,7 @@ def _run(args: argparse.Namespace, command: str) -> None:
         "",
         END,
     ]
-    report = "\n".join(lines)
-    print(report)
-    if args.write:
-        write_section(args.write, START, END, report)
+    publish("\n".join(lines), args.write, START, END)
 
 
 if __name__ == "__main__":

@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 
 import calt_env
-from benchmarks.report import describe, write_section
+from benchmarks.report import describe, publish
 from calt_env.cli import CliParser, command_line, positive, run_cli, writable_file
 from calt_env.extras import require
 
@@ -425,10 +425,7 @@ def _run(args: argparse.Namespace, command: str) -> None:
         _plot(curves, plot)
         lines += [f"![scaling]({plot.name})", ""]
     lines.append(END)
-    report = "\n".join(lines)
-    print(report)
-    if args.write:
-        write_section(args.write, START, END, report)
+    publish("\n".join(lines), args.write, START, END)
 
 
 def _targets(

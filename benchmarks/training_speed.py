@@ -16,7 +16,7 @@ import argparse
 import time
 from pathlib import Path
 
-from benchmarks.report import describe, write_section
+from benchmarks.report import describe, publish
 
 START, END = "<!-- training-speed:start -->", "<!-- training-speed:end -->"
 
@@ -88,10 +88,7 @@ def main(argv: list[str] | None = None) -> None:
         "Why sb3-contrib's policy is slow, and what FastLstmPolicy changes: docs/training.md.",
         END,
     ]
-    text = "\n".join(lines)
-    print(text)
-    if args.write:
-        write_section(args.write, START, END, text)
+    publish("\n".join(lines), args.write, START, END)
 
 
 if __name__ == "__main__":

@@ -70,6 +70,10 @@ QUICK = dict(
     rllib=dict(envs_per_runner=1, train_batch=256, minibatch=64, epochs=1),
 )  # fmt: skip
 FULL = dict(reps=5_000, tune_episodes=32, tune_grid=None)
+# The share of a setting's budget each learner trains for (1 where absent), and the relative
+# cost of its agent-step, by which the longest jobs are started first.
+BUDGET_SHARE = {"recurrent": RECURRENT_SHARE, **dict.fromkeys(RLLIB_LEARNERS, RLLIB_SHARE)}
+STEP_COST = {"recurrent": 3.0, **dict.fromkeys(RLLIB_LEARNERS, 10.0)}
 
 
 @dataclass(frozen=True)
@@ -468,9 +472,8 @@ def plan(args) -> list[Job]:
     for key in args.only:
         setting = SETTINGS[key]
         for learner in learners_of(key, args.learners):
-            share = {"recurrent": RECURRENT_SHARE, **dict.fromkeys(RLLIB_LEARNERS, RLLIB_SHARE)}
             timesteps = args.timesteps or max(
-                1, int(setting.timesteps * args.scale * share.get(learner, 1.0))
+                1, int(setting.timesteps * args.scale * BUDGET_SHARE.get(learner, 1.0))
             )
             hp = tuned_hyperparameters(key, learner)
             if args.quick and learner in RLLIB_LEARNERS:
@@ -492,8 +495,7 @@ def plan(args) -> list[Job]:
                         reuse=args.reuse,
                     )
                 )
-    cost = {"recurrent": 3.0, **dict.fromkeys(RLLIB_LEARNERS, 10.0)}
-    return sorted(jobs, key=lambda j: -j.timesteps * cost.get(j.learner, 1.0))
+    return sorted(jobs, key=lambda j: -j.timesteps * STEP_COST.get(j.learner, 1.0))
 
 
 def run_jobs(jobs: list[Job], workers: int) -> tuple[list[dict], list[float]]:

@@ -112,14 +112,22 @@ def tuned_hyperparameters(key: str, learner: str, path: Path = HYPERPARAMETERS) 
     learner gets RLLIB_HYPERPARAMETERS (train.tune tunes SB3 only)."""
     if learner in RLLIB_LEARNERS:
         return dict(RLLIB_HYPERPARAMETERS)
-    if not path.exists():
+    found = _sb3_entry(key, learner, path)
+    if found is None:
         return {}
-    table = json.loads(path.read_text())
+    table, name = found
+    return dict(_resolve(table, key, name)["params"])
+
+
+def _sb3_entry(key: str, learner: str, path: Path) -> tuple[dict, str] | None:
+    """(the hyperparameter table, the learner whose entry of setting `key` serves `learner`:
+    its own, else another SB3 learner's), or None where the setting has no entry."""
+    table = json.loads(path.read_text()) if path.exists() else {}
     entries = table.get(key, {})
     for name in (learner, *LEARNERS):
         if name in entries:
-            return dict(_resolve(table, key, name)["params"])
-    return {}
+            return table, name
+    return None
 
 
 def _resolve(table: dict, key: str, learner: str) -> dict:
@@ -143,12 +151,13 @@ def hyperparameter_source(key: str, learner: str, path: Path = HYPERPARAMETERS) 
     """Where tuned_hyperparameters(key, learner) comes from, in words, for the tables."""
     if learner in RLLIB_LEARNERS:
         return "train.protocol.RLLIB_HYPERPARAMETERS (untuned)"
-    table = json.loads(path.read_text()) if path.exists() else {}
-    entries = table.get(key, {})
-    for name in (learner, *LEARNERS):
-        if name in entries:
-            if "same_as" in entries[name]:
-                other_key, other_learner = entries[name]["same_as"]
-                return f"tuned on ({other_key}) for {LEARNERS[other_learner]}, not on this setting"
-            return f"tuned on this setting for {LEARNERS[name]}"
-    return "train.ppo.PPOSettings' defaults (untuned)"
+    found = _sb3_entry(key, learner, path)
+    if found is None:
+        return "train.ppo.PPOSettings' defaults (untuned)"
+    table, name = found
+    same_as = table[key][name].get("same_as")
+    if same_as is None:
+        return f"tuned on this setting for {LEARNERS[name]}"
+    _resolve(table, key, name)  # a broken link is named here too
+    other_key, other_learner = same_as
+    return f"tuned on ({other_key}) for {LEARNERS[other_learner]}, not on this setting"

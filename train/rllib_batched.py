@@ -22,10 +22,9 @@ from ray.rllib.env.multi_agent_env import MultiAgentEnv
 from ray.rllib.env.multi_agent_env_runner import MultiAgentEnvRunner
 from ray.rllib.env.vector.vector_multi_agent_env import VectorMultiAgentEnv
 
-import calt_env
 from calt_env import scenarios
 from calt_env.batch import TransportBatch
-from calt_env.envs.parallel import batch_state
+from calt_env.envs.parallel import agent_names, batch_state
 from calt_env.task import observation_space
 
 
@@ -54,7 +53,7 @@ class TransportVectorMultiAgentEnv(VectorMultiAgentEnv):
         self.num_envs = num_envs
         self.with_state = env_config.get("critic", "local") == "state"
         self.reward_scale = float(env_config.get("reward_scale", 1.0))
-        self.agents = list(calt_env.parallel_env(scenario, **overrides).possible_agents)
+        self.agents = agent_names(self.batch.config.n_agents)  # the ParallelEnv's names
         state_dim = batch_state(self.batch.sim).shape[1] if self.with_state else 0
         obs_dim = self.batch.spec.obs_dim + state_dim
         self.envs = [_Spaces(self.agents, obs_dim) for _ in range(num_envs)]
