@@ -138,6 +138,9 @@ class TransportConfig:
     max_roll: float = math.pi / 3  # rad
     # --- optional observation fields ------------------------------------------------------
     observe_configuration: bool = False  # append q_i (8)
+    # append the agent's own angles q_i[3:8] = (psi, theta, phi, eta1, eta2) (5, rad): the
+    # attitude an IMU and the joint angles encoders measure, without the drifting position
+    observe_attitude: bool = False
     observe_time: bool = False  # append t (1)
     # append the running integral of the agent's own velocity error, int (x_i' - v_d) dt
     # (3, m): memory for a memoryless policy (the adaptive law is integral action on it)
@@ -263,6 +266,7 @@ class TransportConfig:
             set_(self, name, _positive(name, getattr(self, name), allow_zero=allow_zero))
         for name in (
             "observe_configuration",
+            "observe_attitude",
             "observe_time",
             "observe_velocity_error_integral",
         ):

@@ -23,6 +23,9 @@ from calt_env.task_kernel import (  # noqa: F401 (re-exported)
 )
 
 # Termination reasons, as codes (B,) and their names; 0 means the episode goes on.
+# The slice of q_i = (x, y, z, psi, theta, phi, eta1, eta2) the `attitude` field observes.
+ATTITUDE = slice(3, 8)
+
 REASONS = (
     None,
     "deformation_limit",  # the payload is torn loose
@@ -52,6 +55,8 @@ def observation_layout(config: TransportConfig) -> dict[str, slice]:
     ]
     if config.observe_configuration:
         fields.append(("configuration", 8))
+    if config.observe_attitude:
+        fields.append(("attitude", ATTITUDE.stop - ATTITUDE.start))
     if config.observe_time:
         fields.append(("time", 1))
     if config.observe_velocity_error_integral:
@@ -138,6 +143,7 @@ class TransportTask:
                     "configuration",
                     "time",
                     "velocity_error_integral",
+                    "attitude",
                 )
             ],
             dtype=np.int64,

@@ -66,7 +66,7 @@ def observe_env(b, row, sim, v_d, noise, task, obs):
     q, velocity, force, time, integral = sim
     squeeze, layout, has_noise = task[0], task[1], task[4]
     o_vel, o_force, o_vd, o_sq = layout[0], layout[1], layout[2], layout[3]
-    o_q, o_t, o_int = layout[4], layout[5], layout[6]
+    o_q, o_t, o_int, o_att = layout[4], layout[5], layout[6], layout[7]
     for n in range(q.shape[1]):
         for k in range(3):
             obs[b, n, o_vel + k] = _saturate(velocity[b, n, k])
@@ -78,6 +78,9 @@ def observe_env(b, row, sim, v_d, noise, task, obs):
         if o_q >= 0:
             for k in range(8):
                 obs[b, n, o_q + k] = _saturate(q[b, n, k])
+        if o_att >= 0:
+            for k in range(5):  # q[3:8]: psi, theta, phi, eta1, eta2 (task.ATTITUDE)
+                obs[b, n, o_att + k] = _saturate(q[b, n, 3 + k])
         if o_t >= 0:
             obs[b, n, o_t] = _saturate(time[b])
         if o_int >= 0:
@@ -213,9 +216,9 @@ def step(action, scale, clipped, command, physics, state, derived, extra, task, 
              v_d(t) (B, 3), v_d(t + dt) (B, 3),
              time (B,) s and steps (B,) int64, both advanced here, force noise (B, N, 3),
              dt s, max_steps);
-    task = (squeeze setpoints (N, 2) N, layout (7,) int64: offsets of velocity, force, v_d,
-            squeeze, configuration, time, integral (-1 when absent), weights (6,): payload,
-            agent, squeeze, action, termination penalty, max_step_cost, limits (3,):
+    task = (squeeze setpoints (N, 2) N, layout (8,) int64: offsets of velocity, force, v_d,
+            squeeze, configuration, time, integral, attitude (-1 when absent), weights (6,):
+            payload, agent, squeeze, action, termination penalty, max_step_cost, limits (3,):
             max_deformation m, max_roll rad, min_separation m, has_noise);
     out = (obs (B, N, obs_dim) float32, reward (B, N), reason (B,) int64: MAX_STEPS when
            the episode reached max_steps without terminating).

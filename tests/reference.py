@@ -139,6 +139,8 @@ def task_observe(config, sim, noise: np.ndarray) -> np.ndarray:
     obs[..., layout["squeeze_setpoint"]] = np.asarray(config.squeeze_setpoints)
     if config.observe_configuration:
         obs[..., layout["configuration"]] = sim.q
+    if config.observe_attitude:
+        obs[..., layout["attitude"]] = sim.q[..., 3:8]
     if config.observe_time:
         obs[..., layout["time"]] = sim.time[:, None, None]
     if config.observe_velocity_error_integral:

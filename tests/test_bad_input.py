@@ -51,6 +51,7 @@ def _rejects(field: str, **kw) -> str:
         ("observe_time", "yes"),
         ("observe_time", 1),
         ("observe_configuration", None),
+        ("observe_attitude", "yes"),
         ("observe_velocity_error_integral", np.float64(1.0)),
         ("contact_model", ["linear"]),
         ("contact_model", {"linear": 1}),

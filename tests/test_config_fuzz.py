@@ -83,6 +83,7 @@ SCALARS = {
     "min_separation": st.floats(0.0, 0.5),
     "max_roll": _positive(0.1, 3.0),
     "observe_configuration": st.booleans(),
+    "observe_attitude": st.booleans(),
     "observe_time": st.booleans(),
     "observe_velocity_error_integral": st.booleans(),
 }

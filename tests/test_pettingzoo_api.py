@@ -174,29 +174,24 @@ def test_zero_action_truncates_at_max_steps(case):
 
 
 # --- obs_layout ------------------------------------------------------------------------------
+OPTIONAL_FIELDS = {  # config flag -> (layout name, size)
+    "observe_configuration": ("configuration", 8),
+    "observe_attitude": ("attitude", 5),
+    "observe_time": ("time", 1),
+}
+
+
 @pytest.mark.parametrize(
-    ("observe_configuration", "observe_time"),
-    [(False, False), (True, False), (False, True), (True, True)],
-)
-def test_obs_layout_covers_observation(observe_configuration, observe_time):
-    env = calt_env.parallel_env(
-        "paper-5.1", observe_configuration=observe_configuration, observe_time=observe_time
-    )
+    "flags",
+    [(), ("observe_configuration",), ("observe_attitude",), ("observe_time",),
+     tuple(OPTIONAL_FIELDS)],
+)  # fmt: skip
+def test_obs_layout_covers_observation(flags):
+    env = calt_env.parallel_env("paper-5.1", **{flag: True for flag in flags})
     layout = env.obs_layout
-    expected = ["velocity", "contact_force", "desired_velocity", "squeeze_setpoint"]
-    if observe_configuration:
-        expected.append("configuration")
-    if observe_time:
-        expected.append("time")
-    assert set(layout) == set(expected)
-    sizes = {
-        "velocity": 3,
-        "contact_force": 3,
-        "desired_velocity": 3,
-        "squeeze_setpoint": 2,
-        "configuration": 8,
-        "time": 1,
-    }
+    sizes = {"velocity": 3, "contact_force": 3, "desired_velocity": 3, "squeeze_setpoint": 2}
+    sizes.update(OPTIONAL_FIELDS[flag] for flag in flags)
+    assert set(layout) == set(sizes)
     dim = env.observation_space(env.possible_agents[0]).shape[0]
     covered = np.zeros(dim, dtype=int)
     for name, sl in layout.items():
@@ -228,9 +223,12 @@ def test_obs_layout_covers_observation(observe_configuration, observe_time):
         np.testing.assert_array_equal(
             obs[layout["squeeze_setpoint"]], f32(env.config.squeeze_setpoints[i])
         )
-        if observe_configuration:
+        if "configuration" in layout:
             np.testing.assert_array_equal(obs[layout["configuration"]], f32(sim.q[0, i]))
-        if observe_time:
+        if "attitude" in layout:  # psi, theta, phi, eta1, eta2: the roll is q[5]
+            np.testing.assert_array_equal(obs[layout["attitude"]], f32(sim.q[0, i, 3:8]))
+            assert obs[layout["attitude"]][2] == f32(sim.q[0, i, 5])
+        if "time" in layout:
             np.testing.assert_allclose(obs[layout["time"]], [5 * env.config.dt], rtol=1e-6)
 
 

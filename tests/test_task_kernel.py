@@ -22,6 +22,7 @@ CASES = {
         scenario="randomized",
         force_noise=0.3,
         observe_configuration=True,
+        observe_attitude=True,
         observe_time=True,
         observe_velocity_error_integral=True,
         max_steps=7,

@@ -599,7 +599,10 @@ def write_doc(
             "episode. Settled: the share of episodes whose payload velocity enters and stays in "
             "max(5 % |v_d|, 0.01 m/s); settling averages those that settled. Success: no "
             "termination.",
-            "- **Learners.** PPO (SB3) with one policy shared by the agents, local observations; "
+            "- **Learners.** PPO (SB3) with one policy shared by the agents, local observations "
+            "(on the paper's (x, y, roll) inverse these include the agent's own angles, "
+            "observe_attitude: there a roll drifting to max_roll ends the episode, and a policy "
+            "blind to it suicided on (d); train.protocol says more); "
             "each section names where its hyperparameters come from (train/hyperparameters.json, "
             "written by python -m train.tune, else train.ppo.PPOSettings' defaults)."
             + (

@@ -78,13 +78,23 @@ class Setting:
     timesteps: int = 500_000
 
 
-# (b) uses the quadrotor-altitude inverse: with the paper's (x, y, roll) the arm cannot reach
-# far enough down for heavy payloads, for any controller (docs/paper.md, "A limit of the
-# kinematic level").
+# The settings on the paper's (x, y, roll) inverse let each agent observe its own angles
+# (observe_attitude: psi, theta, phi and the two joints, what an IMU and joint encoders
+# measure). There a steady vertical end-effector velocity turns the roll without bound, and
+# the episode ends at max_roll: without the roll in the observation that end cannot be seen
+# coming. On (d) with the local observation alone, PPO + integral seed 1 and RecurrentPPO
+# seed 4 lifted the payload until every test episode ended at the roll limit, between steps
+# 372 and 501 of 500 (success 0 % and 20 %); with the angles observed, the same seeds
+# trained to 100 % on the validation episodes (returns -41 and -58).
+# (b) uses the quadrotor-altitude inverse, which moves positions only, so its angles stay at
+# their initial values and observing them would add nothing. It does so because with the
+# paper's (x, y, roll) the arm cannot reach far enough down for heavy payloads, for any
+# controller (docs/paper.md, "A limit of the kinematic level").
+ATTITUDE = {"observe_attitude": True}
 SETTINGS = {
     s.key: s
     for s in (
-        Setting("a", "paper-5.1, fixed mass 0.5 kg", "paper-5.1", dict(VARIETY), 300_000),
+        Setting("a", "paper-5.1, fixed mass 0.5 kg", "paper-5.1", {**VARIETY, **ATTITUDE}, 300_000),
         Setting(
             "b",
             "unknown mass 0.2-2 kg (paper-5.1, altitude inverse)",
@@ -92,8 +102,8 @@ SETTINGS = {
             {"payload_mass": (0.2, 2.0), "inverse_coordinates": (0, 1, 2), **VARIETY},
             1_000_000,
         ),
-        Setting("c", "the 5.2 turn", "paper-5.2", dict(VARIETY), 600_000),
-        Setting("d", "N = 4 ring", "ring", {"n_agents": 4, **VARIETY}, 600_000),
+        Setting("c", "the 5.2 turn", "paper-5.2", {**VARIETY, **ATTITUDE}, 600_000),
+        Setting("d", "N = 4 ring", "ring", {"n_agents": 4, **VARIETY, **ATTITUDE}, 600_000),
     )
 }
 
