@@ -175,6 +175,21 @@ def test_rllib_learners_run_on_their_settings_only():
     assert benchmark.learners_of(inside, ["none", "ippo"]) == ["none", "ippo"]
 
 
+def test_each_learner_trains_for_its_share_of_the_setting_budget():
+    from train import benchmark
+
+    args = benchmark.parse_args(["--only", "b,d", "--seeds", "1", "--learners", "none,recurrent"])
+    steps = {(job.setting, job.learner): job.timesteps for job in benchmark.plan(args)}
+    for key in ("b", "d"):
+        budget = protocol.SETTINGS[key].timesteps
+        assert steps[key, "none"] == budget
+        assert steps[key, "recurrent"] == int(budget * protocol.RECURRENT_SHARE)
+        for learner in protocol.RLLIB_LEARNERS:
+            assert benchmark.budget_share(key, learner) == protocol.RLLIB_SHARE[key]
+    assert protocol.RLLIB_SHARE["d"] > protocol.RLLIB_SHARE["b"]
+    assert set(protocol.RLLIB_SETTINGS) == set(protocol.RLLIB_SHARE) <= set(protocol.SETTINGS)
+
+
 def test_benchmark_refuses_a_learner_that_would_run_nowhere(capsys):
     from train import benchmark
 

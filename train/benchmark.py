@@ -8,8 +8,8 @@ The protocol (train/protocol.py):
   * learners: PPO memoryless, PPO with the velocity-error integral observation, RecurrentPPO
     (SB3; hyperparameters from train/hyperparameters.json, python -m train.tune, where an
     entry names them, else train.ppo.PPOSettings' defaults), and RLlib's IPPO and MAPPO
-    (train.rllib; on RLLIB_SETTINGS only, with RLLIB_SHARE of the budget; they need the
-    `rllib` extra, i.e. run this from .venv-rllib);
+    (train.rllib; on the settings of RLLIB_SHARE only, with that share of the budget; they
+    need the `rllib` extra, i.e. run this from .venv-rllib);
   * TRAIN_SEEDS training runs per (setting, learner); the final policy of each is scored on
     the TEST_SEED held-out episodes, the same ones every scripted controller is scored on;
     learning curves and the tuned reference's gain use the VALIDATION_SEED episodes;
@@ -70,10 +70,15 @@ QUICK = dict(
     rllib=dict(envs_per_runner=1, train_batch=256, minibatch=64, epochs=1),
 )  # fmt: skip
 FULL = dict(reps=5_000, tune_episodes=32, tune_grid=None)
-# The share of a setting's budget each learner trains for (1 where absent), and the relative
-# cost of its agent-step, by which the longest jobs are started first.
-BUDGET_SHARE = {"recurrent": RECURRENT_SHARE, **dict.fromkeys(RLLIB_LEARNERS, RLLIB_SHARE)}
+# The relative cost of each learner's agent-step, by which the longest jobs start first.
 STEP_COST = {"recurrent": 3.0, **dict.fromkeys(RLLIB_LEARNERS, 10.0)}
+
+
+def budget_share(key: str, learner: str) -> float:
+    """The share of setting `key`'s budget that `learner` trains for."""
+    if learner in RLLIB_LEARNERS:
+        return RLLIB_SHARE[key]
+    return RECURRENT_SHARE if learner == "recurrent" else 1.0
 
 
 @dataclass(frozen=True)
@@ -473,7 +478,7 @@ def plan(args) -> list[Job]:
         setting = SETTINGS[key]
         for learner in learners_of(key, args.learners):
             timesteps = args.timesteps or max(
-                1, int(setting.timesteps * args.scale * BUDGET_SHARE.get(learner, 1.0))
+                1, int(setting.timesteps * args.scale * budget_share(key, learner))
             )
             hp = tuned_hyperparameters(key, learner)
             if args.quick and learner in RLLIB_LEARNERS:
@@ -611,7 +616,9 @@ def write_doc(
                 "train.rllib_module.LOG_STD_INIT, train.protocol.RLLIB_HYPERPARAMETERS "
                 "(untuned; rewards scaled by its reward_scale), observations through RLlib's "
                 "MeanStdFilter, and a share of the "
-                f"setting's budget (RLLIB_SHARE = {RLLIB_SHARE:g}; each section gives the "
+                "setting's budget (train.protocol.RLLIB_SHARE: "
+                + ", ".join(f"{k} {v:.2g}" for k, v in RLLIB_SHARE.items())
+                + "; each section gives the "
                 "agent-steps per run)."
                 if rllib
                 else ""

@@ -28,20 +28,24 @@ LEARNERS = {  # SB3 learners, named by train.ppo's --memory option
     "recurrent": "RecurrentPPO (LSTM)",
 }
 # RLlib learners (train.rllib, the `rllib` extra), named by its --algo option; they run on
-# RLLIB_SETTINGS only, with RLLIB_SHARE of each setting's budget and RLLIB_HYPERPARAMETERS.
+# the settings of RLLIB_SHARE only, with that share of the setting's budget and
+# RLLIB_HYPERPARAMETERS.
 RLLIB_LEARNERS = {
     "ippo": "RLlib IPPO (local critic)",
     "mappo": "RLlib MAPPO (critic: local obs + env.state())",
 }
 ALL_LEARNERS = {**LEARNERS, **RLLIB_LEARNERS}
-RLLIB_SETTINGS = ("b", "d")
 # RecurrentPPO trains at about a third of PPO's agent-steps/s here (docs/benchmarks.md); in
 # the benchmark it gets this share of each setting's budget, so that the whole protocol runs
 # in the time stated there. The table says so.
 RECURRENT_SHARE = 0.5
 # RLlib's PPO trains at a fraction of SB3's agent-steps/s on one machine (its per-step env
-# runner overhead; docs/benchmarks.md, "RLlib beside SB3"); it gets this share of the budget.
-RLLIB_SHARE = 0.1
+# runner overhead; docs/benchmarks.md, "RLlib beside SB3"); it gets this share of the budget
+# of each setting it runs on: 100k agent-steps on (b), 200k on (d). On (d) a tenth (60k)
+# left IPPO at 80 % success and MAPPO at 24 %; one IPPO seed trained for 200k with the
+# attitude observed reached 98 % on the test episodes.
+RLLIB_SHARE = {"b": 0.1, "d": 1 / 3}
+RLLIB_SETTINGS = tuple(RLLIB_SHARE)
 # train.rllib.train_rllib's PPO settings for the benchmark: sampling in the learner's own
 # process (0 env runners, one core per run, as the SB3 runs have), 8 envs stepped together;
 # rewards x 0.01, since RLlib has no reward normalization and a termination costs thousands
