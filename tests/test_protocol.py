@@ -227,7 +227,8 @@ def test_the_shipped_hyperparameter_file_resolves_for_every_setting_and_learner(
 
 def test_reuse_takes_only_a_run_trained_as_the_job_asks():
     """A job compared with its own JSON round trip is the same (test episodes aside: a
-    reused run is scored again); another budget or hyperparameter is not."""
+    reused run is scored again); another budget, hyperparameter, scenario or config override
+    of the setting (its definition changed since the run) is not."""
     from dataclasses import asdict, replace
 
     from train import benchmark
@@ -237,8 +238,14 @@ def test_reuse_takes_only_a_run_trained_as_the_job_asks():
         hyperparameters={"learning_rate": 1e-3, "net_width": 128}, eval_freq=100,
         eval_episodes=4, test_episodes=10, reuse=True,
     )  # fmt: skip
-    stored = json.loads(json.dumps(asdict(job)))
-    assert benchmark._same_job(stored, asdict(replace(job, test_episodes=50, reuse=False)))
-    assert not benchmark._same_job(stored, asdict(replace(job, timesteps=2000)))
+    setting = protocol.SETTINGS["b"]
+    run = {"scenario": setting.scenario, "overrides": dict(setting.overrides)}
+    stored = json.loads(json.dumps({"job": asdict(job), "run": run}))
+    assert benchmark._same_job(stored, asdict(replace(job, test_episodes=50, reuse=False)), setting)
+    assert not benchmark._same_job(stored, asdict(replace(job, timesteps=2000)), setting)
     other = replace(job, hyperparameters={"learning_rate": 3e-4, "net_width": 128})
-    assert not benchmark._same_job(stored, asdict(other))
+    assert not benchmark._same_job(stored, asdict(other), setting)
+    changed = replace(setting, overrides={**setting.overrides, "observe_attitude": True})
+    assert not benchmark._same_job(stored, asdict(job), changed)
+    assert not benchmark._same_job(stored, asdict(job), replace(setting, scenario="ring"))
+    assert not benchmark._same_job({"job": stored["job"]}, asdict(job), setting)  # no run.json

@@ -115,7 +115,7 @@ def run_job(job: Job) -> dict[str, Any]:
     stored = None
     if job.reuse and result_path.exists():
         stored = json.loads(result_path.read_text())
-        if not _same_job(stored["job"], asdict(job)):
+        if not _same_job(stored, asdict(job), setting):
             stored = None
     start = time.perf_counter()
     if stored is None:
@@ -151,17 +151,26 @@ def load_job_policy(job: Job):
     return load_policy(job.run_dir)
 
 
-def _same_job(stored: dict, job: dict) -> bool:
-    """True when a stored run was trained as `job` would be: the same setting, learner, seed,
-    budget, hyperparameters and curve evaluations (both sides as JSON gives them back). Only
-    then does --reuse take it; the test episodes do not matter, as a reused run is scored
-    again."""
+def _same_job(stored: dict, job: dict, setting: Setting) -> bool:
+    """True when a stored result (result.json: its job and its run's run.json) was trained as
+    `job` on `setting` would be: the same setting, learner, seed, budget, hyperparameters and
+    curve evaluations, and the same scenario and config overrides (a setting whose
+    definition changed is trained again), both sides as JSON gives them back. Only then does
+    --reuse take it; the test episodes do not matter, as a reused run is scored again."""
     ignore = ("reuse", "run_dir", "test_episodes")
 
     def key(values: dict) -> str:
         return json.dumps({k: v for k, v in values.items() if k not in ignore}, sort_keys=True)
 
-    return key(stored) == key(json.loads(json.dumps(job)))
+    def as_json(value) -> str:
+        return json.dumps(json.loads(json.dumps(value)), sort_keys=True)
+
+    run = stored.get("run", {})
+    return (
+        key(stored["job"]) == key(json.loads(json.dumps(job)))
+        and run.get("scenario") == setting.scenario
+        and as_json(run.get("overrides")) == as_json(setting.overrides)
+    )
 
 
 def train_sb3_job(job: Job, setting: Setting):
