@@ -10,8 +10,8 @@ Measures, in this one process:
      simple_spread (optional: skipped with a message when vmas / mpe2 are not installed);
   4. PPO training fps on make_vec_env against SuperSuit's path;
   5. the per-agent-step time of TransportBatch.step on one thread with each physics path
-     (propagator "exact", which falls back to RK4 per environment and step where the closed
-     form does not hold, and "rk4"), and the fraction of steps that fell back to RK4 under
+     (propagator "exact", which hands an agent to RK4 sub-steps where its closed form does
+     not hold, and "rk4"), and the share of steps and agent-steps on RK4 under
      the random actions (also per B, N in the batched table).
 It prints a table with the ratios and writes it, with a scaling plot, between this
 command's markers in --write. Thread counts of torch and numpy are recorded.
@@ -97,9 +97,13 @@ def parallel_env_rate(n_agents: int, mode: str, budget: float) -> float:
     return rate(step, 1.0, budget)
 
 
-def batch_rate(B: int, N: int, budget: float, propagator: str = "exact") -> tuple[float, float]:
+def batch_rate(
+    B: int, N: int, budget: float, propagator: str = "exact", scale: float = 1.0
+) -> tuple[float, dict[str, float]]:
     """(agent-steps/s of TransportBatch.step, ended environments reset by autoreset(); the
-    fraction of environment-steps that took the RK4 path, warm-up included)."""
+    paths its steps took, warm-up included: the fractions of environment-steps all in closed
+    form ("exact"), some agents on RK4 ("mixed"), all on RK4 ("rk4"), and of agent-steps on
+    RK4 sub-steps ("rk4_agents")). Actions uniform in [-scale, scale]."""
     from calt_env.batch import TransportBatch
     from calt_env.physics import kernel
 
@@ -107,7 +111,7 @@ def batch_rate(B: int, N: int, budget: float, propagator: str = "exact") -> tupl
     batch = TransportBatch(config, B)
     batch.reset(0)
     rng = np.random.default_rng(0)
-    actions = _cycle([rng.uniform(-1.0, 1.0, (B, N, 3)) for _ in range(POOL)])
+    actions = _cycle([rng.uniform(-scale, scale, (B, N, 3)) for _ in range(POOL)])
 
     def step():
         out = batch.step(actions())
@@ -119,26 +123,46 @@ def batch_rate(B: int, N: int, budget: float, propagator: str = "exact") -> tupl
     counts[:] = 0
     per_second = rate(step, B * N, budget)
     total = counts.sum(axis=0)
-    return per_second, float(total[kernel.RK4] / max(total.sum(), 1))
+    steps = max(int(total[[kernel.EXACT, kernel.RK4, kernel.MIXED]].sum()), 1)
+    paths = {
+        "exact": total[kernel.EXACT] / steps,
+        "mixed": total[kernel.MIXED] / steps,
+        "rk4": total[kernel.RK4] / steps,
+        "rk4_agents": total[kernel.RK4_AGENTS] / (steps * N),
+    }
+    return per_second, {k: float(v) for k, v in paths.items()}
 
 
-def path_times(N: int, budget: float, B: int = 1024) -> tuple[float, float, float, float]:
-    """Per-agent-step time (ns) of TransportBatch.step on one numba thread, ring, B
-    environments of N agents, random actions: (propagator "exact" as run, i.e. with its
-    fallbacks; the exact path alone, (t_run - f t_rk4) / (1 - f); "rk4"; the fallback
-    fraction f of the "exact" run)."""
+# Actions of this scale keep the ring's arms away from their singularity, so that every step
+# of the exact propagator takes its closed form: the two paths timed on the same inputs.
+SMALL_ACTIONS = 0.05
+
+
+def path_times(N: int, budget: float, B: int = 1024) -> dict[str, float]:
+    """Per-agent-step times (ns) of TransportBatch.step on one numba thread, ring, B
+    environments of N agents: under SMALL_ACTIONS, where the exact propagator always takes
+    its closed form ("exact", "rk4_small": the two paths on the same inputs), and under the
+    random actions ("as_run": the exact propagator with its RK4 agents, "rk4"), with the
+    share of agent-steps the random actions put on RK4 ("rk4_agents")."""
     import numba
 
     threads_before = numba.get_num_threads()
     numba.set_num_threads(1)
     try:
-        mixed, fraction = batch_rate(B, N, budget, "exact")
+        small, small_paths = batch_rate(B, N, budget, "exact", SMALL_ACTIONS)
+        rk4_small, _ = batch_rate(B, N, budget, "rk4", SMALL_ACTIONS)
+        as_run, paths = batch_rate(B, N, budget, "exact")
         rk4, _ = batch_rate(B, N, budget, "rk4")
     finally:
         numba.set_num_threads(threads_before)
-    t_mixed, t_rk4 = 1e9 / mixed, 1e9 / rk4
-    t_exact = (t_mixed - fraction * t_rk4) / (1.0 - fraction) if fraction < 1.0 else float("nan")
-    return t_mixed, t_exact, t_rk4, fraction
+    return {
+        "exact": 1e9 / small,
+        "rk4_small": 1e9 / rk4_small,
+        "small_exact_share": small_paths["exact"],
+        "as_run": 1e9 / as_run,
+        "rk4": 1e9 / rk4,
+        "rk4_agents": paths["rk4_agents"],
+    }
 
 
 def info_floor_rate(B: int, N: int, budget: float) -> float:
@@ -341,17 +365,19 @@ def _run(args: argparse.Namespace, command: str) -> None:
         "",
         "| B | N | TransportBatch | gymnasium.make_vec | make_vec_env | VMAS transport"
         " | batch / VMAS | make_vec / VMAS | make_vec_env / VMAS | info floor / VMAS"
-        " | RK4 fallback |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+        " | steps not all exact | agent-steps on RK4 |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     batch_ratios: list[float] = []
     vec_ratios: list[float] = []
     gym_ratios: list[float] = []
     fallback: list[float] = []
+    agent_fallback: list[float] = []
     for N in AGENTS:
         for B in BATCHES:
-            ours, rk4_fraction = batch_rate(B, N, budget)
-            fallback.append(rk4_fraction)
+            ours, paths = batch_rate(B, N, budget)
+            fallback.append(1.0 - paths["exact"])
+            agent_fallback.append(paths["rk4_agents"])
             gym_vec = gym_vec_rate(B, N, budget)
             vec = vec_env_rate(B, N, budget)
             floor = info_floor_rate(B, N, budget)
@@ -370,29 +396,35 @@ def _run(args: argparse.Namespace, command: str) -> None:
             floor_ratio = f"{floor / peer:.1f}x" if peer else "-"
             lines.append(
                 f"| {B} | {N} | {ours:,.0f} | {gym_vec:,.0f} | {vec:,.0f} | {peer_text}"
-                f" | {batch_ratio} | {gym_ratio} | {ratio} | {floor_ratio} | {rk4_fraction:.2%} |"
+                f" | {batch_ratio} | {gym_ratio} | {ratio} | {floor_ratio}"
+                f" | {fallback[-1]:.2%} | {agent_fallback[-1]:.2%} |"
             )
             print(lines[-1], flush=True)
     lines += [
         "",
-        "RK4 fallback: the fraction of environment-steps the exact velocity-level propagator"
-        " handed to the RK4 sub-steps (docs/physics.md), under the random actions; over the"
-        f" grid {min(fallback):.2%} to {max(fallback):.2%}.",
+        "The exact velocity-level propagator (docs/physics.md) moves each agent in closed form"
+        " where that holds and hands the others to RK4 sub-steps, under the random actions:"
+        " steps not all exact, the share of environment-steps with at least one agent on RK4,"
+        f" {min(fallback):.2%} to {max(fallback):.2%} over the grid; agent-steps on RK4, the"
+        f" share of agents there, {min(agent_fallback):.2%} to {max(agent_fallback):.2%}.",
         "",
         "### Per-agent-step time of each physics path, one thread (ring, B = 1024)",
         "",
-        'TransportBatch.step with numba on one thread, random actions. "exact": the'
-        ' propagator as run, RK4 fallbacks included; "exact path": the closed-form steps'
-        " alone, (t - f t_RK4) / (1 - f), f the fallback fraction.",
+        f"TransportBatch.step with numba on one thread. Actions uniform in +-{SMALL_ACTIONS:g}:"
+        " the arms stay off their singularity and the exact propagator takes its closed form"
+        " at every step (share given), so both paths run on the same inputs. Random actions:"
+        " the exact propagator as run, with its agents on RK4, beside RK4 alone.",
         "",
-        "| N | exact (as run), ns | exact path, ns | RK4, ns | RK4 / exact path | fallback |",
-        "| --- | --- | --- | --- | --- | --- |",
+        "| N | exact path, ns | RK4, ns | RK4 / exact | closed-form steps |"
+        " random actions: exact as run, ns | RK4, ns | RK4 / exact | agent-steps on RK4 |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     for N in AGENTS:
-        t_mixed, t_exact, t_rk4, fraction = path_times(N, budget)
+        t = path_times(N, budget)
         lines.append(
-            f"| {N} | {t_mixed:.0f} | {t_exact:.0f} | {t_rk4:.0f} | {t_rk4 / t_exact:.2f}x"
-            f" | {fraction:.2%} |"
+            f"| {N} | {t['exact']:.0f} | {t['rk4_small']:.0f} | {t['rk4_small'] / t['exact']:.2f}x"
+            f" | {t['small_exact_share']:.2%} | {t['as_run']:.0f} | {t['rk4']:.0f}"
+            f" | {t['rk4'] / t['as_run']:.2f}x | {t['rk4_agents']:.2%} |"
         )
         print(lines[-1], flush=True)
     lines.append("")

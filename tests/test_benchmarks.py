@@ -44,12 +44,17 @@ def test_step_overheads_split_the_step_into_kernel_python_and_adapter():
     assert 0.0 <= v["adapter"] <= v["step_wait"]
 
 
-def test_batch_rate_reports_the_rk4_fallback_fraction():
-    per_second, fraction = batch_rate(8, 2, 0.03)
-    assert per_second > 0.0 and 0.0 <= fraction <= 1.0
-    assert batch_rate(8, 2, 0.03, "rk4")[1] == 1.0
-    t_mixed, t_exact, t_rk4, f = path_times(2, 0.03, B=8)
-    assert min(t_mixed, t_rk4) > 0.0 and 0.0 <= f <= 1.0
+def test_batch_rate_reports_the_paths_its_steps_took():
+    per_second, paths = batch_rate(8, 2, 0.03)
+    assert per_second > 0.0
+    assert abs(paths["exact"] + paths["mixed"] + paths["rk4"] - 1.0) < 1e-12
+    assert paths["rk4_agents"] < 1.0 - paths["exact"] + 1e-12  # mixed steps: some agents
+    rk4 = batch_rate(8, 2, 0.03, "rk4")[1]
+    assert rk4["rk4"] == 1.0 and rk4["rk4_agents"] == 1.0
+    assert batch_rate(8, 2, 0.03, scale=0.05)[1]["exact"] == 1.0  # small actions: closed form
+    t = path_times(2, 0.03, B=8)
+    assert min(t["exact"], t["rk4_small"], t["as_run"], t["rk4"]) > 0.0
+    assert t["small_exact_share"] == 1.0 and 0.0 <= t["rk4_agents"] <= 1.0
 
 
 def test_rllib_speed_compares_the_batched_runner_with_the_copies_of_the_same_width():

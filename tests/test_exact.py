@@ -1,4 +1,5 @@
-"""The exact velocity-level propagator (calt_env/physics/kernel.py::_exact_env) against RK4
+"""The exact velocity-level propagator (calt_env/physics/kernel.py::_exact_agent and
+_exact_payload, per agent and environment, with RK4 for the rest) against RK4
 at many sub-steps and against solve_ivp; where it falls back; the switch at the singularity.
 
 docs/physics.md ("The exact propagator") states the closed forms tested here.
@@ -82,17 +83,36 @@ def test_every_closed_form_matches_fine_rk4(coords):
     got, counts = advance(state, command, p, DT, 1, True)
     ref, _ = advance(state, command, p, DT / 256, 256, False)
     exact = counts[:, kernel.EXACT] == 1
-    assert np.all(counts.sum(axis=1) == 1)
+    mixed = counts[:, kernel.MIXED] == 1
+    paths = counts[:, [kernel.EXACT, kernel.RK4, kernel.MIXED]]
+    assert np.all(paths.sum(axis=1) == 1)
     assert exact.mean() > 0.3, exact.mean()  # many random arms are far from singular
     for a, b in zip(got, ref):
         assert np.abs(a[exact] - b[exact]).max() <= TOL
     x0 = kinematics(state[0], p.arm).x
     x1 = kinematics(got[0], p.arm).x
-    assert np.abs(x1[exact] - (x0 + command * DT)[exact]).max() < 1e-12
-    # where it fell back, the step is the RK4 path itself, bit for bit
+    landing = np.abs(x1 - (x0 + command * DT)).max(axis=-1)  # (B, N) m
+    assert landing[exact].max() < 1e-12
+    # where every agent fell back, the step is the RK4 path itself, bit for bit
     plain, _ = advance(state, command, p, DT, 1, False)
+    rk4 = ~exact & ~mixed
     for a, b in zip(got, plain):
-        np.testing.assert_array_equal(a[~exact], b[~exact])
+        np.testing.assert_array_equal(a[rk4], b[rk4])
+    # a mixed step: each agent either took the RK4 path alone, bit for bit what it does in
+    # an RK4 step (no agent depends on the payload or another agent at the velocity level),
+    # or its closed form (on its line, q within 1e-9 of fine RK4); the payload is as close
+    # to fine RK4 as the RK4 step's own
+    if coords[2] >= 3:  # an angle moves: random arms come near singular, some agents only
+        assert mixed.sum() >= 5, mixed.sum()
+    as_rk4 = (got[0] == plain[0]).all(axis=-1)[mixed]  # (mixed envs, N)
+    on_line = (landing < 1e-12)[mixed] & (np.abs(got[0] - ref[0]).max(axis=-1)[mixed] <= TOL)
+    assert np.all(as_rk4 | on_line)
+    assert np.all(on_line.any(axis=1)) and np.all((~on_line).any(axis=1))
+    assert (~on_line).sum() == counts[mixed, kernel.RK4_AGENTS].sum()
+    for i in (1, 2):
+        error_mixed = np.abs(got[i][mixed] - ref[i][mixed]).max(axis=-1)
+        error_rk4 = np.abs(plain[i][mixed] - ref[i][mixed]).max(axis=-1)
+        assert np.all(error_mixed <= 1.5 * error_rk4 + TOL)  # RK4's error, within a factor
 
 
 def test_the_damped_inverse_falls_back():
@@ -113,7 +133,8 @@ def test_the_damped_inverse_falls_back():
 
 def test_failing_agent_stays_exact_and_no_springs_falls_back():
     """A failed agent is a spring of stiffness 0: the payload's closed form still holds (and
-    agrees with fine RK4). With no spring left (sum k_i = 0) the step takes RK4."""
+    agrees with fine RK4). With no spring left (sum k_i = 0) the payload takes RK4 (a free
+    fall), and the agents their closed forms where they hold (a MIXED step)."""
     rng = np.random.default_rng(8)
     state, command, p = make_case(rng, 16, 3, (0, 1, 5), False, "linear")
     p = dataclasses.replace(p, singular_threshold=0.02)
@@ -121,11 +142,16 @@ def test_failing_agent_stays_exact_and_no_springs_falls_back():
     p.stiffness[:4] = 0.0
     got, counts = advance(state, command, p, DT, 1, True)
     ref, _ = advance(state, command, p, DT / 256, 256, False)
-    assert np.all(counts[:4, kernel.RK4] == 1)
+    assert np.all(counts[:4, kernel.EXACT] == 0)
+    assert np.all(counts[:4, kernel.RK4] + counts[:4, kernel.MIXED] == 1)
     exact = counts[:, kernel.EXACT] == 1
     assert exact[4:].mean() > 0.3
     for a, b in zip(got, ref):
         assert np.abs(a[exact] - b[exact]).max() <= TOL
+    free = ~exact[:4]  # no springs, agents off the singularity: the step agrees with fine RK4
+    free &= counts[:4, kernel.RK4_AGENTS] == 0
+    for a, b in zip(got, ref):
+        assert np.abs(a[:4][free] - b[:4][free]).max(initial=0.0) <= TOL
 
 
 def test_non_finite_state_falls_back():
@@ -135,7 +161,8 @@ def test_non_finite_state_falls_back():
     state[1][1, 0] = np.inf
     got, counts = advance(state, command, p, DT, 1, True)
     plain, _ = advance(state, command, p, DT, 1, False)
-    assert np.all(counts[:2, kernel.RK4] == 1)
+    assert np.all(counts[:2, kernel.EXACT] == 0)
+    assert counts[0, kernel.RK4_AGENTS] >= 1  # the agent with a NaN roll takes RK4
     for a, b in zip(got, plain):
         np.testing.assert_array_equal(np.isnan(a), np.isnan(b))
 

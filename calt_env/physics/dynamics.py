@@ -45,7 +45,8 @@ class DynamicsParams:
         """The `physics` tuple of physics/kernel.py: these parameters, the sub-step h (s) and
         count, whether force mode projects vee onto the realizable velocity, the closed-form
         family of the exact propagator (NO_CLOSED_FORM unless `exact`, velocity mode, the
-        linear contact and coordinates that admit it) and a fresh path_counts (B, 2) int64."""
+        linear contact and coordinates that admit it) and a fresh path_counts (B, 4) int64
+        (columns kernel.EXACT, RK4, MIXED, RK4_AGENTS)."""
         family = NO_CLOSED_FORM
         if exact and not self.force_level and self.contact.name == "linear":
             family = closed_form_family(self.coordinates)
@@ -66,5 +67,5 @@ class DynamicsParams:
             float(h),
             int(n_substeps),
             int(family),
-            np.zeros((self.payload_mass.shape[0], 2), dtype=np.int64),
+            np.zeros((self.payload_mass.shape[0], 4), dtype=np.int64),
         )

@@ -338,7 +338,14 @@ def _apply(J, r):
 # The exact propagator of the velocity level (docs/physics.md, "The exact propagator")
 # ------------------------------------------------------------------------------------------
 NO_CLOSED_FORM, POSITIONS, TWO_POSITIONS_ONE_ANGLE = 0, 1, 2  # closed_form_family
-EXACT, RK4 = 0, 1  # columns of path_counts
+# Columns of path_counts (B, 4): control steps whose agents all moved in closed form
+# (EXACT), all on RK4 sub-steps (RK4), some of each (MIXED); and agent-steps on RK4 sub-steps
+# (RK4_AGENTS), the MIXED steps' share included.
+EXACT, RK4, MIXED, RK4_AGENTS = 0, 1, 2, 3
+# Columns of an agent's row in advance_env's `line` (N, 7): its end-effector at the start
+# (0:3, m), 1.0 when it moves on its exact line (LINE_ON), its chosen coordinates after the
+# step (LINE_NEW:).
+LINE_ON, LINE_NEW = 3, 4
 # The exact step's end-effectors must land on x_i + u_i dt to this (m, relative to 1 + |x|):
 # the inverse kinematics is checked, not trusted.
 _LANDING_TOL = 1e-11
@@ -391,26 +398,21 @@ def _angle_axis(j, R, a1, a2, t):
 
 
 @njit(cache=True)
-def _exact_env(
-    b, q, xc, vc, command, offsets, stiffness, payload_mass, axes, links, coords, family,
-    gravity, limit2, dt, new,
-):  # fmt: skip
-    """The exact velocity-level step of environment b over dt, in place, if it holds.
+def _exact_agent(b, n, q, command, axes, links, coords, family, limit2, dt, line):
+    """The closed-form step of agent n of environment b over dt, if it holds: with J_s
+    invertible along the step its end-effector moves on x_i + u_i t exactly, and the chosen
+    coordinates follow in closed form. Three positions move by u_i dt. Two positions and one
+    angle theta: x(theta0 + delta) = x0 + c sin(delta) + (n x c)(1 - cos(delta)), c the
+    angle's J_s column, n its unit world axis (Rodrigues), so the third axis k gives
+    c_k sin(delta) - d_k cos(delta) = u_k dt - d_k (d = n x c): the root on the branch
+    through delta = 0 (continuous with the current angle), and the positions take up the rest.
 
-    With J_s invertible along the step the end-effector moves on x_i + u_i t exactly. The
-    chosen coordinates follow in closed form: three positions move by u_i dt; two positions
-    and one angle theta: x(theta0 + delta) = x0 + c sin(delta) + (n x c)(1 - cos(delta)),
-    c the angle's J_s column, n its unit world axis (Rodrigues), so the third axis k gives
-    c_k sin(delta) - d_k cos(delta) = u_k dt - d_k (d = n x c): the root on the branch through
-    delta = 0 (continuous with the current angle), and the positions take up the rest. The
-    payload on linear springs, driven by anchors moving linearly in time, is an oscillator
-    about x_eq(t) = P + Q t, solved in closed form. `new` (N, 3) is scratch.
-
-    Returns False, with nothing written, where the closed form does not hold: sigma_min(J_s)
-    < 1.1 singular_threshold at either end (the damped inverse may act within the step), no
-    root, an end-effector off its line by more than _LANDING_TOL, a payload without springs
-    (sum k_i = 0) or a non-finite result."""
-    N = q.shape[1]
+    Writes the end-effector position at the start into line[n, 0:3] (m) and returns whether
+    the closed form holds; where it does, line[n, LINE_NEW:] (3,) are the chosen coordinates
+    after dt. It does not hold where sigma_min(J_s)
+    < 1.1 singular_threshold at either end (the damped inverse may act within the step),
+    without a root, or where the end-effector lands off its line by more than _LANDING_TOL.
+    Agents are independent at the velocity level: the payload never moves an arm."""
     c0, c1, c2 = coords[0], coords[1], coords[2]
     jm = 0  # index within coords of the angle (family 2), and the axis it must move alone
     for m in range(3):
@@ -418,98 +420,110 @@ def _exact_env(
             jm = m
     j = coords[jm]
     kk = 3 - (coords[(jm + 1) % 3] + coords[(jm + 2) % 3])  # the position index not chosen
+    a1 = (axes[n, 0, 0], axes[n, 0, 1], axes[n, 0, 2])
+    a2 = (axes[n, 1, 0], axes[n, 1, 1], axes[n, 1, 2])
+    p12 = (links[n, 0, 0], links[n, 0, 1], links[n, 0, 2])
+    p2T = (links[n, 1, 0], links[n, 1, 1], links[n, 1, 2])
+    qv = (
+        q[b, n, 0], q[b, n, 1], q[b, n, 2], q[b, n, 3],
+        q[b, n, 4], q[b, n, 5], q[b, n, 6], q[b, n, 7],
+    )  # fmt: skip
+    t = _trig(qv)
+    arm = _arm(a1, a2, p12, p2T, t[6], t[7], t[8], t[9])
+    R = _rotation(t[0], t[1], t[2], t[3], t[4], t[5])
+    x, J = _outer((qv[0], qv[1], qv[2]), R, arm, t[0], t[1], t[2], t[3], c0, c1, c2)
+    line[n, 0], line[n, 1], line[n, 2] = x[0], x[1], x[2]
+    if _is_near(J, limit2):
+        return False
+    u0, u1, u2 = command[b, n, 0], command[b, n, 1], command[b, n, 2]
+    d0, d1, d2 = u0 * dt, u1 * dt, u2 * dt  # the end-effector's displacement
+    if family == POSITIONS:  # J_s a constant permutation: x moves by exactly d
+        for m in range(3):
+            c = coords[m]
+            line[n, LINE_NEW + m] = qv[c] + (d0 if c == 0 else d1 if c == 1 else d2)
+    else:
+        col = (J[jm], J[3 + jm], J[6 + jm])
+        w = _angle_axis(j, R, a1, a2, t)
+        dn = (
+            w[1] * col[2] - w[2] * col[1],
+            w[2] * col[0] - w[0] * col[2],
+            w[0] * col[1] - w[1] * col[0],
+        )
+        target = d0 if kk == 0 else d1 if kk == 1 else d2
+        ca, sb = -dn[kk], col[kk]  # ca cos(delta) + sb sin(delta) = rhs
+        rhs = target - dn[kk]
+        disc = ca * ca + sb * sb - rhs * rhs
+        if not disc >= 0.0:  # out of reach, or NaN
+            return False
+        root = math.sqrt(disc)
+        sgn = 1.0 if sb > 0.0 else -1.0
+        delta = math.atan2(sb * rhs - sgn * ca * root, ca * rhs + sgn * sb * root)
+        sd = math.sin(delta)
+        half = math.sin(0.5 * delta)
+        omc = 2.0 * half * half  # 1 - cos(delta)
+        for m in range(3):
+            c = coords[m]
+            if m == jm:
+                line[n, LINE_NEW + m] = qv[c] + delta
+            else:
+                dc = d0 if c == 0 else d1 if c == 1 else d2
+                line[n, LINE_NEW + m] = qv[c] + (dc - (col[c] * sd + dn[c] * omc))
+        n0, n1, n2 = line[n, LINE_NEW], line[n, LINE_NEW + 1], line[n, LINE_NEW + 2]
+        qe = (
+            n0 if c0 == 0 else n1 if c1 == 0 else n2 if c2 == 0 else qv[0],
+            n0 if c0 == 1 else n1 if c1 == 1 else n2 if c2 == 1 else qv[1],
+            n0 if c0 == 2 else n1 if c1 == 2 else n2 if c2 == 2 else qv[2],
+            qv[3] + delta if j == 3 else qv[3],
+            qv[4] + delta if j == 4 else qv[4],
+            qv[5] + delta if j == 5 else qv[5],
+            qv[6] + delta if j == 6 else qv[6],
+            qv[7] + delta if j == 7 else qv[7],
+        )  # fmt: skip
+        ce, se = math.cos(qe[j]), math.sin(qe[j])  # only the angle j moved
+        te = (
+            ce if j == 3 else t[0], se if j == 3 else t[1],
+            ce if j == 4 else t[2], se if j == 4 else t[3],
+            ce if j == 5 else t[4], se if j == 5 else t[5],
+            ce if j == 6 else t[6], se if j == 6 else t[7],
+            ce if j == 7 else t[8], se if j == 7 else t[9],
+        )  # fmt: skip
+        if j < 6:  # the body turned, the arm did not
+            R = _rotation(te[0], te[1], te[2], te[3], te[4], te[5])
+        else:
+            arm = _arm(a1, a2, p12, p2T, te[6], te[7], te[8], te[9])
+        pe = (qe[0], qe[1], qe[2])
+        xe, Je = _outer(pe, R, arm, te[0], te[1], te[2], te[3], c0, c1, c2)
+        if _is_near(Je, limit2):
+            return False
+        e0, e1, e2 = xe[0] - (x[0] + d0), xe[1] - (x[1] + d1), xe[2] - (x[2] + d2)
+        scale = 1.0 + abs(x[0]) + abs(x[1]) + abs(x[2])
+        if not math.sqrt(e0 * e0 + e1 * e1 + e2 * e2) <= _LANDING_TOL * scale:
+            return False
+    return True
+
+
+@njit(cache=True)
+def _exact_payload(b, xc, vc, command, line, offsets, stiffness, payload_mass, gravity, dt):
+    """The payload of environment b over dt in closed form, in place, when every anchor
+    moves on its line x_i(t) = x_i + u_i t (line[n, 0:3] = x_i m, command[b, n] = u_i m/s).
+
+    On linear springs (7): M x_c'' = -K (x_c - P - Q t), K = sum k_i, P = (sum k_i (x_i -
+    r_i) - M g e3) / K, Q = sum k_i u_i / K: e = x_c - P - Q t obeys e'' = -omega^2 e.
+    Returns False, with nothing written, for a payload without springs (K = 0) or a
+    non-finite result."""
     x_c0, x_c1, x_c2 = xc[b, 0], xc[b, 1], xc[b, 2]
     K, kz0, kz1, kz2, ku0, ku1, ku2 = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
-    for n in range(N):
-        a1 = (axes[n, 0, 0], axes[n, 0, 1], axes[n, 0, 2])
-        a2 = (axes[n, 1, 0], axes[n, 1, 1], axes[n, 1, 2])
-        p12 = (links[n, 0, 0], links[n, 0, 1], links[n, 0, 2])
-        p2T = (links[n, 1, 0], links[n, 1, 1], links[n, 1, 2])
-        qv = (
-            q[b, n, 0], q[b, n, 1], q[b, n, 2], q[b, n, 3],
-            q[b, n, 4], q[b, n, 5], q[b, n, 6], q[b, n, 7],
-        )  # fmt: skip
-        t = _trig(qv)
-        arm = _arm(a1, a2, p12, p2T, t[6], t[7], t[8], t[9])
-        R = _rotation(t[0], t[1], t[2], t[3], t[4], t[5])
-        x, J = _outer((qv[0], qv[1], qv[2]), R, arm, t[0], t[1], t[2], t[3], c0, c1, c2)
-        if _is_near(J, limit2):
-            return False
-        u0, u1, u2 = command[b, n, 0], command[b, n, 1], command[b, n, 2]
-        d0, d1, d2 = u0 * dt, u1 * dt, u2 * dt  # the end-effector's displacement
-        if family == POSITIONS:  # J_s a constant permutation: x moves by exactly d
-            for m in range(3):
-                c = coords[m]
-                new[n, m] = qv[c] + (d0 if c == 0 else d1 if c == 1 else d2)
-        else:
-            col = (J[jm], J[3 + jm], J[6 + jm])
-            w = _angle_axis(j, R, a1, a2, t)
-            dn = (
-                w[1] * col[2] - w[2] * col[1],
-                w[2] * col[0] - w[0] * col[2],
-                w[0] * col[1] - w[1] * col[0],
-            )
-            target = d0 if kk == 0 else d1 if kk == 1 else d2
-            ca, sb = -dn[kk], col[kk]  # ca cos(delta) + sb sin(delta) = rhs
-            rhs = target - dn[kk]
-            disc = ca * ca + sb * sb - rhs * rhs
-            if not disc >= 0.0:  # out of reach, or NaN
-                return False
-            root = math.sqrt(disc)
-            sgn = 1.0 if sb > 0.0 else -1.0
-            delta = math.atan2(sb * rhs - sgn * ca * root, ca * rhs + sgn * sb * root)
-            sd = math.sin(delta)
-            half = math.sin(0.5 * delta)
-            omc = 2.0 * half * half  # 1 - cos(delta)
-            for m in range(3):
-                c = coords[m]
-                if m == jm:
-                    new[n, m] = qv[c] + delta
-                else:
-                    dc = d0 if c == 0 else d1 if c == 1 else d2
-                    new[n, m] = qv[c] + (dc - (col[c] * sd + dn[c] * omc))
-            qe = (
-                new[n, 0] if c0 == 0 else new[n, 1] if c1 == 0 else new[n, 2] if c2 == 0 else qv[0],
-                new[n, 0] if c0 == 1 else new[n, 1] if c1 == 1 else new[n, 2] if c2 == 1 else qv[1],
-                new[n, 0] if c0 == 2 else new[n, 1] if c1 == 2 else new[n, 2] if c2 == 2 else qv[2],
-                qv[3] + delta if j == 3 else qv[3],
-                qv[4] + delta if j == 4 else qv[4],
-                qv[5] + delta if j == 5 else qv[5],
-                qv[6] + delta if j == 6 else qv[6],
-                qv[7] + delta if j == 7 else qv[7],
-            )  # fmt: skip
-            ce, se = math.cos(qe[j]), math.sin(qe[j])  # only the angle j moved
-            te = (
-                ce if j == 3 else t[0], se if j == 3 else t[1],
-                ce if j == 4 else t[2], se if j == 4 else t[3],
-                ce if j == 5 else t[4], se if j == 5 else t[5],
-                ce if j == 6 else t[6], se if j == 6 else t[7],
-                ce if j == 7 else t[8], se if j == 7 else t[9],
-            )  # fmt: skip
-            if j < 6:  # the body turned, the arm did not
-                R = _rotation(te[0], te[1], te[2], te[3], te[4], te[5])
-            else:
-                arm = _arm(a1, a2, p12, p2T, te[6], te[7], te[8], te[9])
-            pe = (qe[0], qe[1], qe[2])
-            xe, Je = _outer(pe, R, arm, te[0], te[1], te[2], te[3], c0, c1, c2)
-            if _is_near(Je, limit2):
-                return False
-            e0, e1, e2 = xe[0] - (x[0] + d0), xe[1] - (x[1] + d1), xe[2] - (x[2] + d2)
-            scale = 1.0 + abs(x[0]) + abs(x[1]) + abs(x[2])
-            if not math.sqrt(e0 * e0 + e1 * e1 + e2 * e2) <= _LANDING_TOL * scale:
-                return False
+    for n in range(line.shape[0]):
         k = stiffness[b, n]
         K += k
-        kz0 += k * (x[0] - (x_c0 + offsets[b, n, 0]))
-        kz1 += k * (x[1] - (x_c1 + offsets[b, n, 1]))
-        kz2 += k * (x[2] - (x_c2 + offsets[b, n, 2]))
-        ku0 += k * u0
-        ku1 += k * u1
-        ku2 += k * u2
+        kz0 += k * (line[n, 0] - (x_c0 + offsets[b, n, 0]))
+        kz1 += k * (line[n, 1] - (x_c1 + offsets[b, n, 1]))
+        kz2 += k * (line[n, 2] - (x_c2 + offsets[b, n, 2]))
+        ku0 += k * command[b, n, 0]
+        ku1 += k * command[b, n, 1]
+        ku2 += k * command[b, n, 2]
     if not K > 0.0:
         return False
-    # Payload (7) with x_i = x_i0 + u_i t: M x_c'' = -K (x_c - P - Q t), P = (sum k_i (x_i0 -
-    # r_i) - M g e3) / K, Q = sum k_i u_i / K. e = x_c - P - Q t obeys e'' = -omega^2 e.
     mass = payload_mass[b]
     omega = math.sqrt(K / mass)
     e0, e1, e2 = -kz0 / K, -kz1 / K, -kz2 / K + mass * gravity / K  # e(0) = x_c - P
@@ -531,9 +545,6 @@ def _exact_env(
         and math.isfinite(nv0) and math.isfinite(nv1) and math.isfinite(nv2)
     ):  # fmt: skip
         return False
-    for n in range(N):
-        for m in range(3):
-            q[b, n, coords[m]] = new[n, m]
     xc[b, 0], xc[b, 1], xc[b, 2] = nx0, nx1, nx2
     vc[b, 0], vc[b, 1], vc[b, 2] = nv0, nv1, nv2
     return True
@@ -572,9 +583,16 @@ def _advance_env(
     max_damping,
     h,
     n_substeps,
+    line,
 ):
     """advance() for environment b. Per stage the ODE's right side (tests/reference.py::
     derivatives), combined as classical RK4: y + (h / 6) (k1 + 2 k2 + 2 k3 + k4), in that order.
+
+    line (N, 7): an agent with line[n, LINE_ON] > 0 moves on its exact line, its end-effector at
+    line[n, 0:3] + command[b, n] t (the velocity level, _exact_agent): its kinematics is not
+    integrated and its q is not written here, only its spring pulls on the payload; the
+    others' rates are integrated as they would be alone (at the velocity level no agent
+    depends on the payload or on another agent).
 
     Arrays are only indexed here, never passed on (that would cost reference counting)."""
     N = q.shape[1]
@@ -587,6 +605,8 @@ def _advance_env(
     mass = payload_mass[b]
     s = np.empty((N, _NCOL))
     for n in range(N):
+        if line[n, LINE_ON] > 0.0:
+            continue
         for i in range(8):
             s[n, _QA + i] = q[b, n, i]
         for i in range(5):
@@ -618,7 +638,7 @@ def _advance_env(
     u0, u1, u2 = vc[b, 0], vc[b, 1], vc[b, 2]
     n_stages = 5 if project_velocity else 4  # stage 4: vee <- J_s J_s^+ vee at the new y
     have_kin = False  # s[:, _X], s[:, _JS] hold x, J_s at y (after a projection)
-    for _ in range(n_substeps):
+    for sub in range(n_substeps):
         for n in range(N):
             for k in range(3):
                 s[n, _SC + k] = s[n, _YC + k]
@@ -629,7 +649,16 @@ def _advance_env(
             w = 2.0 if stage == 1 or stage == 2 else 1.0
             step = half if stage < 2 else h  # the next stage state is y + step * k
             f0, f1, f2 = 0.0, 0.0, 0.0
+            tau = sub * h + (0.0 if stage == 0 else half if stage < 3 else h)  # stage time
             for n in range(N):
+                if line[n, LINE_ON] > 0.0:  # on its line: only its spring's pull (3)-(4)
+                    if stage == 4:
+                        continue
+                    kf = stiffness[b, n]
+                    f0 += kf * (line[n, 0] + command[b, n, 0] * tau - (sx0 + offsets[b, n, 0]))
+                    f1 += kf * (line[n, 1] + command[b, n, 1] * tau - (sx1 + offsets[b, n, 1]))
+                    f2 += kf * (line[n, 2] + command[b, n, 2] * tau - (sx2 + offsets[b, n, 2]))
+                    continue
                 # --- kinematics at the stage state (only the chosen coordinates move)
                 if have_kin and stage == 0:
                     x = (s[n, _X], s[n, _X + 1], s[n, _X + 2])
@@ -891,8 +920,8 @@ def _observe_env(
 #              singular_threshold, max_damping, h s, n_substeps, family: the
 #              closed_form_family the exact propagator uses, NO_CLOSED_FORM for RK4 only
 #              (force mode and the stiffening contact always take RK4),
-#              path_counts (B, 2) int64: steps taken by the exact / the RK4 path, counted up
-#              by advance);
+#              path_counts (B, 4) int64: the columns EXACT, RK4, MIXED, RK4_AGENTS,
+#              counted up by advance);
 #   derived = (out_x, out_elbow (B, N, 3): end-effector (42) and elbow positions;
 #              out_velocity: J_s J_s^+ v realized from v = vee (force_level) or command;
 #              out_deformation: z = x - (xc + offsets); out_force: the contact force on the
@@ -900,27 +929,48 @@ def _observe_env(
 #              at CONDITION_CAP), written by observe.
 @njit(cache=True)
 def advance_env(b, state, command, physics):
-    """One control step of h n_substeps seconds of environment b's coupled ODE, in place:
-    the exact propagator where `family` admits it and it holds (_exact_env), else
-    n_substeps RK4 steps; path_counts[b, EXACT] or path_counts[b, RK4] counts the step."""
+    """One control step of h n_substeps seconds of environment b's coupled ODE, in place.
+
+    Where `family` admits a closed form, each agent takes it where it holds (_exact_agent);
+    if every agent does, so does the payload (_exact_payload): an EXACT step. Otherwise the
+    agents without it take n_substeps RK4 steps and the payload RK4 with the others'
+    end-effectors on their exact lines (MIXED; also where every agent holds but the payload's
+    closed form does not: no spring left, or an overflow), or everything takes RK4 (RK4), as
+    without `family`. path_counts[b] counts the step and its agent-steps on RK4."""
     q, xc, vc, vee = state
     offsets, stiffness, payload_mass, agent_mass, axes, links, coords = physics[:7]
     contact_kind, force_level, project_velocity, gravity = physics[7:11]
     thr, md, h, n_substeps, family, path_counts = physics[11:]
+    N = q.shape[1]
+    line = np.zeros((N, 7))  # columns: see LINE_ON, LINE_NEW
+    on_line = 0
     if family != NO_CLOSED_FORM:
-        new = np.empty((q.shape[1], 3))
         limit2 = (1.1 * thr) ** 2
-        if _exact_env(
-            b, q, xc, vc, command, offsets, stiffness, payload_mass, axes, links, coords,
-            family, gravity, limit2, h * n_substeps, new,
-        ):  # fmt: skip
+        dt = h * n_substeps
+        for n in range(N):
+            if _exact_agent(b, n, q, command, axes, links, coords, family, limit2, dt, line):
+                line[n, LINE_ON] = 1.0
+                on_line += 1
+        if on_line == N and _exact_payload(
+            b, xc, vc, command, line, offsets, stiffness, payload_mass, gravity, dt
+        ):
+            for n in range(N):
+                for m in range(3):
+                    q[b, n, coords[m]] = line[n, LINE_NEW + m]
             path_counts[b, EXACT] += 1
             return
-    path_counts[b, RK4] += 1
+    path_counts[b, MIXED if on_line > 0 else RK4] += 1
+    path_counts[b, RK4_AGENTS] += N - on_line
     _advance_env(
         b, q, xc, vc, vee, command, offsets, stiffness, payload_mass, agent_mass, axes, links,
         coords, contact_kind, force_level, project_velocity, gravity, thr, md, h, n_substeps,
+        line,
     )  # fmt: skip
+    if on_line > 0:
+        for n in range(N):
+            if line[n, LINE_ON] > 0.0:
+                for m in range(3):
+                    q[b, n, coords[m]] = line[n, LINE_NEW + m]
 
 
 @njit(cache=True)
