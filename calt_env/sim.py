@@ -78,8 +78,9 @@ class TransportSim:
         self._physics_arguments = self.params.kernel_arguments(
             self._project_velocity, self.h, self.n_substeps, exact=config.propagator == "exact"
         )
-        # Control steps per environment since construction, by path: [:, kernel.EXACT] the
-        # closed-form step, [:, kernel.RK4] the RK4 sub-steps (counted by the kernel).
+        # Control steps per environment since construction, by path (counted by the kernel):
+        # [:, kernel.EXACT] all in closed form, [:, kernel.RK4] all on the RK4 sub-steps,
+        # [:, kernel.MIXED] some of each; [:, kernel.RK4_AGENTS] agent-steps on RK4.
         self.path_counts = self._physics_arguments[-1]
         horizon = config.max_steps * config.dt
         self.schedule_params = config.desired_velocity.draw(np.random.default_rng(0), B, horizon)

@@ -116,17 +116,28 @@ def test_every_closed_form_matches_fine_rk4(coords):
 
 
 def test_the_damped_inverse_falls_back():
-    """Random configurations of the ring arm: where sigma_min < 1.1 singular_threshold (and
-    in the yaw case (0, 1, 3), whose J_s is always singular: yaw cannot move z) the step takes
-    RK4, bit for bit the RK4-only result."""
+    """Random configurations of the ring arm, 2 RK4 sub-steps: an agent with sigma_min < 1.1
+    singular_threshold takes RK4 (in the yaw case (0, 1, 3), whose J_s is always singular as
+    yaw cannot move z, every agent does). Where all agents do, the step is the RK4-only
+    result bit for bit; where some do (MIXED), each of those agents' q is, and the payload,
+    driven at each stage time by the others' lines, is as close to RK4 at 64 sub-steps as
+    the RK4-only step is (within a factor 1.5)."""
     rng = np.random.default_rng(7)
     state, command, p = make_case(rng, 64, 2, (0, 1, 5), False, "linear", "ring")
     got, counts = advance(state, command, p, DT / 2, 2, True)
     plain, _ = advance(state, command, p, DT / 2, 2, False)
+    ref, _ = advance(state, command, p, DT / 64, 64, False)
     rk4 = counts[:, kernel.RK4] == 1
-    assert 0 < rk4.sum() < 64
+    mixed = counts[:, kernel.MIXED] == 1
+    assert 0 < rk4.sum() < 64 and mixed.sum() > 0
     for a, b in zip(got, plain):
         np.testing.assert_array_equal(a[rk4], b[rk4])
+    same_q = (got[0] == plain[0]).all(axis=-1)[mixed]  # (mixed envs, N)
+    assert same_q.sum() >= counts[mixed, kernel.RK4_AGENTS].sum() > 0
+    for i in (1, 2):
+        error_mixed = np.abs(got[i][mixed] - ref[i][mixed]).max(axis=-1)
+        error_rk4 = np.abs(plain[i][mixed] - ref[i][mixed]).max(axis=-1)
+        assert np.all(error_mixed <= 1.5 * error_rk4 + TOL)
     state, command, p = make_case(rng, 8, 2, (0, 1, 3), False, "linear")
     assert np.all(advance(state, command, p, DT, 1, True)[1][:, kernel.RK4] == 1)
 
@@ -223,7 +234,7 @@ def test_switch_at_the_singularity_is_seamless():
         before = mixed.path_counts.copy()
         for sim in sims:
             sim.step(command)
-        paths.append(int(np.argmax(mixed.path_counts[0] - before[0])))
+        paths.append(int(np.argmax((mixed.path_counts[0] - before[0])[:3])))  # EXACT..MIXED
         if paths[-1] == kernel.EXACT:
             one, _ = advance(start, command, mixed.params, DT / 64, 64, False)
             worst_step = max(worst_step, max_error(mixed.state_arrays(), one))

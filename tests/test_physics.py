@@ -132,8 +132,8 @@ def test_steady_state_payload_velocity_equals_v_d_for_any_dt(dt, v_d, propagator
     sim.reset(np.random.default_rng(0))
     for _ in range(int(round(10.0 / dt))):
         sim.step(law(sim.contact_force[0], sim.ee_velocity[0])[None])
-    other = kernel.RK4 if propagator == "exact" else kernel.EXACT
-    assert sim.path_counts[0, other] == 0
+    taken = kernel.EXACT if propagator == "exact" else kernel.RK4
+    assert sim.path_counts[0, taken] == int(round(10.0 / dt))
     assert np.abs(sim.payload_velocity[0] - np.asarray(v_d)).max() < 1e-6
     assert np.abs(sim.ee_velocity[0] - np.asarray(v_d)).max() < 1e-6
     assert abs(sim.contact_force[0, :, 2].sum() - cfg.payload_mass * cfg.gravity) < 1e-6

@@ -338,9 +338,9 @@ def _apply(J, r):
 # The exact propagator of the velocity level (docs/physics.md, "The exact propagator")
 # ------------------------------------------------------------------------------------------
 NO_CLOSED_FORM, POSITIONS, TWO_POSITIONS_ONE_ANGLE = 0, 1, 2  # closed_form_family
-# Columns of path_counts (B, 4): control steps whose agents all moved in closed form
-# (EXACT), all on RK4 sub-steps (RK4), some of each (MIXED); and agent-steps on RK4 sub-steps
-# (RK4_AGENTS), the MIXED steps' share included.
+# Columns of path_counts (B, 4): control steps whose agents and payload all moved in closed
+# form (EXACT), all on RK4 sub-steps (RK4), some of each (MIXED: some agents on RK4, or only
+# the payload); and agent-steps on RK4 sub-steps (RK4_AGENTS), the MIXED steps' included.
 EXACT, RK4, MIXED, RK4_AGENTS = 0, 1, 2, 3
 # Columns of an agent's row in advance_env's `line` (N, 7): its end-effector at the start
 # (0:3, m), 1.0 when it moves on its exact line (LINE_ON), its chosen coordinates after the
@@ -499,7 +499,10 @@ def _exact_agent(b, n, q, command, axes, links, coords, family, limit2, dt, line
         scale = 1.0 + abs(x[0]) + abs(x[1]) + abs(x[2])
         if not math.sqrt(e0 * e0 + e1 * e1 + e2 * e2) <= _LANDING_TOL * scale:
             return False
-    return True
+    for m in range(3):  # a NaN passes _is_near and the POSITIONS family's sums unnoticed
+        if not math.isfinite(line[n, LINE_NEW + m]):
+            return False
+    return math.isfinite(x[0]) and math.isfinite(x[1]) and math.isfinite(x[2])
 
 
 @njit(cache=True)
@@ -640,6 +643,8 @@ def _advance_env(
     have_kin = False  # s[:, _X], s[:, _JS] hold x, J_s at y (after a projection)
     for sub in range(n_substeps):
         for n in range(N):
+            if line[n, LINE_ON] > 0.0:
+                continue
             for k in range(3):
                 s[n, _SC + k] = s[n, _YC + k]
                 s[n, _SV + k] = vee[b, n, k]
