@@ -159,15 +159,15 @@ def _same_job(stored: dict, job: dict, setting: Setting) -> bool:
     --reuse take it; the test episodes do not matter, as a reused run is scored again."""
     ignore = ("reuse", "run_dir", "test_episodes")
 
-    def key(values: dict) -> str:
-        return json.dumps({k: v for k, v in values.items() if k not in ignore}, sort_keys=True)
-
-    def as_json(value) -> str:
+    def as_json(value) -> str:  # tuples as lists, keys sorted: as result.json holds them
         return json.dumps(json.loads(json.dumps(value)), sort_keys=True)
+
+    def key(values: dict) -> str:
+        return as_json({k: v for k, v in values.items() if k not in ignore})
 
     run = stored.get("run", {})
     return (
-        key(stored["job"]) == key(json.loads(json.dumps(job)))
+        key(stored["job"]) == key(job)
         and run.get("scenario") == setting.scenario
         and as_json(run.get("overrides")) == as_json(setting.overrides)
     )

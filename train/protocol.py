@@ -88,8 +88,8 @@ class Setting:
 # the episode ends at max_roll: without the roll in the observation that end cannot be seen
 # coming. On (d) with the local observation alone, PPO + integral seed 1 and RecurrentPPO
 # seed 4 lifted the payload until every test episode ended at the roll limit, between steps
-# 372 and 501 of 500 (success 0 % and 20 %); with the angles observed, the same seeds
-# trained to 100 % on the validation episodes (returns -41 and -58).
+# 372 and 501 of 500 (success 0 % and 20 %); with the angles observed, the same seeds ended
+# training at 100 % on the validation episodes (returns -41 and -118).
 # (b) uses the quadrotor-altitude inverse, which moves positions only, so its angles stay at
 # their initial values and observing them would add nothing. It does so because with the
 # paper's (x, y, roll) the arm cannot reach far enough down for heavy payloads, for any

@@ -409,9 +409,9 @@ def _exact_agent(b, n, q, command, axes, links, coords, family, limit2, dt, line
 
     Writes the end-effector position at the start into line[n, 0:3] (m) and returns whether
     the closed form holds; where it does, line[n, LINE_NEW:] (3,) are the chosen coordinates
-    after dt. It does not hold where sigma_min(J_s)
-    < 1.1 singular_threshold at either end (the damped inverse may act within the step),
-    without a root, or where the end-effector lands off its line by more than _LANDING_TOL.
+    after dt. It does not hold where sigma_min(J_s) < 1.1 singular_threshold at either end
+    (the damped inverse may act within the step), without a root, where the end-effector
+    lands off its line by more than _LANDING_TOL, or for a non-finite configuration.
     Agents are independent at the velocity level: the payload never moves an arm."""
     c0, c1, c2 = coords[0], coords[1], coords[2]
     jm = 0  # index within coords of the angle (family 2), and the axis it must move alone
@@ -949,33 +949,29 @@ def advance_env(b, state, command, physics):
     N = q.shape[1]
     line = np.zeros((N, 7))  # columns: see LINE_ON, LINE_NEW
     on_line = 0
+    dt = h * n_substeps
     if family != NO_CLOSED_FORM:
         limit2 = (1.1 * thr) ** 2
-        dt = h * n_substeps
         for n in range(N):
             if _exact_agent(b, n, q, command, axes, links, coords, family, limit2, dt, line):
                 line[n, LINE_ON] = 1.0
                 on_line += 1
-        if on_line == N and _exact_payload(
-            b, xc, vc, command, line, offsets, stiffness, payload_mass, gravity, dt
-        ):
-            for n in range(N):
-                for m in range(3):
-                    q[b, n, coords[m]] = line[n, LINE_NEW + m]
-            path_counts[b, EXACT] += 1
-            return
-    path_counts[b, MIXED if on_line > 0 else RK4] += 1
-    path_counts[b, RK4_AGENTS] += N - on_line
-    _advance_env(
-        b, q, xc, vc, vee, command, offsets, stiffness, payload_mass, agent_mass, axes, links,
-        coords, contact_kind, force_level, project_velocity, gravity, thr, md, h, n_substeps,
-        line,
-    )  # fmt: skip
-    if on_line > 0:
-        for n in range(N):
-            if line[n, LINE_ON] > 0.0:
-                for m in range(3):
-                    q[b, n, coords[m]] = line[n, LINE_NEW + m]
+    if on_line == N and _exact_payload(
+        b, xc, vc, command, line, offsets, stiffness, payload_mass, gravity, dt
+    ):
+        path_counts[b, EXACT] += 1
+    else:
+        path_counts[b, MIXED if on_line > 0 else RK4] += 1
+        path_counts[b, RK4_AGENTS] += N - on_line
+        _advance_env(
+            b, q, xc, vc, vee, command, offsets, stiffness, payload_mass, agent_mass, axes,
+            links, coords, contact_kind, force_level, project_velocity, gravity, thr, md, h,
+            n_substeps, line,
+        )  # fmt: skip
+    for n in range(N):  # the agents on their lines: their closed-form coordinates
+        if line[n, LINE_ON] > 0.0:
+            for m in range(3):
+                q[b, n, coords[m]] = line[n, LINE_NEW + m]
 
 
 @njit(cache=True)
