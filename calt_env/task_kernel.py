@@ -50,9 +50,23 @@ def all_finite(arr):
 
 
 @njit(cache=True)
-def _finite(arr, b):
-    """True where every entry of arr[b] is finite."""
-    return all_finite(arr[b])
+def _finite_rows(arr, b):
+    """True where every entry of arr[b] (N, k) is finite, for arr (B, N, k). Indexed, not
+    sliced: a view of arr[b] costs a reference count per call (about 100 ns per array)."""
+    for i in range(arr.shape[1]):
+        for k in range(arr.shape[2]):
+            if not math.isfinite(arr[b, i, k]):
+                return False
+    return True
+
+
+@njit(cache=True)
+def _finite_row(arr, b):
+    """True where every entry of arr[b] (k,) is finite, for arr (B, k)."""
+    for k in range(arr.shape[1]):  # noqa: SIM110 (a generator expression would not compile)
+        if not math.isfinite(arr[b, k]):
+            return False
+    return True
 
 
 @njit(cache=True)
@@ -96,11 +110,11 @@ def _reason(b, state, derived, attached, limits):
     deformation, force = derived[3], derived[4]
     max_deformation, max_roll, min_separation = limits[0], limits[1], limits[2]
     if not (
-        _finite(q, b)
-        and _finite(xc, b)
-        and _finite(vc, b)
-        and _finite(vee, b)
-        and _finite(force, b)
+        _finite_rows(q, b)
+        and _finite_row(xc, b)
+        and _finite_row(vc, b)
+        and _finite_rows(vee, b)
+        and _finite_rows(force, b)
     ):
         return NON_FINITE
     N = q.shape[1]

@@ -47,6 +47,7 @@ class DynamicsParams:
         family of the exact propagator (NO_CLOSED_FORM unless `exact`, velocity mode, the
         linear contact and coordinates that admit it) and a fresh path_counts (B, 4) int64
         (columns kernel.EXACT, RK4, MIXED, RK4_AGENTS)."""
+        structure = NO_CLOSED_FORM if self.force_level else closed_form_family(self.coordinates)
         family = NO_CLOSED_FORM
         if exact and not self.force_level and self.contact.name == "linear":
             family = closed_form_family(self.coordinates)
@@ -66,6 +67,7 @@ class DynamicsParams:
             float(self.max_damping),
             float(h),
             int(n_substeps),
+            int(structure),
             int(family),
             np.zeros((self.payload_mass.shape[0], 4), dtype=np.int64),
         )

@@ -407,11 +407,14 @@ def _exact_agent(b, n, q, command, axes, links, coords, family, limit2, dt, line
     c_k sin(delta) - d_k cos(delta) = u_k dt - d_k (d = n x c): the root on the branch
     through delta = 0 (continuous with the current angle), and the positions take up the rest.
 
-    Writes the end-effector position at the start into line[n, 0:3] (m) and returns whether
-    the closed form holds; where it does, line[n, LINE_NEW:] (3,) are the chosen coordinates
-    after dt. It does not hold where sigma_min(J_s) < 1.1 singular_threshold at either end
-    (the damped inverse may act within the step), without a root, where the end-effector
-    lands off its line by more than _LANDING_TOL, or for a non-finite configuration.
+    Writes the end-effector position at the start into line[n, 0:3] (m) and returns (holds,
+    x, J_s, R, arm): whether the closed form holds; where it does, line[n, LINE_NEW:] (3,) are
+    the chosen coordinates after dt and, in the family TWO_POSITIONS_ONE_ANGLE, x, J_s, R and
+    the body-frame arm (_arm) are the kinematics there, as _kinematics computes them from the
+    new q bit for bit (the start's, in the family POSITIONS). It does not hold where
+    sigma_min(J_s) < 1.1 singular_threshold at either end (the damped inverse may act within
+    the step), without a root, where the end-effector lands off its line by more than
+    _LANDING_TOL, or for a non-finite configuration.
     Agents are independent at the velocity level: the payload never moves an arm."""
     c0, c1, c2 = coords[0], coords[1], coords[2]
     jm = 0  # index within coords of the angle (family 2), and the axis it must move alone
@@ -433,8 +436,9 @@ def _exact_agent(b, n, q, command, axes, links, coords, family, limit2, dt, line
     R = _rotation(t[0], t[1], t[2], t[3], t[4], t[5])
     x, J = _outer((qv[0], qv[1], qv[2]), R, arm, t[0], t[1], t[2], t[3], c0, c1, c2)
     line[n, 0], line[n, 1], line[n, 2] = x[0], x[1], x[2]
+    xe, Je = x, J
     if _is_near(J, limit2):
-        return False
+        return False, x, J, R, arm
     u0, u1, u2 = command[b, n, 0], command[b, n, 1], command[b, n, 2]
     d0, d1, d2 = u0 * dt, u1 * dt, u2 * dt  # the end-effector's displacement
     if family == POSITIONS:  # J_s a constant permutation: x moves by exactly d
@@ -454,7 +458,7 @@ def _exact_agent(b, n, q, command, axes, links, coords, family, limit2, dt, line
         rhs = target - dn[kk]
         disc = ca * ca + sb * sb - rhs * rhs
         if not disc >= 0.0:  # out of reach, or NaN
-            return False
+            return False, x, J, R, arm
         root = math.sqrt(disc)
         sgn = 1.0 if sb > 0.0 else -1.0
         delta = math.atan2(sb * rhs - sgn * ca * root, ca * rhs + sgn * sb * root)
@@ -494,15 +498,16 @@ def _exact_agent(b, n, q, command, axes, links, coords, family, limit2, dt, line
         pe = (qe[0], qe[1], qe[2])
         xe, Je = _outer(pe, R, arm, te[0], te[1], te[2], te[3], c0, c1, c2)
         if _is_near(Je, limit2):
-            return False
+            return False, xe, Je, R, arm
         e0, e1, e2 = xe[0] - (x[0] + d0), xe[1] - (x[1] + d1), xe[2] - (x[2] + d2)
         scale = 1.0 + abs(x[0]) + abs(x[1]) + abs(x[2])
         if not math.sqrt(e0 * e0 + e1 * e1 + e2 * e2) <= _LANDING_TOL * scale:
-            return False
+            return False, xe, Je, R, arm
     for m in range(3):  # a NaN passes _is_near and the POSITIONS family's sums unnoticed
         if not math.isfinite(line[n, LINE_NEW + m]):
-            return False
-    return math.isfinite(x[0]) and math.isfinite(x[1]) and math.isfinite(x[2])
+            return False, xe, Je, R, arm
+    ok = math.isfinite(x[0]) and math.isfinite(x[1]) and math.isfinite(x[2])
+    return ok, xe, Je, R, arm
 
 
 @njit(cache=True)
@@ -551,6 +556,337 @@ def _exact_payload(b, xc, vc, command, line, offsets, stiffness, payload_mass, g
     xc[b, 0], xc[b, 1], xc[b, 2] = nx0, nx1, nx2
     vc[b, 0], vc[b, 1], vc[b, 2] = nv0, nv1, nv2
     return True
+
+
+# ------------------------------------------------------------------------------------------
+# J_s of two positions and one angle (TWO_POSITIONS_ONE_ANGLE): its inverse in closed form
+# ------------------------------------------------------------------------------------------
+# With two of the chosen coordinates quadrotor positions pa, pb, J_s = [e_pa, e_pb, c] up to
+# the column order: two unit columns and the angle's column c. Then J_s^T J_s has the
+# eigenvalue 1 (on e_pa c_pb - e_pb c_pa), and in the plane of u = (c_pa, c_pb) / rho and the
+# angle the 2 x 2 block [[1, rho], [rho, |c|^2]] (rho^2 = c_pa^2 + c_pb^2), diagonalized by one
+# Jacobi rotation: the SVD of J_s without iterating, and det J_s = +-c_k (k the position not
+# chosen), so the condition number is mu_max / |c_k|. docs/physics.md derives it.
+@njit(cache=True)
+def _layout(coords):
+    """(jm, ma, mb, pa, pb, kk) of coordinates with two positions and one angle: the index
+    within coords of the angle, of the two positions (in order), those positions' indices
+    (0..2) and the position index not chosen."""
+    jm = 0
+    for m in range(3):
+        if coords[m] >= 3:
+            jm = m
+    ma = 1 if jm == 0 else 0
+    mb = 1 if jm == 2 else 2
+    pa, pb = coords[ma], coords[mb]
+    return jm, ma, mb, pa, pb, 3 - pa - pb
+
+
+@njit(cache=True)
+def _structured_rates(J, lay, v0, v1, v2, near, thr, md):
+    """q' = J_s^+ v (3-tuple, in the order of coords) for J_s of _layout lay: J_s^-1 v, or
+    where `near` the damped least-squares rates of `_damped`, from the closed-form SVD."""
+    jm, ma, mb, pa, pb, kk = lay
+    v = (v0, v1, v2)
+    ca, cb, ck = J[3 * pa + jm], J[3 * pb + jm], J[3 * kk + jm]
+    va, vb, vk = v[pa], v[pb], v[kk]
+    if not near:  # c_k r_angle = v_k; the positions take up the rest
+        r_j = vk / ck
+        r_a, r_b = va - ca * r_j, vb - cb * r_j
+    else:
+        g_j = ca * va + cb * vb + ck * vk  # J_s^T v on the angle; va, vb on the positions
+        rho2 = ca * ca + cb * cb
+        rho = math.sqrt(rho2)
+        if rho > 0.0:
+            e_a, e_b, u_a, u_b = cb / rho, -ca / rho, ca / rho, cb / rho
+            zeta = (rho2 + ck * ck - 1.0) / (2.0 * rho)
+            if abs(zeta) < 1e150:
+                t = math.copysign(1.0, zeta) / (abs(zeta) + math.sqrt(1.0 + zeta * zeta))
+            else:
+                t = 0.5 / zeta
+            cs = 1.0 / math.sqrt(1.0 + t * t)
+            sn = cs * t
+            lam1, lam2 = 1.0 - t * rho, rho2 + ck * ck + t * rho
+        else:
+            e_a, e_b, u_a, u_b = 1.0, 0.0, 0.0, 1.0
+            cs, sn, lam1, lam2 = 1.0, 0.0, 1.0, ck * ck
+        p_u = u_a * va + u_b * vb
+        md2 = md * md
+        g0 = _eigen_gain(e_a * va + e_b * vb, 1.0, thr, md2)
+        g1 = _eigen_gain(cs * p_u - sn * g_j, lam1, thr, md2)  # on cs u - sn e_angle
+        g2 = _eigen_gain(sn * p_u + cs * g_j, lam2, thr, md2)  # on sn u + cs e_angle
+        r_a = e_a * g0 + u_a * (cs * g1 + sn * g2)
+        r_b = e_b * g0 + u_b * (cs * g1 + sn * g2)
+        r_j = cs * g2 - sn * g1
+    return (
+        r_j if jm == 0 else r_a,
+        r_j if jm == 1 else (r_a if jm == 0 else r_b),
+        r_j if jm == 2 else r_b,
+    )
+
+
+@njit(cache=True)
+def _eigen_gain(projection, eigenvalue, thr, md2):
+    """The damped gain (w . v) / (sigma^2 + lambda^2) of `_gain`, for the eigenvalue sigma^2
+    of J_s^T J_s and projection = e . J_s^T v on its unit eigenvector e."""
+    sigma = math.sqrt(max(eigenvalue, 0.0))
+    ratio = min(sigma / thr, 1.0)
+    return projection / (sigma * sigma + md2 * (1.0 - ratio * ratio))
+
+
+@njit(cache=True)
+def _structured_condition(J, lay):
+    """sigma_max / sigma_min of J_s (_layout lay) = mu_max / |c_k|, capped at CONDITION_CAP;
+    CONDITION_CAP where c_k = 0 or is not a number (as `partial_inverse`)."""
+    jm, _, _, pa, pb, kk = lay
+    ca, cb, ck = J[3 * pa + jm], J[3 * pb + jm], J[3 * kk + jm]
+    rho2, gamma = ca * ca + cb * cb, ca * ca + cb * cb + ck * ck
+    mu_max = 0.5 * ((1.0 + gamma) + math.sqrt((1.0 - gamma) ** 2 + 4.0 * rho2))
+    cond = mu_max / abs(ck) if abs(ck) > 0.0 else CONDITION_CAP
+    return CONDITION_CAP if cond > CONDITION_CAP else cond  # NaN stays NaN
+
+
+@njit(cache=True)
+def _kinematics(qv, a1, a2, p12, p2T, c0, c1, c2):
+    """(x, J_s, R, arm) of configuration qv (8-tuple): the end-effector (42), J_s of
+    coordinates (c0, c1, c2), the body rotation and the body-frame arm of `_arm`."""
+    t = _trig(qv)
+    arm = _arm(a1, a2, p12, p2T, t[6], t[7], t[8], t[9])
+    R = _rotation(t[0], t[1], t[2], t[3], t[4], t[5])
+    x, J = _outer((qv[0], qv[1], qv[2]), R, arm, t[0], t[1], t[2], t[3], c0, c1, c2)
+    return x, J, R, arm
+
+
+@njit(cache=True, inline="always")
+def _agent_geometry(n, axes, links):
+    """(a1, a2, p12, p2T) of agent n, as 3-tuples."""
+    return (
+        (axes[n, 0, 0], axes[n, 0, 1], axes[n, 0, 2]),
+        (axes[n, 1, 0], axes[n, 1, 1], axes[n, 1, 2]),
+        (links[n, 0, 0], links[n, 0, 1], links[n, 0, 2]),
+        (links[n, 1, 0], links[n, 1, 1], links[n, 1, 2]),
+    )
+
+
+@njit(cache=True)
+def _rk4_agent(b, n, q, command, axes, links, coords, lay, limit2, thr, md, h, n_substeps, anchors):
+    """n_substeps classical RK4 steps of agent n's chosen coordinates alone, q' = J_s^+ u
+    (the velocity level: no agent depends on the payload or on another), in place in q[b, n];
+    the end-effector at each stage state into anchors[n, 4 sub + stage] (m), where the
+    payload's RK4 stages meet it. Only the angle coords[jm] changes J_s: its trigonometry,
+    and the rotation or the arm it turns, are evaluated per stage, the rest once."""
+    jm = lay[0]
+    j = coords[jm]
+    c0, c1, c2 = coords[0], coords[1], coords[2]
+    a1, a2, p12, p2T = _agent_geometry(n, axes, links)
+    qv = (
+        q[b, n, 0], q[b, n, 1], q[b, n, 2], q[b, n, 3],
+        q[b, n, 4], q[b, n, 5], q[b, n, 6], q[b, n, 7],
+    )  # fmt: skip
+    t = _trig(qv)
+    arm = _arm(a1, a2, p12, p2T, t[6], t[7], t[8], t[9])
+    R = _rotation(t[0], t[1], t[2], t[3], t[4], t[5])
+    u0, u1, u2 = command[b, n, 0], command[b, n, 1], command[b, n, 2]
+    y0, y1, y2 = qv[c0], qv[c1], qv[c2]
+    half, sixth = 0.5 * h, h / 6.0
+    for sub in range(n_substeps):
+        s0, s1, s2 = y0, y1, y2  # the stage state
+        k0, k1, k2 = 0.0, 0.0, 0.0  # k1 + 2 k2 + 2 k3 + k4
+        for stage in range(4):
+            angle = s0 if jm == 0 else s1 if jm == 1 else s2
+            ce, se = math.cos(angle), math.sin(angle)
+            te = (
+                ce if j == 3 else t[0], se if j == 3 else t[1],
+                ce if j == 4 else t[2], se if j == 4 else t[3],
+                ce if j == 5 else t[4], se if j == 5 else t[5],
+                ce if j == 6 else t[6], se if j == 6 else t[7],
+                ce if j == 7 else t[8], se if j == 7 else t[9],
+            )  # fmt: skip
+            if j < 6:
+                R = _rotation(te[0], te[1], te[2], te[3], te[4], te[5])
+            else:
+                arm = _arm(a1, a2, p12, p2T, te[6], te[7], te[8], te[9])
+            p = (
+                s0 if c0 == 0 else s1 if c1 == 0 else s2 if c2 == 0 else qv[0],
+                s0 if c0 == 1 else s1 if c1 == 1 else s2 if c2 == 1 else qv[1],
+                s0 if c0 == 2 else s1 if c1 == 2 else s2 if c2 == 2 else qv[2],
+            )
+            x, J = _outer(p, R, arm, te[0], te[1], te[2], te[3], c0, c1, c2)
+            o = 4 * sub + stage
+            anchors[n, o, 0], anchors[n, o, 1], anchors[n, o, 2] = x[0], x[1], x[2]
+            r = _structured_rates(J, lay, u0, u1, u2, _is_near(J, limit2), thr, md)
+            w = 2.0 if stage == 1 or stage == 2 else 1.0
+            k0, k1, k2 = k0 + w * r[0], k1 + w * r[1], k2 + w * r[2]
+            if stage < 3:
+                step = half if stage < 2 else h
+                s0, s1, s2 = y0 + step * r[0], y1 + step * r[1], y2 + step * r[2]
+        y0, y1, y2 = y0 + sixth * k0, y1 + sixth * k1, y2 + sixth * k2
+    q[b, n, c0], q[b, n, c1], q[b, n, c2] = y0, y1, y2
+
+
+@njit(cache=True)
+def _payload_rk4(b, xc, vc, command, line, anchors, offsets, stiffness, mass, gravity, h,
+                 n_substeps, stiffening):  # fmt: skip
+    """n_substeps RK4 steps of the payload (7) of environment b, in place, its anchors given:
+    an agent with line[n, LINE_ON] > 0 at line[n, 0:3] + command[b, n] tau (tau the stage
+    time), the others at anchors[n, 4 sub + stage] (their own RK4 stage states)."""
+    N = line.shape[0]
+    half, sixth = 0.5 * h, h / 6.0
+    x0, x1, x2 = xc[b, 0], xc[b, 1], xc[b, 2]
+    u0, u1, u2 = vc[b, 0], vc[b, 1], vc[b, 2]
+    for sub in range(n_substeps):
+        sx0, sx1, sx2, su0, su1, su2 = x0, x1, x2, u0, u1, u2
+        ax0, ax1, ax2, au0, au1, au2 = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+        for stage in range(4):
+            w = 2.0 if stage == 1 or stage == 2 else 1.0
+            step = half if stage < 2 else h
+            tau = sub * h + (0.0 if stage == 0 else half if stage < 3 else h)
+            f0, f1, f2 = 0.0, 0.0, 0.0
+            for n in range(N):  # the contact force (3)-(4) of each anchor
+                if line[n, LINE_ON] > 0.0:
+                    e0 = line[n, 0] + command[b, n, 0] * tau
+                    e1 = line[n, 1] + command[b, n, 1] * tau
+                    e2 = line[n, 2] + command[b, n, 2] * tau
+                else:
+                    o = 4 * sub + stage
+                    e0, e1, e2 = anchors[n, o, 0], anchors[n, o, 1], anchors[n, o, 2]
+                z0 = e0 - (sx0 + offsets[b, n, 0])
+                z1 = e1 - (sx1 + offsets[b, n, 1])
+                z2 = e2 - (sx2 + offsets[b, n, 2])
+                kf = stiffness[b, n]
+                if stiffening:
+                    kf = kf * (z0 * z0 + z1 * z1 + z2 * z2)
+                f0 += kf * z0
+                f1 += kf * z1
+                f2 += kf * z2
+            a0, a1, a2 = f0 / mass, f1 / mass, f2 / mass - gravity
+            if stage == 0:
+                ax0, ax1, ax2, au0, au1, au2 = su0, su1, su2, a0, a1, a2
+            else:
+                ax0, ax1, ax2 = ax0 + w * su0, ax1 + w * su1, ax2 + w * su2
+                au0, au1, au2 = au0 + w * a0, au1 + w * a1, au2 + w * a2
+            if stage < 3:
+                sx0, sx1, sx2 = x0 + step * su0, x1 + step * su1, x2 + step * su2
+                su0, su1, su2 = u0 + step * a0, u1 + step * a1, u2 + step * a2
+            else:
+                x0, x1, x2 = x0 + sixth * ax0, x1 + sixth * ax1, x2 + sixth * ax2
+                u0, u1, u2 = u0 + sixth * au0, u1 + sixth * au1, u2 + sixth * au2
+    xc[b, 0], xc[b, 1], xc[b, 2] = x0, x1, x2
+    vc[b, 0], vc[b, 1], vc[b, 2] = u0, u1, u2
+
+
+@njit(cache=True, inline="always")
+def _agent_derived(b, n, q, x, J, R, arm, command, lay, limit2, thr, md, derived):
+    """What observe stores of agent n that does not depend on the payload, from its
+    kinematics (x, J_s, R, arm) at q[b, n]: position, elbow, realized velocity J_s J_s^+ u,
+    condition number (TWO_POSITIONS_ONE_ANGLE, the velocity level)."""
+    out_x, out_elbow, out_velocity, out_condition = derived[0], derived[1], derived[2], derived[5]
+    ex, ey, ez = arm[9], arm[10], arm[11]  # elbow = p + R R01 p12
+    out_elbow[b, n, 0] = q[b, n, 0] + (R[0] * ex + R[1] * ey + R[2] * ez)
+    out_elbow[b, n, 1] = q[b, n, 1] + (R[3] * ex + R[4] * ey + R[5] * ez)
+    out_elbow[b, n, 2] = q[b, n, 2] + (R[6] * ex + R[7] * ey + R[8] * ez)
+    u0, u1, u2 = command[b, n, 0], command[b, n, 1], command[b, n, 2]
+    r = _structured_rates(J, lay, u0, u1, u2, _is_near(J, limit2), thr, md)
+    v = _apply(J, r)
+    for k in range(3):
+        out_x[b, n, k] = x[k]
+        out_velocity[b, n, k] = v[k]
+    out_condition[b, n] = _structured_condition(J, lay)
+
+
+@njit(cache=True, inline="always")
+def _contact_derived(b, xc, offsets, stiffness, stiffening, derived):
+    """Deformation z = x - (x_c + r_i) and contact force f = grad P(z) of environment b's
+    agents, from the positions already in derived[0]."""
+    out_x, out_deformation, out_force = derived[0], derived[3], derived[4]
+    for n in range(out_x.shape[1]):
+        z0 = out_x[b, n, 0] - (xc[b, 0] + offsets[b, n, 0])
+        z1 = out_x[b, n, 1] - (xc[b, 1] + offsets[b, n, 1])
+        z2 = out_x[b, n, 2] - (xc[b, 2] + offsets[b, n, 2])
+        kf = stiffness[b, n]
+        if stiffening:
+            kf = kf * (z0 * z0 + z1 * z1 + z2 * z2)
+        out_deformation[b, n, 0], out_deformation[b, n, 1], out_deformation[b, n, 2] = z0, z1, z2
+        out_force[b, n, 0], out_force[b, n, 1], out_force[b, n, 2] = kf * z0, kf * z1, kf * z2
+
+
+@njit(cache=True)
+def _structured_env(b, state, command, physics, derived, write):
+    """advance_env for TWO_POSITIONS_ONE_ANGLE at the velocity level, and where `write`
+    observe_env too, from the kinematics the step computed: each agent in closed form where
+    `family` admits it and it holds (_exact_agent), else on its own RK4 sub-steps
+    (_rk4_agent); the payload in closed form if every agent is on its line, else RK4 against
+    the agents' anchors (_payload_rk4)."""
+    q, xc, vc = state[0], state[1], state[2]
+    offsets, stiffness, payload_mass, axes, links, coords = physics[:3] + physics[4:7]
+    contact_kind, gravity, thr, md = physics[7], physics[10], physics[11], physics[12]
+    h, n_substeps, family, path_counts = physics[13], physics[14], physics[16], physics[17]
+    N = q.shape[1]
+    lay = _layout(coords)
+    limit2 = (1.1 * thr) ** 2
+    dt = h * n_substeps
+    line = np.zeros((N, 7))  # columns: see LINE_ON, LINE_NEW
+    anchors = np.empty((N, 4 * n_substeps, 3))
+    on_line = 0
+    for n in range(N):
+        ok = False
+        if family != NO_CLOSED_FORM:
+            ok, x, J, R, arm = _exact_agent(
+                b, n, q, command, axes, links, coords, family, limit2, dt, line
+            )
+        if ok:
+            line[n, LINE_ON] = 1.0
+            on_line += 1
+            for m in range(3):
+                q[b, n, coords[m]] = line[n, LINE_NEW + m]
+            if write:
+                _agent_derived(b, n, q, x, J, R, arm, command, lay, limit2, thr, md, derived)
+        else:
+            _rk4_agent(
+                b, n, q, command, axes, links, coords, lay, limit2, thr, md, h, n_substeps,
+                anchors,
+            )  # fmt: skip
+            if write:
+                a1, a2, p12, p2T = _agent_geometry(n, axes, links)
+                qv = (
+                    q[b, n, 0], q[b, n, 1], q[b, n, 2], q[b, n, 3],
+                    q[b, n, 4], q[b, n, 5], q[b, n, 6], q[b, n, 7],
+                )  # fmt: skip
+                x, J, R, arm = _kinematics(qv, a1, a2, p12, p2T, coords[0], coords[1], coords[2])
+                _agent_derived(b, n, q, x, J, R, arm, command, lay, limit2, thr, md, derived)
+    stiffening = contact_kind == STIFFENING
+    if on_line == N and _exact_payload(
+        b, xc, vc, command, line, offsets, stiffness, payload_mass, gravity, dt
+    ):
+        path_counts[b, EXACT] += 1
+    else:
+        path_counts[b, MIXED if on_line > 0 else RK4] += 1
+        path_counts[b, RK4_AGENTS] += N - on_line
+        _payload_rk4(
+            b, xc, vc, command, line, anchors, offsets, stiffness, payload_mass[b], gravity, h,
+            n_substeps, stiffening,
+        )  # fmt: skip
+    if write:
+        _contact_derived(b, xc, offsets, stiffness, stiffening, derived)
+
+
+@njit(cache=True, inline="always")
+def _structured_observe(b, state, command, physics, derived):
+    """observe_env for TWO_POSITIONS_ONE_ANGLE at the velocity level."""
+    q, xc = state[0], state[1]
+    offsets, stiffness, axes, links, coords = physics[:2] + physics[4:7]
+    contact_kind, thr, md = physics[7], physics[11], physics[12]
+    lay = _layout(coords)
+    limit2 = (1.1 * thr) ** 2
+    for n in range(q.shape[1]):
+        a1, a2, p12, p2T = _agent_geometry(n, axes, links)
+        qv = (
+            q[b, n, 0], q[b, n, 1], q[b, n, 2], q[b, n, 3],
+            q[b, n, 4], q[b, n, 5], q[b, n, 6], q[b, n, 7],
+        )  # fmt: skip
+        x, J, R, arm = _kinematics(qv, a1, a2, p12, p2T, coords[0], coords[1], coords[2])
+        _agent_derived(b, n, q, x, J, R, arm, command, lay, limit2, thr, md, derived)
+    _contact_derived(b, xc, offsets, stiffness, contact_kind == STIFFENING, derived)
 
 
 # ------------------------------------------------------------------------------------------
@@ -943,9 +1279,12 @@ def advance_env(b, state, command, physics):
     closed form does not: no spring left, or an overflow), or everything takes RK4 (RK4), as
     without `family`. path_counts[b] counts the step and its agent-steps on RK4."""
     q, xc, vc, vee = state
+    if physics[15] == TWO_POSITIONS_ONE_ANGLE:  # write=False: the stand-in is never touched
+        _structured_env(b, state, command, physics, (q, q, q, q, q, xc), False)
+        return
     offsets, stiffness, payload_mass, agent_mass, axes, links, coords = physics[:7]
     contact_kind, force_level, project_velocity, gravity = physics[7:11]
-    thr, md, h, n_substeps, family, path_counts = physics[11:]
+    thr, md, h, n_substeps, _, family, path_counts = physics[11:]
     N = q.shape[1]
     line = np.zeros((N, 7))  # columns: see LINE_ON, LINE_NEW
     on_line = 0
@@ -953,7 +1292,7 @@ def advance_env(b, state, command, physics):
     if family != NO_CLOSED_FORM:
         limit2 = (1.1 * thr) ** 2
         for n in range(N):
-            if _exact_agent(b, n, q, command, axes, links, coords, family, limit2, dt, line):
+            if _exact_agent(b, n, q, command, axes, links, coords, family, limit2, dt, line)[0]:
                 line[n, LINE_ON] = 1.0
                 on_line += 1
     if on_line == N and _exact_payload(
@@ -977,6 +1316,9 @@ def advance_env(b, state, command, physics):
 @njit(cache=True)
 def observe_env(b, state, command, physics, derived):
     """The derived quantities of environment b from its state, into `derived`."""
+    if physics[15] == TWO_POSITIONS_ONE_ANGLE:
+        _structured_observe(b, state, command, physics, derived)
+        return
     q, xc, vee = state[0], state[1], state[3]
     offsets, stiffness, axes, links, coords = (
         physics[0],
@@ -996,7 +1338,11 @@ def observe_env(b, state, command, physics, derived):
 
 @njit(cache=True)
 def step_env(b, state, command, physics, derived):
-    """advance_env then observe_env for environment b: the simulation's step."""
+    """advance_env then observe_env for environment b: the simulation's step (for
+    TWO_POSITIONS_ONE_ANGLE in one pass, observing from the kinematics the step computed)."""
+    if physics[15] == TWO_POSITIONS_ONE_ANGLE:
+        _structured_env(b, state, command, physics, derived, True)
+        return
     advance_env(b, state, command, physics)
     observe_env(b, state, command, physics, derived)
 
