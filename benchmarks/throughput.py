@@ -98,12 +98,20 @@ def parallel_env_rate(n_agents: int, mode: str, budget: float) -> float:
 
 
 def batch_rate(
-    B: int, N: int, budget: float, propagator: str = "exact", scale: float = 1.0
+    B: int,
+    N: int,
+    budget: float,
+    propagator: str = "exact",
+    scale: float = 1.0,
+    antithetic: bool = False,
 ) -> tuple[float, dict[str, float]]:
     """(agent-steps/s of TransportBatch.step, ended environments reset by autoreset(); the
     paths its steps took, warm-up included: the fractions of environment-steps all in closed
     form ("exact"), some agents on RK4 ("mixed"), all on RK4 ("rk4"), and of agent-steps on
-    RK4 sub-steps ("rk4_agents")). Actions uniform in [-scale, scale]."""
+    RK4 sub-steps ("rk4_agents")). Actions uniform in [-scale, scale]; antithetic: the
+    pool's second half is the first half negated, so that a cycle of the pool moves every
+    end-effector back where it started (a pool's mean would otherwise drift the arms
+    towards their singularity, the further the more steps the budget allows)."""
     from calt_env.batch import TransportBatch
     from calt_env.physics import kernel
 
@@ -111,7 +119,10 @@ def batch_rate(
     batch = TransportBatch(config, B)
     batch.reset(0)
     rng = np.random.default_rng(0)
-    actions = _cycle([rng.uniform(-scale, scale, (B, N, 3)) for _ in range(POOL)])
+    pool = [rng.uniform(-scale, scale, (B, N, 3)) for _ in range(POOL)]
+    if antithetic:
+        pool = pool[: POOL // 2] + [-a for a in pool[: POOL // 2]]
+    actions = _cycle(pool)
 
     def step():
         out = batch.step(actions())
@@ -133,8 +144,9 @@ def batch_rate(
     return per_second, {k: float(v) for k, v in paths.items()}
 
 
-# Actions of this scale keep the ring's arms away from their singularity, so that every step
-# of the exact propagator takes its closed form: the two paths timed on the same inputs.
+# Actions of this scale, in an antithetic pool, keep the ring's arms away from their
+# singularity, so that every step of the exact propagator takes its closed form: the two
+# paths timed on the same inputs.
 SMALL_ACTIONS = 0.05
 
 
@@ -149,8 +161,8 @@ def path_times(N: int, budget: float, B: int = 1024) -> dict[str, float]:
     threads_before = numba.get_num_threads()
     numba.set_num_threads(1)
     try:
-        small, small_paths = batch_rate(B, N, budget, "exact", SMALL_ACTIONS)
-        rk4_small, _ = batch_rate(B, N, budget, "rk4", SMALL_ACTIONS)
+        small, small_paths = batch_rate(B, N, budget, "exact", SMALL_ACTIONS, antithetic=True)
+        rk4_small, _ = batch_rate(B, N, budget, "rk4", SMALL_ACTIONS, antithetic=True)
         as_run, paths = batch_rate(B, N, budget, "exact")
         rk4, _ = batch_rate(B, N, budget, "rk4")
     finally:
@@ -410,8 +422,9 @@ def _run(args: argparse.Namespace, command: str) -> None:
         "",
         "### Per-agent-step time of each physics path, one thread (ring, B = 1024)",
         "",
-        f"TransportBatch.step with numba on one thread. Actions uniform in +-{SMALL_ACTIONS:g}:"
-        " the arms stay off their singularity and the exact propagator takes its closed form"
+        f"TransportBatch.step with numba on one thread. Actions uniform in +-{SMALL_ACTIONS:g},"
+        " a pool whose second half negates the first (no drift): the arms stay off their"
+        " singularity and the exact propagator takes its closed form"
         " at every step (share given), so both paths run on the same inputs. Random actions:"
         " the exact propagator as run, with its agents on RK4, beside RK4 alone.",
         "",

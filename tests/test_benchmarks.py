@@ -51,7 +51,9 @@ def test_batch_rate_reports_the_paths_its_steps_took():
     assert paths["rk4_agents"] < 1.0 - paths["exact"] + 1e-12  # mixed steps: some agents
     rk4 = batch_rate(8, 2, 0.03, "rk4")[1]
     assert rk4["rk4"] == 1.0 and rk4["rk4_agents"] == 1.0
-    assert batch_rate(8, 2, 0.03, scale=0.05)[1]["exact"] == 1.0  # small actions: closed form
+    # small actions, in a pool that does not drift: closed form at every step, however many
+    # steps the budget allows (a drifting pool of them reached the singularity in 0.1 s)
+    assert batch_rate(8, 2, 0.3, scale=0.05, antithetic=True)[1]["exact"] == 1.0
     t = path_times(2, 0.03, B=8)
     assert min(t["exact"], t["rk4_small"], t["as_run"], t["rk4"]) > 0.0
     assert t["small_exact_share"] == 1.0 and 0.0 <= t["rk4_agents"] <= 1.0
