@@ -398,116 +398,33 @@ def _angle_axis(j, R, a1, a2, t):
 
 
 @njit(cache=True)
-def _exact_agent(b, n, q, command, axes, links, coords, family, limit2, dt, line):
-    """The closed-form step of agent n of environment b over dt, if it holds: with J_s
-    invertible along the step its end-effector moves on x_i + u_i t exactly, and the chosen
-    coordinates follow in closed form. Three positions move by u_i dt. Two positions and one
-    angle theta: x(theta0 + delta) = x0 + c sin(delta) + (n x c)(1 - cos(delta)), c the
-    angle's J_s column, n its unit world axis (Rodrigues), so the third axis k gives
-    c_k sin(delta) - d_k cos(delta) = u_k dt - d_k (d = n x c): the root on the branch
-    through delta = 0 (continuous with the current angle), and the positions take up the rest.
+def _exact_agent(b, n, q, command, axes, links, coords, limit2, dt, line):
+    """The closed-form step of agent n of environment b over dt for coordinates of three
+    positions (POSITIONS; two positions and an angle take _exact_angle): J_s is a constant
+    permutation, so the end-effector moves by u_i dt exactly, and so do the coordinates.
 
-    Writes the end-effector position at the start into line[n, 0:3] (m) and returns (holds,
-    x, J_s, R, arm): whether the closed form holds; where it does, line[n, LINE_NEW:] (3,) are
-    the chosen coordinates after dt and, in the family TWO_POSITIONS_ONE_ANGLE, x, J_s, R and
-    the body-frame arm (_arm) are the kinematics there, as _kinematics computes them from the
-    new q bit for bit (the start's, in the family POSITIONS). It does not hold where
-    sigma_min(J_s) < 1.1 singular_threshold at either end (the damped inverse may act within
-    the step), without a root, where the end-effector lands off its line by more than
-    _LANDING_TOL, or for a non-finite configuration.
-    Agents are independent at the velocity level: the payload never moves an arm."""
+    Writes the end-effector position at the start into line[n, 0:3] (m) and returns whether
+    the closed form holds; where it does, line[n, LINE_NEW:] (3,) are the chosen coordinates
+    after dt. It does not hold where sigma_min(J_s) = 1 < 1.1 singular_threshold (the damped
+    inverse acts), or for a non-finite configuration. Agents are independent at the velocity
+    level: the payload never moves an arm."""
     c0, c1, c2 = coords[0], coords[1], coords[2]
-    jm = 0  # index within coords of the angle (family 2), and the axis it must move alone
-    for m in range(3):
-        if coords[m] >= 3:
-            jm = m
-    j = coords[jm]
-    kk = 3 - (coords[(jm + 1) % 3] + coords[(jm + 2) % 3])  # the position index not chosen
-    a1 = (axes[n, 0, 0], axes[n, 0, 1], axes[n, 0, 2])
-    a2 = (axes[n, 1, 0], axes[n, 1, 1], axes[n, 1, 2])
-    p12 = (links[n, 0, 0], links[n, 0, 1], links[n, 0, 2])
-    p2T = (links[n, 1, 0], links[n, 1, 1], links[n, 1, 2])
-    qv = (
-        q[b, n, 0], q[b, n, 1], q[b, n, 2], q[b, n, 3],
-        q[b, n, 4], q[b, n, 5], q[b, n, 6], q[b, n, 7],
-    )  # fmt: skip
+    a1, a2, p12, p2T = _agent_geometry(n, axes, links)
+    qv = _configuration(q, b, n)
     t = _trig(qv)
     arm = _arm(a1, a2, p12, p2T, t[6], t[7], t[8], t[9])
     R = _rotation(t[0], t[1], t[2], t[3], t[4], t[5])
     x, J = _outer((qv[0], qv[1], qv[2]), R, arm, t[0], t[1], t[2], t[3], c0, c1, c2)
     line[n, 0], line[n, 1], line[n, 2] = x[0], x[1], x[2]
-    xe, Je = x, J
     if _is_near(J, limit2):
-        return False, x, J, R, arm
-    u0, u1, u2 = command[b, n, 0], command[b, n, 1], command[b, n, 2]
-    d0, d1, d2 = u0 * dt, u1 * dt, u2 * dt  # the end-effector's displacement
-    if family == POSITIONS:  # J_s a constant permutation: x moves by exactly d
-        for m in range(3):
-            c = coords[m]
-            line[n, LINE_NEW + m] = qv[c] + (d0 if c == 0 else d1 if c == 1 else d2)
-    else:
-        col = (J[jm], J[3 + jm], J[6 + jm])
-        w = _angle_axis(j, R, a1, a2, t)
-        dn = (
-            w[1] * col[2] - w[2] * col[1],
-            w[2] * col[0] - w[0] * col[2],
-            w[0] * col[1] - w[1] * col[0],
-        )
-        target = d0 if kk == 0 else d1 if kk == 1 else d2
-        ca, sb = -dn[kk], col[kk]  # ca cos(delta) + sb sin(delta) = rhs
-        rhs = target - dn[kk]
-        disc = ca * ca + sb * sb - rhs * rhs
-        if not disc >= 0.0:  # out of reach, or NaN
-            return False, x, J, R, arm
-        root = math.sqrt(disc)
-        sgn = 1.0 if sb > 0.0 else -1.0
-        delta = math.atan2(sb * rhs - sgn * ca * root, ca * rhs + sgn * sb * root)
-        sd = math.sin(delta)
-        half = math.sin(0.5 * delta)
-        omc = 2.0 * half * half  # 1 - cos(delta)
-        for m in range(3):
-            c = coords[m]
-            if m == jm:
-                line[n, LINE_NEW + m] = qv[c] + delta
-            else:
-                dc = d0 if c == 0 else d1 if c == 1 else d2
-                line[n, LINE_NEW + m] = qv[c] + (dc - (col[c] * sd + dn[c] * omc))
-        n0, n1, n2 = line[n, LINE_NEW], line[n, LINE_NEW + 1], line[n, LINE_NEW + 2]
-        qe = (
-            n0 if c0 == 0 else n1 if c1 == 0 else n2 if c2 == 0 else qv[0],
-            n0 if c0 == 1 else n1 if c1 == 1 else n2 if c2 == 1 else qv[1],
-            n0 if c0 == 2 else n1 if c1 == 2 else n2 if c2 == 2 else qv[2],
-            qv[3] + delta if j == 3 else qv[3],
-            qv[4] + delta if j == 4 else qv[4],
-            qv[5] + delta if j == 5 else qv[5],
-            qv[6] + delta if j == 6 else qv[6],
-            qv[7] + delta if j == 7 else qv[7],
-        )  # fmt: skip
-        ce, se = math.cos(qe[j]), math.sin(qe[j])  # only the angle j moved
-        te = (
-            ce if j == 3 else t[0], se if j == 3 else t[1],
-            ce if j == 4 else t[2], se if j == 4 else t[3],
-            ce if j == 5 else t[4], se if j == 5 else t[5],
-            ce if j == 6 else t[6], se if j == 6 else t[7],
-            ce if j == 7 else t[8], se if j == 7 else t[9],
-        )  # fmt: skip
-        if j < 6:  # the body turned, the arm did not
-            R = _rotation(te[0], te[1], te[2], te[3], te[4], te[5])
-        else:
-            arm = _arm(a1, a2, p12, p2T, te[6], te[7], te[8], te[9])
-        pe = (qe[0], qe[1], qe[2])
-        xe, Je = _outer(pe, R, arm, te[0], te[1], te[2], te[3], c0, c1, c2)
-        if _is_near(Je, limit2):
-            return False, xe, Je, R, arm
-        e0, e1, e2 = xe[0] - (x[0] + d0), xe[1] - (x[1] + d1), xe[2] - (x[2] + d2)
-        scale = 1.0 + abs(x[0]) + abs(x[1]) + abs(x[2])
-        if not math.sqrt(e0 * e0 + e1 * e1 + e2 * e2) <= _LANDING_TOL * scale:
-            return False, xe, Je, R, arm
-    for m in range(3):  # a NaN passes _is_near and the POSITIONS family's sums unnoticed
+        return False
+    for m in range(3):
+        c = coords[m]
+        line[n, LINE_NEW + m] = qv[c] + command[b, n, c] * dt
+    for m in range(3):  # a NaN passes _is_near and the sums unnoticed
         if not math.isfinite(line[n, LINE_NEW + m]):
-            return False, xe, Je, R, arm
-    ok = math.isfinite(x[0]) and math.isfinite(x[1]) and math.isfinite(x[2])
-    return ok, xe, Je, R, arm
+            return False
+    return math.isfinite(x[0]) and math.isfinite(x[1]) and math.isfinite(x[2])
 
 
 @njit(cache=True)
@@ -559,69 +476,88 @@ def _exact_payload(b, xc, vc, command, line, offsets, stiffness, payload_mass, g
 
 
 # ------------------------------------------------------------------------------------------
-# J_s of two positions and one angle (TWO_POSITIONS_ONE_ANGLE): its inverse in closed form
+# Two positions and one angle (TWO_POSITIONS_ONE_ANGLE) at the velocity level
 # ------------------------------------------------------------------------------------------
-# With two of the chosen coordinates quadrotor positions pa, pb, J_s = [e_pa, e_pb, c] up to
-# the column order: two unit columns and the angle's column c. Then J_s^T J_s has the
-# eigenvalue 1 (on e_pa c_pb - e_pb c_pa), and in the plane of u = (c_pa, c_pb) / rho and the
-# angle the 2 x 2 block [[1, rho], [rho, |c|^2]] (rho^2 = c_pa^2 + c_pb^2), diagonalized by one
-# Jacobi rotation: the SVD of J_s without iterating, and det J_s = +-c_k (k the position not
-# chosen), so the condition number is mu_max / |c_k|. docs/physics.md derives it.
+# With two of the chosen coordinates quadrotor positions pa, pb and the third an angle j,
+# J_s = [e_pa, e_pb, c] up to the column order: two unit columns and the angle's column c,
+# which depends on q through the angle alone (the other coordinates held). Hence:
+#   * J_s^-1 v in closed form: c_k r_j = v_k (k the position not chosen), and the positions
+#     take up the rest;
+#   * J_s^T J_s has the eigenvalue 1 (on c_pb e_a - c_pa e_b), and in the plane of the
+#     positions' u = (c_pa, c_pb) / rho and the angle the block [[1, rho], [rho, |c|^2]]
+#     (rho^2 = c_pa^2 + c_pb^2), diagonalized by one Jacobi rotation: the SVD of J_s without
+#     iterating, for the damped inverse;
+#   * det J_s = +-c_k, so the condition number is mu_max / |c_k|, mu_max the largest
+#     eigenvalue of the block, and sigma_min < s exactly where s >= 1 or
+#     (1 - s^2)(|c|^2 - s^2) <= rho^2 (Sylvester's test of J_s^T J_s - s^2 I).
+# Rates, columns and coordinates here are in the order (position pa, position pb, angle j).
+# docs/physics.md derives these.
 @njit(cache=True)
 def _layout(coords):
-    """(jm, ma, mb, pa, pb, kk) of coordinates with two positions and one angle: the index
-    within coords of the angle, of the two positions (in order), those positions' indices
-    (0..2) and the position index not chosen."""
-    jm = 0
+    """(pa, pb, kk, j) of coordinates with two positions and one angle: the two position
+    indices (in the order of coords), the position index not chosen and the angle's index
+    (3..7) in q."""
+    pa, pb, j, seen = 0, 0, 0, 0
     for m in range(3):
-        if coords[m] >= 3:
-            jm = m
-    ma = 1 if jm == 0 else 0
-    mb = 1 if jm == 2 else 2
-    pa, pb = coords[ma], coords[mb]
-    return jm, ma, mb, pa, pb, 3 - pa - pb
+        c = coords[m]
+        if c >= 3:
+            j = c
+        elif seen == 0:
+            pa, seen = c, 1
+        else:
+            pb = c
+    return pa, pb, 3 - pa - pb, j
 
 
 @njit(cache=True)
-def _structured_rates(J, lay, v0, v1, v2, near, thr, md):
-    """q' = J_s^+ v (3-tuple, in the order of coords) for J_s of _layout lay: J_s^-1 v, or
-    where `near` the damped least-squares rates of `_damped`, from the closed-form SVD."""
-    jm, ma, mb, pa, pb, kk = lay
-    v = (v0, v1, v2)
-    ca, cb, ck = J[3 * pa + jm], J[3 * pb + jm], J[3 * kk + jm]
-    va, vb, vk = v[pa], v[pb], v[kk]
-    if not near:  # c_k r_angle = v_k; the positions take up the rest
+def _pick(v, i):
+    """v[i] of a 3-tuple for a runtime index, by selects."""
+    return v[0] if i == 0 else v[1] if i == 1 else v[2]
+
+
+@njit(cache=True)
+def _angle_near(ca, cb, ck, limit2):
+    """sigma_min(J_s)^2 < limit2 for J_s = [e_pa, e_pb, c] (Sylvester's test); False for NaN,
+    as `_is_near`."""
+    e = 1.0 - limit2
+    if e <= 0.0:
+        return True
+    rho2 = ca * ca + cb * cb
+    return e * (rho2 + ck * ck - limit2) <= rho2
+
+
+@njit(cache=True)
+def _angle_rates(ca, cb, ck, va, vb, vk, near, thr, md):
+    """(r_a, r_b, r_j) = J_s^+ v for J_s = [e_pa, e_pb, c] and v = (v_pa, v_pb, v_k): J_s^-1 v,
+    or where `near` the damped least-squares rates of `_damped`, from the closed-form SVD."""
+    if not near:
         r_j = vk / ck
-        r_a, r_b = va - ca * r_j, vb - cb * r_j
-    else:
-        g_j = ca * va + cb * vb + ck * vk  # J_s^T v on the angle; va, vb on the positions
-        rho2 = ca * ca + cb * cb
-        rho = math.sqrt(rho2)
-        if rho > 0.0:
-            e_a, e_b, u_a, u_b = cb / rho, -ca / rho, ca / rho, cb / rho
-            zeta = (rho2 + ck * ck - 1.0) / (2.0 * rho)
-            if abs(zeta) < 1e150:
-                t = math.copysign(1.0, zeta) / (abs(zeta) + math.sqrt(1.0 + zeta * zeta))
-            else:
-                t = 0.5 / zeta
-            cs = 1.0 / math.sqrt(1.0 + t * t)
-            sn = cs * t
-            lam1, lam2 = 1.0 - t * rho, rho2 + ck * ck + t * rho
+        return va - ca * r_j, vb - cb * r_j, r_j
+    g_j = ca * va + cb * vb + ck * vk  # J_s^T v: (va, vb, g_j)
+    rho2 = ca * ca + cb * cb
+    rho = math.sqrt(rho2)
+    if rho > 0.0:
+        e_a, e_b, u_a, u_b = cb / rho, -ca / rho, ca / rho, cb / rho
+        zeta = (rho2 + ck * ck - 1.0) / (2.0 * rho)
+        if abs(zeta) < 1e150:
+            t = math.copysign(1.0, zeta) / (abs(zeta) + math.sqrt(1.0 + zeta * zeta))
         else:
-            e_a, e_b, u_a, u_b = 1.0, 0.0, 0.0, 1.0
-            cs, sn, lam1, lam2 = 1.0, 0.0, 1.0, ck * ck
-        p_u = u_a * va + u_b * vb
-        md2 = md * md
-        g0 = _eigen_gain(e_a * va + e_b * vb, 1.0, thr, md2)
-        g1 = _eigen_gain(cs * p_u - sn * g_j, lam1, thr, md2)  # on cs u - sn e_angle
-        g2 = _eigen_gain(sn * p_u + cs * g_j, lam2, thr, md2)  # on sn u + cs e_angle
-        r_a = e_a * g0 + u_a * (cs * g1 + sn * g2)
-        r_b = e_b * g0 + u_b * (cs * g1 + sn * g2)
-        r_j = cs * g2 - sn * g1
+            t = 0.5 / zeta
+        cs = 1.0 / math.sqrt(1.0 + t * t)
+        sn = cs * t
+        lam1, lam2 = 1.0 - t * rho, rho2 + ck * ck + t * rho
+    else:  # c has no component on the positions: J_s^T J_s is diagonal
+        e_a, e_b, u_a, u_b = 1.0, 0.0, 0.0, 1.0
+        cs, sn, lam1, lam2 = 1.0, 0.0, 1.0, ck * ck
+    p_u = u_a * va + u_b * vb
+    md2 = md * md
+    g0 = _eigen_gain(e_a * va + e_b * vb, 1.0, thr, md2)
+    g1 = _eigen_gain(cs * p_u - sn * g_j, lam1, thr, md2)  # on cs u - sn e_angle
+    g2 = _eigen_gain(sn * p_u + cs * g_j, lam2, thr, md2)  # on sn u + cs e_angle
     return (
-        r_j if jm == 0 else r_a,
-        r_j if jm == 1 else (r_a if jm == 0 else r_b),
-        r_j if jm == 2 else r_b,
+        e_a * g0 + u_a * (cs * g1 + sn * g2),
+        e_b * g0 + u_b * (cs * g1 + sn * g2),
+        cs * g2 - sn * g1,
     )
 
 
@@ -635,29 +571,188 @@ def _eigen_gain(projection, eigenvalue, thr, md2):
 
 
 @njit(cache=True)
-def _structured_condition(J, lay):
-    """sigma_max / sigma_min of J_s (_layout lay) = mu_max / |c_k|, capped at CONDITION_CAP;
-    CONDITION_CAP where c_k = 0 or is not a number (as `partial_inverse`)."""
-    jm, _, _, pa, pb, kk = lay
-    ca, cb, ck = J[3 * pa + jm], J[3 * pb + jm], J[3 * kk + jm]
-    rho2, gamma = ca * ca + cb * cb, ca * ca + cb * cb + ck * ck
+def _angle_condition(ca, cb, ck):
+    """sigma_max / sigma_min of J_s = [e_pa, e_pb, c]: mu_max / |c_k|, capped at
+    CONDITION_CAP, and CONDITION_CAP where c_k = 0 or is not a number (as `partial_inverse`)."""
+    rho2 = ca * ca + cb * cb
+    gamma = rho2 + ck * ck
     mu_max = 0.5 * ((1.0 + gamma) + math.sqrt((1.0 - gamma) ** 2 + 4.0 * rho2))
     cond = mu_max / abs(ck) if abs(ck) > 0.0 else CONDITION_CAP
     return CONDITION_CAP if cond > CONDITION_CAP else cond  # NaN stays NaN
 
 
 @njit(cache=True)
-def _kinematics(qv, a1, a2, p12, p2T, c0, c1, c2):
-    """(x, J_s, R, arm) of configuration qv (8-tuple): the end-effector (42), J_s of
-    coordinates (c0, c1, c2), the body rotation and the body-frame arm of `_arm`."""
+def _angle_point(p, t, R, arm, j):
+    """(x, c): the end-effector (42) and J_t's column of angle j at position p, given the
+    configuration's trigonometry t (_trig), rotation R and body-frame arm (_arm)."""
+    xbx, xby, xbz = arm[0], arm[1], arm[2]
+    r = (
+        R[0] * xbx + R[1] * xby + R[2] * xbz,
+        R[3] * xbx + R[4] * xby + R[5] * xbz,
+        R[6] * xbx + R[7] * xby + R[8] * xbz,
+    )
+    x = (p[0] + r[0], p[1] + r[1], p[2] + r[2])
+    return x, _column(j, R, r, arm, t[0], t[1], t[2], t[3])
+
+
+@njit(cache=True)
+def _turned(t, j, angle):
+    """The trigonometry t (_trig) with angle j (3..7) set to `angle`."""
+    ce, se = math.cos(angle), math.sin(angle)
+    return (
+        ce if j == 3 else t[0], se if j == 3 else t[1],
+        ce if j == 4 else t[2], se if j == 4 else t[3],
+        ce if j == 5 else t[4], se if j == 5 else t[5],
+        ce if j == 6 else t[6], se if j == 6 else t[7],
+        ce if j == 7 else t[8], se if j == 7 else t[9],
+    )  # fmt: skip
+
+
+@njit(cache=True)
+def _posed(t, j, R, arm, geometry):
+    """(R, arm) after angle j moved to the trigonometry t: the body turned (j < 6) or the arm
+    (j >= 6); the other is kept."""
+    if j < 6:
+        return _rotation(t[0], t[1], t[2], t[3], t[4], t[5]), arm
+    a1, a2, p12, p2T = geometry
+    return R, _arm(a1, a2, p12, p2T, t[6], t[7], t[8], t[9])
+
+
+@njit(cache=True)
+def _angle_pose(qv, geometry, j):
+    """(t, R, arm, x, c) of configuration qv (8-tuple): what `_angle_point` needs, and its
+    result."""
+    a1, a2, p12, p2T = geometry
     t = _trig(qv)
     arm = _arm(a1, a2, p12, p2T, t[6], t[7], t[8], t[9])
     R = _rotation(t[0], t[1], t[2], t[3], t[4], t[5])
-    x, J = _outer((qv[0], qv[1], qv[2]), R, arm, t[0], t[1], t[2], t[3], c0, c1, c2)
-    return x, J, R, arm
+    x, c = _angle_point((qv[0], qv[1], qv[2]), t, R, arm, j)
+    return t, R, arm, x, c
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
+def _with(p, pa, pb, ya, yb):
+    """The position 3-tuple p with entries pa, pb set to ya, yb."""
+    return (
+        ya if pa == 0 else yb if pb == 0 else p[0],
+        ya if pa == 1 else yb if pb == 1 else p[1],
+        ya if pa == 2 else yb if pb == 2 else p[2],
+    )
+
+
+@njit(cache=True)
+def _exact_angle(qv, u, geometry, lay, limit2, dt):
+    """The closed-form step over dt of an agent at configuration qv (8-tuple) under the
+    end-effector velocity u (m/s), if it holds: with J_s invertible along the step the
+    end-effector moves on x + u t exactly. Angle theta: x(theta0 + delta) = x0 + c sin(delta)
+    + (n x c)(1 - cos(delta)), c the angle's column, n its unit world axis (Rodrigues), so the
+    axis k not chosen gives c_k sin(delta) - d_k cos(delta) = u_k dt - d_k (d = n x c): the
+    root on the branch through delta = 0 (continuous with the current angle), and the
+    positions take up the rest.
+
+    Returns (holds, (ya, yb, yj) the new coordinates, x at the start, and at the end the
+    pose (t, R, arm, x, c) of `_angle_pose`, bit for bit as it computes it from the new q).
+    It does not hold where sigma_min(J_s) < sqrt(limit2) at either end (the damped inverse
+    may act within the step), without a root, where the end-effector lands off its line by
+    more than _LANDING_TOL, or for a non-finite configuration."""
+    pa, pb, kk, j = lay
+    t, R, arm, x, c = _angle_pose(qv, geometry, j)
+    ca, cb, ck = _pick(c, pa), _pick(c, pb), _pick(c, kk)
+    new = (qv[pa], qv[pb], qv[j])
+    end = (t, R, arm, x, c)
+    if _angle_near(ca, cb, ck, limit2):
+        return False, new, x, end
+    d = (u[0] * dt, u[1] * dt, u[2] * dt)  # the end-effector's displacement
+    w = _angle_axis(j, R, geometry[0], geometry[1], t)
+    dn = (w[1] * c[2] - w[2] * c[1], w[2] * c[0] - w[0] * c[2], w[0] * c[1] - w[1] * c[0])
+    dk = _pick(dn, kk)
+    alpha, beta, rhs = -dk, ck, _pick(d, kk) - dk  # alpha cos(delta) + beta sin(delta) = rhs
+    disc = alpha * alpha + beta * beta - rhs * rhs
+    if not disc >= 0.0:  # out of reach, or NaN
+        return False, new, x, end
+    root = math.sqrt(disc)
+    sgn = 1.0 if beta > 0.0 else -1.0
+    delta = math.atan2(beta * rhs - sgn * alpha * root, alpha * rhs + sgn * beta * root)
+    sd = math.sin(delta)
+    half = math.sin(0.5 * delta)
+    omc = 2.0 * half * half  # 1 - cos(delta)
+    ya = qv[pa] + (_pick(d, pa) - (ca * sd + _pick(dn, pa) * omc))
+    yb = qv[pb] + (_pick(d, pb) - (cb * sd + _pick(dn, pb) * omc))
+    yj = qv[j] + delta
+    new = (ya, yb, yj)
+    te = _turned(t, j, yj)
+    Re, arme = _posed(te, j, R, arm, geometry)
+    xe, ce = _angle_point(_with((qv[0], qv[1], qv[2]), pa, pb, ya, yb), te, Re, arme, j)
+    end = (te, Re, arme, xe, ce)
+    if _angle_near(_pick(ce, pa), _pick(ce, pb), _pick(ce, kk), limit2):
+        return False, new, x, end
+    e0, e1, e2 = xe[0] - (x[0] + d[0]), xe[1] - (x[1] + d[1]), xe[2] - (x[2] + d[2])
+    scale = 1.0 + abs(x[0]) + abs(x[1]) + abs(x[2])
+    if not math.sqrt(e0 * e0 + e1 * e1 + e2 * e2) <= _LANDING_TOL * scale:
+        return False, new, x, end
+    ok = (
+        math.isfinite(ya) and math.isfinite(yb) and math.isfinite(yj)
+        and math.isfinite(x[0]) and math.isfinite(x[1]) and math.isfinite(x[2])
+    )  # fmt: skip
+    return ok, new, x, end
+
+
+@njit(cache=True)
+def _rk4_angle(qv, u, geometry, lay, limit2, thr, md, h, n_substeps, anchors, n):
+    """n_substeps classical RK4 steps of an agent's chosen coordinates alone, q' = J_s^+ u
+    (the velocity level: no agent depends on the payload or on another), from qv (8-tuple);
+    returns (ya, yb, yj). The end-effector at each stage state goes into anchors[n, 4 sub +
+    stage] (m), where the payload's RK4 stages meet it. Only the angle changes J_s: its
+    trigonometry, and the rotation or the arm it turns, are evaluated per stage."""
+    pa, pb, kk, j = lay
+    t, R, arm, _, _ = _angle_pose(qv, geometry, j)
+    u_a, u_b, u_k = _pick(u, pa), _pick(u, pb), _pick(u, kk)
+    p = (qv[0], qv[1], qv[2])
+    y0, y1, y2 = qv[pa], qv[pb], qv[j]
+    half, sixth = 0.5 * h, h / 6.0
+    for sub in range(n_substeps):
+        s0, s1, s2 = y0, y1, y2  # the stage state
+        k0, k1, k2 = 0.0, 0.0, 0.0  # k1 + 2 k2 + 2 k3 + k4
+        for stage in range(4):
+            ts = _turned(t, j, s2)
+            R, arm = _posed(ts, j, R, arm, geometry)
+            x, c = _angle_point(_with(p, pa, pb, s0, s1), ts, R, arm, j)
+            o = 4 * sub + stage
+            anchors[n, o, 0], anchors[n, o, 1], anchors[n, o, 2] = x[0], x[1], x[2]
+            ca, cb, ck = _pick(c, pa), _pick(c, pb), _pick(c, kk)
+            near = _angle_near(ca, cb, ck, limit2)
+            r = _angle_rates(ca, cb, ck, u_a, u_b, u_k, near, thr, md)
+            w = 2.0 if stage == 1 or stage == 2 else 1.0
+            k0, k1, k2 = k0 + w * r[0], k1 + w * r[1], k2 + w * r[2]
+            if stage < 3:
+                step = half if stage < 2 else h
+                s0, s1, s2 = y0 + step * r[0], y1 + step * r[1], y2 + step * r[2]
+        y0, y1, y2 = y0 + sixth * k0, y1 + sixth * k1, y2 + sixth * k2
+    return y0, y1, y2
+
+
+@njit(cache=True)
+def _angle_observed(p, R, arm, c, u, lay, limit2, thr, md):
+    """(elbow, realized velocity J_s J_s^+ u, condition number) of an agent at position p
+    with rotation R, arm and angle column c: what observe stores besides x and the contact."""
+    pa, pb, kk, _ = lay
+    ex, ey, ez = arm[9], arm[10], arm[11]  # elbow = p + R R01 p12
+    elbow = (
+        p[0] + (R[0] * ex + R[1] * ey + R[2] * ez),
+        p[1] + (R[3] * ex + R[4] * ey + R[5] * ez),
+        p[2] + (R[6] * ex + R[7] * ey + R[8] * ez),
+    )
+    ca, cb, ck = _pick(c, pa), _pick(c, pb), _pick(c, kk)
+    near = _angle_near(ca, cb, ck, limit2)
+    r_a, r_b, r_j = _angle_rates(
+        ca, cb, ck, _pick(u, pa), _pick(u, pb), _pick(u, kk), near, thr, md
+    )
+    v = (r_j * c[0], r_j * c[1], r_j * c[2])  # J_s r = r_a e_pa + r_b e_pb + r_j c
+    v = _with(v, pa, pb, r_a + _pick(v, pa), r_b + _pick(v, pb))
+    return elbow, v, _angle_condition(ca, cb, ck)
+
+
+@njit(cache=True)
 def _agent_geometry(n, axes, links):
     """(a1, a2, p12, p2T) of agent n, as 3-tuples."""
     return (
@@ -669,59 +764,39 @@ def _agent_geometry(n, axes, links):
 
 
 @njit(cache=True)
-def _rk4_agent(b, n, q, command, axes, links, coords, lay, limit2, thr, md, h, n_substeps, anchors):
-    """n_substeps classical RK4 steps of agent n's chosen coordinates alone, q' = J_s^+ u
-    (the velocity level: no agent depends on the payload or on another), in place in q[b, n];
-    the end-effector at each stage state into anchors[n, 4 sub + stage] (m), where the
-    payload's RK4 stages meet it. Only the angle coords[jm] changes J_s: its trigonometry,
-    and the rotation or the arm it turns, are evaluated per stage, the rest once."""
-    jm = lay[0]
-    j = coords[jm]
-    c0, c1, c2 = coords[0], coords[1], coords[2]
-    a1, a2, p12, p2T = _agent_geometry(n, axes, links)
-    qv = (
+def _configuration(q, b, n):
+    """q[b, n] as an 8-tuple."""
+    return (
         q[b, n, 0], q[b, n, 1], q[b, n, 2], q[b, n, 3],
         q[b, n, 4], q[b, n, 5], q[b, n, 6], q[b, n, 7],
     )  # fmt: skip
-    t = _trig(qv)
-    arm = _arm(a1, a2, p12, p2T, t[6], t[7], t[8], t[9])
-    R = _rotation(t[0], t[1], t[2], t[3], t[4], t[5])
-    u0, u1, u2 = command[b, n, 0], command[b, n, 1], command[b, n, 2]
-    y0, y1, y2 = qv[c0], qv[c1], qv[c2]
-    half, sixth = 0.5 * h, h / 6.0
-    for sub in range(n_substeps):
-        s0, s1, s2 = y0, y1, y2  # the stage state
-        k0, k1, k2 = 0.0, 0.0, 0.0  # k1 + 2 k2 + 2 k3 + k4
-        for stage in range(4):
-            angle = s0 if jm == 0 else s1 if jm == 1 else s2
-            ce, se = math.cos(angle), math.sin(angle)
-            te = (
-                ce if j == 3 else t[0], se if j == 3 else t[1],
-                ce if j == 4 else t[2], se if j == 4 else t[3],
-                ce if j == 5 else t[4], se if j == 5 else t[5],
-                ce if j == 6 else t[6], se if j == 6 else t[7],
-                ce if j == 7 else t[8], se if j == 7 else t[9],
-            )  # fmt: skip
-            if j < 6:
-                R = _rotation(te[0], te[1], te[2], te[3], te[4], te[5])
-            else:
-                arm = _arm(a1, a2, p12, p2T, te[6], te[7], te[8], te[9])
-            p = (
-                s0 if c0 == 0 else s1 if c1 == 0 else s2 if c2 == 0 else qv[0],
-                s0 if c0 == 1 else s1 if c1 == 1 else s2 if c2 == 1 else qv[1],
-                s0 if c0 == 2 else s1 if c1 == 2 else s2 if c2 == 2 else qv[2],
-            )
-            x, J = _outer(p, R, arm, te[0], te[1], te[2], te[3], c0, c1, c2)
-            o = 4 * sub + stage
-            anchors[n, o, 0], anchors[n, o, 1], anchors[n, o, 2] = x[0], x[1], x[2]
-            r = _structured_rates(J, lay, u0, u1, u2, _is_near(J, limit2), thr, md)
-            w = 2.0 if stage == 1 or stage == 2 else 1.0
-            k0, k1, k2 = k0 + w * r[0], k1 + w * r[1], k2 + w * r[2]
-            if stage < 3:
-                step = half if stage < 2 else h
-                s0, s1, s2 = y0 + step * r[0], y1 + step * r[1], y2 + step * r[2]
-        y0, y1, y2 = y0 + sixth * k0, y1 + sixth * k1, y2 + sixth * k2
-    q[b, n, c0], q[b, n, c1], q[b, n, c2] = y0, y1, y2
+
+
+@njit(cache=True)
+def _write_observed(b, n, x, elbow, velocity, condition, derived):
+    """derived[0:3][b, n] = x, elbow, velocity; derived[5][b, n] = condition."""
+    out_x, out_elbow, out_velocity, out_condition = derived[0], derived[1], derived[2], derived[5]
+    for k in range(3):
+        out_x[b, n, k] = x[k]
+        out_elbow[b, n, k] = elbow[k]
+        out_velocity[b, n, k] = velocity[k]
+    out_condition[b, n] = condition
+
+
+@njit(cache=True)
+def _contact_derived(b, xc, offsets, stiffness, stiffening, derived):
+    """Deformation z = x - (x_c + r_i) and contact force f = grad P(z) (3)-(4) of environment
+    b's agents, from the positions already in derived[0]."""
+    out_x, out_deformation, out_force = derived[0], derived[3], derived[4]
+    for n in range(out_x.shape[1]):
+        z0 = out_x[b, n, 0] - (xc[b, 0] + offsets[b, n, 0])
+        z1 = out_x[b, n, 1] - (xc[b, 1] + offsets[b, n, 1])
+        z2 = out_x[b, n, 2] - (xc[b, 2] + offsets[b, n, 2])
+        kf = stiffness[b, n]
+        if stiffening:
+            kf = kf * (z0 * z0 + z1 * z1 + z2 * z2)
+        out_deformation[b, n, 0], out_deformation[b, n, 1], out_deformation[b, n, 2] = z0, z1, z2
+        out_force[b, n, 0], out_force[b, n, 1], out_force[b, n, 2] = kf * z0, kf * z1, kf * z2
 
 
 @njit(cache=True)
@@ -775,85 +850,54 @@ def _payload_rk4(b, xc, vc, command, line, anchors, offsets, stiffness, mass, gr
     vc[b, 0], vc[b, 1], vc[b, 2] = u0, u1, u2
 
 
-@njit(cache=True, inline="always")
-def _agent_derived(b, n, q, x, J, R, arm, command, lay, limit2, thr, md, derived):
-    """What observe stores of agent n that does not depend on the payload, from its
-    kinematics (x, J_s, R, arm) at q[b, n]: position, elbow, realized velocity J_s J_s^+ u,
-    condition number (TWO_POSITIONS_ONE_ANGLE, the velocity level)."""
-    out_x, out_elbow, out_velocity, out_condition = derived[0], derived[1], derived[2], derived[5]
-    ex, ey, ez = arm[9], arm[10], arm[11]  # elbow = p + R R01 p12
-    out_elbow[b, n, 0] = q[b, n, 0] + (R[0] * ex + R[1] * ey + R[2] * ez)
-    out_elbow[b, n, 1] = q[b, n, 1] + (R[3] * ex + R[4] * ey + R[5] * ez)
-    out_elbow[b, n, 2] = q[b, n, 2] + (R[6] * ex + R[7] * ey + R[8] * ez)
-    u0, u1, u2 = command[b, n, 0], command[b, n, 1], command[b, n, 2]
-    r = _structured_rates(J, lay, u0, u1, u2, _is_near(J, limit2), thr, md)
-    v = _apply(J, r)
-    for k in range(3):
-        out_x[b, n, k] = x[k]
-        out_velocity[b, n, k] = v[k]
-    out_condition[b, n] = _structured_condition(J, lay)
-
-
-@njit(cache=True, inline="always")
-def _contact_derived(b, xc, offsets, stiffness, stiffening, derived):
-    """Deformation z = x - (x_c + r_i) and contact force f = grad P(z) of environment b's
-    agents, from the positions already in derived[0]."""
-    out_x, out_deformation, out_force = derived[0], derived[3], derived[4]
-    for n in range(out_x.shape[1]):
-        z0 = out_x[b, n, 0] - (xc[b, 0] + offsets[b, n, 0])
-        z1 = out_x[b, n, 1] - (xc[b, 1] + offsets[b, n, 1])
-        z2 = out_x[b, n, 2] - (xc[b, 2] + offsets[b, n, 2])
-        kf = stiffness[b, n]
-        if stiffening:
-            kf = kf * (z0 * z0 + z1 * z1 + z2 * z2)
-        out_deformation[b, n, 0], out_deformation[b, n, 1], out_deformation[b, n, 2] = z0, z1, z2
-        out_force[b, n, 0], out_force[b, n, 1], out_force[b, n, 2] = kf * z0, kf * z1, kf * z2
-
-
 @njit(cache=True)
-def _structured_env(b, state, command, physics, derived, write):
+def _angle_env(b, state, command, physics, derived, write):
     """advance_env for TWO_POSITIONS_ONE_ANGLE at the velocity level, and where `write`
-    observe_env too, from the kinematics the step computed: each agent in closed form where
-    `family` admits it and it holds (_exact_agent), else on its own RK4 sub-steps
-    (_rk4_agent); the payload in closed form if every agent is on its line, else RK4 against
-    the agents' anchors (_payload_rk4)."""
+    observe_env too, from the poses the step computed: each agent in closed form where
+    `family` admits it and it holds (_exact_angle), else on its own RK4 sub-steps
+    (_rk4_angle); the payload in closed form if every agent is on its line
+    (_exact_payload), else on RK4 against the agents' anchors (_payload_rk4). path_counts[b]
+    counts the step and its agent-steps on RK4, as advance_env."""
     q, xc, vc = state[0], state[1], state[2]
-    offsets, stiffness, payload_mass, axes, links, coords = physics[:3] + physics[4:7]
-    contact_kind, gravity, thr, md = physics[7], physics[10], physics[11], physics[12]
-    h, n_substeps, family, path_counts = physics[13], physics[14], physics[16], physics[17]
+    offsets, stiffness, payload_mass = physics[0], physics[1], physics[2]
+    axes, links, coords, contact_kind = physics[4], physics[5], physics[6], physics[7]
+    gravity, thr, md, h, n_substeps = (
+        physics[10],
+        physics[11],
+        physics[12],
+        physics[13],
+        physics[14],
+    )
+    family, path_counts = physics[16], physics[17]
     N = q.shape[1]
     lay = _layout(coords)
+    pa, pb, j = lay[0], lay[1], lay[3]
     limit2 = (1.1 * thr) ** 2
     dt = h * n_substeps
-    line = np.zeros((N, 7))  # columns: see LINE_ON, LINE_NEW
+    line = np.zeros((N, 7))  # columns: see LINE_ON (line[n, LINE_NEW:] unused here)
     anchors = np.empty((N, 4 * n_substeps, 3))
     on_line = 0
     for n in range(N):
+        geometry = _agent_geometry(n, axes, links)
+        qv = _configuration(q, b, n)
+        u = (command[b, n, 0], command[b, n, 1], command[b, n, 2])
         ok = False
         if family != NO_CLOSED_FORM:
-            ok, x, J, R, arm = _exact_agent(
-                b, n, q, command, axes, links, coords, family, limit2, dt, line
-            )
+            ok, new, start, end = _exact_angle(qv, u, geometry, lay, limit2, dt)
         if ok:
-            line[n, LINE_ON] = 1.0
+            line[n, 0], line[n, 1], line[n, 2], line[n, LINE_ON] = start[0], start[1], start[2], 1.0
             on_line += 1
-            for m in range(3):
-                q[b, n, coords[m]] = line[n, LINE_NEW + m]
-            if write:
-                _agent_derived(b, n, q, x, J, R, arm, command, lay, limit2, thr, md, derived)
         else:
-            _rk4_agent(
-                b, n, q, command, axes, links, coords, lay, limit2, thr, md, h, n_substeps,
-                anchors,
-            )  # fmt: skip
-            if write:
-                a1, a2, p12, p2T = _agent_geometry(n, axes, links)
-                qv = (
-                    q[b, n, 0], q[b, n, 1], q[b, n, 2], q[b, n, 3],
-                    q[b, n, 4], q[b, n, 5], q[b, n, 6], q[b, n, 7],
-                )  # fmt: skip
-                x, J, R, arm = _kinematics(qv, a1, a2, p12, p2T, coords[0], coords[1], coords[2])
-                _agent_derived(b, n, q, x, J, R, arm, command, lay, limit2, thr, md, derived)
+            new = _rk4_angle(qv, u, geometry, lay, limit2, thr, md, h, n_substeps, anchors, n)
+        q[b, n, pa], q[b, n, pb], q[b, n, j] = new[0], new[1], new[2]
+        if write:
+            if not ok:
+                end = _angle_pose(_configuration(q, b, n), geometry, j)
+            p = (q[b, n, 0], q[b, n, 1], q[b, n, 2])
+            elbow, velocity, cond = _angle_observed(
+                p, end[1], end[2], end[4], u, lay, limit2, thr, md
+            )
+            _write_observed(b, n, end[3], elbow, velocity, cond, derived)
     stiffening = contact_kind == STIFFENING
     if on_line == N and _exact_payload(
         b, xc, vc, command, line, offsets, stiffness, payload_mass, gravity, dt
@@ -870,22 +914,27 @@ def _structured_env(b, state, command, physics, derived, write):
         _contact_derived(b, xc, offsets, stiffness, stiffening, derived)
 
 
-@njit(cache=True, inline="always")
-def _structured_observe(b, state, command, physics, derived):
+@njit(cache=True)
+def _angle_observe_env(b, state, command, physics, derived):
     """observe_env for TWO_POSITIONS_ONE_ANGLE at the velocity level."""
     q, xc = state[0], state[1]
-    offsets, stiffness, axes, links, coords = physics[:2] + physics[4:7]
+    offsets, stiffness, axes, links, coords = (
+        physics[0],
+        physics[1],
+        physics[4],
+        physics[5],
+        physics[6],
+    )
     contact_kind, thr, md = physics[7], physics[11], physics[12]
     lay = _layout(coords)
     limit2 = (1.1 * thr) ** 2
     for n in range(q.shape[1]):
-        a1, a2, p12, p2T = _agent_geometry(n, axes, links)
-        qv = (
-            q[b, n, 0], q[b, n, 1], q[b, n, 2], q[b, n, 3],
-            q[b, n, 4], q[b, n, 5], q[b, n, 6], q[b, n, 7],
-        )  # fmt: skip
-        x, J, R, arm = _kinematics(qv, a1, a2, p12, p2T, coords[0], coords[1], coords[2])
-        _agent_derived(b, n, q, x, J, R, arm, command, lay, limit2, thr, md, derived)
+        geometry = _agent_geometry(n, axes, links)
+        _, R, arm, x, c = _angle_pose(_configuration(q, b, n), geometry, lay[3])
+        u = (command[b, n, 0], command[b, n, 1], command[b, n, 2])
+        p = (q[b, n, 0], q[b, n, 1], q[b, n, 2])
+        elbow, velocity, cond = _angle_observed(p, R, arm, c, u, lay, limit2, thr, md)
+        _write_observed(b, n, x, elbow, velocity, cond, derived)
     _contact_derived(b, xc, offsets, stiffness, contact_kind == STIFFENING, derived)
 
 
@@ -1280,7 +1329,7 @@ def advance_env(b, state, command, physics):
     without `family`. path_counts[b] counts the step and its agent-steps on RK4."""
     q, xc, vc, vee = state
     if physics[15] == TWO_POSITIONS_ONE_ANGLE:  # write=False: the stand-in is never touched
-        _structured_env(b, state, command, physics, (q, q, q, q, q, xc), False)
+        _angle_env(b, state, command, physics, (q, q, q, q, q, xc), False)
         return
     offsets, stiffness, payload_mass, agent_mass, axes, links, coords = physics[:7]
     contact_kind, force_level, project_velocity, gravity = physics[7:11]
@@ -1292,7 +1341,7 @@ def advance_env(b, state, command, physics):
     if family != NO_CLOSED_FORM:
         limit2 = (1.1 * thr) ** 2
         for n in range(N):
-            if _exact_agent(b, n, q, command, axes, links, coords, family, limit2, dt, line)[0]:
+            if _exact_agent(b, n, q, command, axes, links, coords, limit2, dt, line):
                 line[n, LINE_ON] = 1.0
                 on_line += 1
     if on_line == N and _exact_payload(
@@ -1317,7 +1366,7 @@ def advance_env(b, state, command, physics):
 def observe_env(b, state, command, physics, derived):
     """The derived quantities of environment b from its state, into `derived`."""
     if physics[15] == TWO_POSITIONS_ONE_ANGLE:
-        _structured_observe(b, state, command, physics, derived)
+        _angle_observe_env(b, state, command, physics, derived)
         return
     q, xc, vee = state[0], state[1], state[3]
     offsets, stiffness, axes, links, coords = (
@@ -1341,7 +1390,7 @@ def step_env(b, state, command, physics, derived):
     """advance_env then observe_env for environment b: the simulation's step (for
     TWO_POSITIONS_ONE_ANGLE in one pass, observing from the kinematics the step computed)."""
     if physics[15] == TWO_POSITIONS_ONE_ANGLE:
-        _structured_env(b, state, command, physics, derived, True)
+        _angle_env(b, state, command, physics, derived, True)
         return
     advance_env(b, state, command, physics)
     observe_env(b, state, command, physics, derived)
