@@ -14,7 +14,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from calt_env.physics.contact import ContactModel
-from calt_env.physics.kernel import CONTACT_KINDS, NO_CLOSED_FORM, closed_form_family
+from calt_env.physics.kernel import (
+    CONTACT_KINDS,
+    NO_CLOSED_FORM,
+    closed_form_family,
+    work_columns,
+)
 from calt_env.physics.manipulator import ArmGeometry
 
 
@@ -47,6 +52,7 @@ class DynamicsParams:
         family of the exact propagator (NO_CLOSED_FORM unless `exact`, velocity mode, the
         linear contact and coordinates that admit it) and a fresh path_counts (B, 4) int64
         (columns kernel.EXACT, RK4, MIXED, RK4_AGENTS)."""
+        B, N = self.stiffness.shape
         structure = NO_CLOSED_FORM if self.force_level else closed_form_family(self.coordinates)
         family = NO_CLOSED_FORM
         if exact and not self.force_level and self.contact.name == "linear":
@@ -67,6 +73,7 @@ class DynamicsParams:
             float(self.max_damping),
             float(h),
             int(n_substeps),
+            np.zeros((B, N, work_columns(n_substeps))),
             int(structure),
             int(family),
             np.zeros((self.payload_mass.shape[0], 4), dtype=np.int64),

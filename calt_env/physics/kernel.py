@@ -346,6 +346,15 @@ EXACT, RK4, MIXED, RK4_AGENTS = 0, 1, 2, 3
 # (0:3, m), 1.0 when it moves on its exact line (LINE_ON), its chosen coordinates after the
 # step (LINE_NEW:).
 LINE_ON, LINE_NEW = 3, 4
+# The two-positions-one-angle path keeps its agents' rows in the scratch array `work` (B, N,
+# _ANCHOR + 12 n_substeps) of physics: the start (0:3) and LINE_ON as in `line`, then from
+# _ANCHOR the end-effector at each RK4 stage of an agent off its line (3 per stage).
+_ANCHOR = 4
+
+
+def work_columns(n_substeps: int) -> int:
+    """Columns of the scratch array `work` of physics."""
+    return _ANCHOR + 12 * n_substeps
 # The exact step's end-effectors must land on x_i + u_i dt to this (m, relative to 1 + |x|):
 # the inverse kinematics is checked, not trusted.
 _LANDING_TOL = 1e-11
@@ -529,45 +538,44 @@ def _angle_near(ca, cb, ck, limit2):
 @njit(cache=True)
 def _angle_rates(ca, cb, ck, va, vb, vk, near, thr, md):
     """(r_a, r_b, r_j) = J_s^+ v for J_s = [e_pa, e_pb, c] and v = (v_pa, v_pb, v_k): J_s^-1 v,
-    or where `near` the damped least-squares rates of `_damped`, from the closed-form SVD."""
+    or where `near` the damped least-squares rates of `_damped`, from the closed-form SVD
+    (3 square roots and 7 divisions, against a Jacobi iteration's dozens)."""
     if not near:
         r_j = vk / ck
         return va - ca * r_j, vb - cb * r_j, r_j
-    g_j = ca * va + cb * vb + ck * vk  # J_s^T v: (va, vb, g_j)
+    g_j = ca * va + cb * vb + ck * vk  # J_s^T v = (va, vb, g_j)
     rho2 = ca * ca + cb * cb
-    rho = math.sqrt(rho2)
-    if rho > 0.0:
-        e_a, e_b, u_a, u_b = cb / rho, -ca / rho, ca / rho, cb / rho
-        zeta = (rho2 + ck * ck - 1.0) / (2.0 * rho)
+    gamma = rho2 + ck * ck
+    if rho2 > 0.0:
+        inv_rho = 1.0 / math.sqrt(rho2)
+        rho = rho2 * inv_rho
+        e_a, e_b, u_a, u_b = cb * inv_rho, -ca * inv_rho, ca * inv_rho, cb * inv_rho
+        zeta = (gamma - 1.0) * (0.5 * inv_rho)  # the Jacobi rotation of [[1, rho], [rho, gamma]]
         if abs(zeta) < 1e150:
             t = math.copysign(1.0, zeta) / (abs(zeta) + math.sqrt(1.0 + zeta * zeta))
         else:
             t = 0.5 / zeta
         cs = 1.0 / math.sqrt(1.0 + t * t)
         sn = cs * t
-        lam1, lam2 = 1.0 - t * rho, rho2 + ck * ck + t * rho
+        lam1, lam2 = 1.0 - t * rho, gamma + t * rho
     else:  # c has no component on the positions: J_s^T J_s is diagonal
         e_a, e_b, u_a, u_b = 1.0, 0.0, 0.0, 1.0
-        cs, sn, lam1, lam2 = 1.0, 0.0, 1.0, ck * ck
+        cs, sn, lam1, lam2 = 1.0, 0.0, 1.0, gamma
     p_u = u_a * va + u_b * vb
-    md2 = md * md
-    g0 = _eigen_gain(e_a * va + e_b * vb, 1.0, thr, md2)
-    g1 = _eigen_gain(cs * p_u - sn * g_j, lam1, thr, md2)  # on cs u - sn e_angle
-    g2 = _eigen_gain(sn * p_u + cs * g_j, lam2, thr, md2)  # on sn u + cs e_angle
-    return (
-        e_a * g0 + u_a * (cs * g1 + sn * g2),
-        e_b * g0 + u_b * (cs * g1 + sn * g2),
-        cs * g2 - sn * g1,
-    )
+    md2, inv_thr2 = md * md, 1.0 / (thr * thr)
+    g0 = (e_a * va + e_b * vb) * _damped_gain(1.0, inv_thr2, md2)  # on e (eigenvalue 1)
+    g1 = (cs * p_u - sn * g_j) * _damped_gain(lam1, inv_thr2, md2)  # on cs u - sn e_angle
+    g2 = (sn * p_u + cs * g_j) * _damped_gain(lam2, inv_thr2, md2)  # on sn u + cs e_angle
+    w = cs * g1 + sn * g2
+    return e_a * g0 + u_a * w, e_b * g0 + u_b * w, cs * g2 - sn * g1
 
 
 @njit(cache=True)
-def _eigen_gain(projection, eigenvalue, thr, md2):
-    """The damped gain (w . v) / (sigma^2 + lambda^2) of `_gain`, for the eigenvalue sigma^2
-    of J_s^T J_s and projection = e . J_s^T v on its unit eigenvector e."""
-    sigma = math.sqrt(max(eigenvalue, 0.0))
-    ratio = min(sigma / thr, 1.0)
-    return projection / (sigma * sigma + md2 * (1.0 - ratio * ratio))
+def _damped_gain(eigenvalue, inv_thr2, md2):
+    """1 / (sigma^2 + lambda^2) for the eigenvalue sigma^2 of J_s^T J_s, lambda^2 = md2 (1 -
+    (sigma / threshold)^2) below the threshold, 0 above (`_gain`)."""
+    s2 = max(eigenvalue, 0.0)
+    return 1.0 / (s2 + md2 * (1.0 - min(s2 * inv_thr2, 1.0)))
 
 
 @njit(cache=True)
@@ -698,12 +706,13 @@ def _exact_angle(qv, u, geometry, lay, limit2, dt):
 
 
 @njit(cache=True)
-def _rk4_angle(qv, u, geometry, lay, limit2, thr, md, h, n_substeps, anchors, n):
+def _rk4_angle(qv, u, geometry, lay, limit2, thr, md, h, n_substeps, own, n):
     """n_substeps classical RK4 steps of an agent's chosen coordinates alone, q' = J_s^+ u
     (the velocity level: no agent depends on the payload or on another), from qv (8-tuple);
-    returns (ya, yb, yj). The end-effector at each stage state goes into anchors[n, 4 sub +
-    stage] (m), where the payload's RK4 stages meet it. Only the angle changes J_s: its
-    trigonometry, and the rotation or the arm it turns, are evaluated per stage."""
+    returns (ya, yb, yj). The end-effector at each stage state goes into three columns of
+    own[n] from _ANCHOR + 3 (4 sub + stage) (m), where the payload's RK4 stages meet it.
+    Only the angle changes J_s: its trigonometry, and the rotation or the arm it turns, are
+    evaluated per stage."""
     pa, pb, kk, j = lay
     t, R, arm, _, _ = _angle_pose(qv, geometry, j)
     u_a, u_b, u_k = _pick(u, pa), _pick(u, pb), _pick(u, kk)
@@ -717,8 +726,8 @@ def _rk4_angle(qv, u, geometry, lay, limit2, thr, md, h, n_substeps, anchors, n)
             ts = _turned(t, j, s2)
             R, arm = _posed(ts, j, R, arm, geometry)
             x, c = _angle_point(_with(p, pa, pb, s0, s1), ts, R, arm, j)
-            o = 4 * sub + stage
-            anchors[n, o, 0], anchors[n, o, 1], anchors[n, o, 2] = x[0], x[1], x[2]
+            o = _ANCHOR + 3 * (4 * sub + stage)
+            own[n, o], own[n, o + 1], own[n, o + 2] = x[0], x[1], x[2]
             ca, cb, ck = _pick(c, pa), _pick(c, pb), _pick(c, kk)
             near = _angle_near(ca, cb, ck, limit2)
             r = _angle_rates(ca, cb, ck, u_a, u_b, u_k, near, thr, md)
@@ -800,12 +809,12 @@ def _contact_derived(b, xc, offsets, stiffness, stiffening, derived):
 
 
 @njit(cache=True)
-def _payload_rk4(b, xc, vc, command, line, anchors, offsets, stiffness, mass, gravity, h,
+def _payload_rk4(b, xc, vc, command, own, offsets, stiffness, mass, gravity, h,
                  n_substeps, stiffening):  # fmt: skip
     """n_substeps RK4 steps of the payload (7) of environment b, in place, its anchors given:
-    an agent with line[n, LINE_ON] > 0 at line[n, 0:3] + command[b, n] tau (tau the stage
-    time), the others at anchors[n, 4 sub + stage] (their own RK4 stage states)."""
-    N = line.shape[0]
+    an agent with own[n, LINE_ON] > 0 at own[n, 0:3] + command[b, n] tau (tau the stage
+    time), the others at their own RK4 stage states (_rk4_angle)."""
+    N = own.shape[0]
     half, sixth = 0.5 * h, h / 6.0
     x0, x1, x2 = xc[b, 0], xc[b, 1], xc[b, 2]
     u0, u1, u2 = vc[b, 0], vc[b, 1], vc[b, 2]
@@ -818,13 +827,13 @@ def _payload_rk4(b, xc, vc, command, line, anchors, offsets, stiffness, mass, gr
             tau = sub * h + (0.0 if stage == 0 else half if stage < 3 else h)
             f0, f1, f2 = 0.0, 0.0, 0.0
             for n in range(N):  # the contact force (3)-(4) of each anchor
-                if line[n, LINE_ON] > 0.0:
-                    e0 = line[n, 0] + command[b, n, 0] * tau
-                    e1 = line[n, 1] + command[b, n, 1] * tau
-                    e2 = line[n, 2] + command[b, n, 2] * tau
+                if own[n, LINE_ON] > 0.0:
+                    e0 = own[n, 0] + command[b, n, 0] * tau
+                    e1 = own[n, 1] + command[b, n, 1] * tau
+                    e2 = own[n, 2] + command[b, n, 2] * tau
                 else:
-                    o = 4 * sub + stage
-                    e0, e1, e2 = anchors[n, o, 0], anchors[n, o, 1], anchors[n, o, 2]
+                    o = _ANCHOR + 3 * (4 * sub + stage)
+                    e0, e1, e2 = own[n, o], own[n, o + 1], own[n, o + 2]
                 z0 = e0 - (sx0 + offsets[b, n, 0])
                 z1 = e1 - (sx1 + offsets[b, n, 1])
                 z2 = e2 - (sx2 + offsets[b, n, 2])
@@ -868,14 +877,13 @@ def _angle_env(b, state, command, physics, derived, write):
         physics[13],
         physics[14],
     )
-    family, path_counts = physics[16], physics[17]
+    work, family, path_counts = physics[15], physics[17], physics[18]
     N = q.shape[1]
     lay = _layout(coords)
     pa, pb, j = lay[0], lay[1], lay[3]
     limit2 = (1.1 * thr) ** 2
     dt = h * n_substeps
-    line = np.zeros((N, 7))  # columns: see LINE_ON (line[n, LINE_NEW:] unused here)
-    anchors = np.empty((N, 4 * n_substeps, 3))
+    own = work[b]  # this environment's scratch rows: no allocation per step
     on_line = 0
     for n in range(N):
         geometry = _agent_geometry(n, axes, links)
@@ -885,10 +893,11 @@ def _angle_env(b, state, command, physics, derived, write):
         if family != NO_CLOSED_FORM:
             ok, new, start, end = _exact_angle(qv, u, geometry, lay, limit2, dt)
         if ok:
-            line[n, 0], line[n, 1], line[n, 2], line[n, LINE_ON] = start[0], start[1], start[2], 1.0
+            own[n, 0], own[n, 1], own[n, 2], own[n, LINE_ON] = start[0], start[1], start[2], 1.0
             on_line += 1
         else:
-            new = _rk4_angle(qv, u, geometry, lay, limit2, thr, md, h, n_substeps, anchors, n)
+            own[n, LINE_ON] = 0.0
+            new = _rk4_angle(qv, u, geometry, lay, limit2, thr, md, h, n_substeps, own, n)
         q[b, n, pa], q[b, n, pb], q[b, n, j] = new[0], new[1], new[2]
         if write:
             if not ok:
@@ -900,14 +909,14 @@ def _angle_env(b, state, command, physics, derived, write):
             _write_observed(b, n, end[3], elbow, velocity, cond, derived)
     stiffening = contact_kind == STIFFENING
     if on_line == N and _exact_payload(
-        b, xc, vc, command, line, offsets, stiffness, payload_mass, gravity, dt
+        b, xc, vc, command, own, offsets, stiffness, payload_mass, gravity, dt
     ):
         path_counts[b, EXACT] += 1
     else:
         path_counts[b, MIXED if on_line > 0 else RK4] += 1
         path_counts[b, RK4_AGENTS] += N - on_line
         _payload_rk4(
-            b, xc, vc, command, line, anchors, offsets, stiffness, payload_mass[b], gravity, h,
+            b, xc, vc, command, own, offsets, stiffness, payload_mass[b], gravity, h,
             n_substeps, stiffening,
         )  # fmt: skip
     if write:
@@ -1307,9 +1316,13 @@ def _observe_env(
 #              axes (N, 2, 3) unit, links (N, 2, 3), coords int64 (3,), contact_kind 0 linear
 #              / 1 stiffening, force_level: command is a force and vee is integrated,
 #              project_velocity: after each sub-step vee <- J_s J_s^+ vee, gravity,
-#              singular_threshold, max_damping, h s, n_substeps, family: the
-#              closed_form_family the exact propagator uses, NO_CLOSED_FORM for RK4 only
-#              (force mode and the stiffening contact always take RK4),
+#              singular_threshold, max_damping, h s, n_substeps, work (B, N,
+#              work_columns(n_substeps)): scratch rows, structure: closed_form_family of
+#              the coordinates at the velocity level (NO_CLOSED_FORM in force mode), which
+#              selects the two-positions-one-angle path of _angle_env whatever the
+#              propagator, family: the closed_form_family the exact propagator uses,
+#              NO_CLOSED_FORM for RK4 only (force mode and the stiffening contact always
+#              take RK4),
 #              path_counts (B, 4) int64: the columns EXACT, RK4, MIXED, RK4_AGENTS,
 #              counted up by advance);
 #   derived = (out_x, out_elbow (B, N, 3): end-effector (42) and elbow positions;
@@ -1328,12 +1341,12 @@ def advance_env(b, state, command, physics):
     closed form does not: no spring left, or an overflow), or everything takes RK4 (RK4), as
     without `family`. path_counts[b] counts the step and its agent-steps on RK4."""
     q, xc, vc, vee = state
-    if physics[15] == TWO_POSITIONS_ONE_ANGLE:  # write=False: the stand-in is never touched
+    if physics[16] == TWO_POSITIONS_ONE_ANGLE:  # write=False: the stand-in is never touched
         _angle_env(b, state, command, physics, (q, q, q, q, q, xc), False)
         return
     offsets, stiffness, payload_mass, agent_mass, axes, links, coords = physics[:7]
     contact_kind, force_level, project_velocity, gravity = physics[7:11]
-    thr, md, h, n_substeps, _, family, path_counts = physics[11:]
+    thr, md, h, n_substeps, _, _, family, path_counts = physics[11:]
     N = q.shape[1]
     line = np.zeros((N, 7))  # columns: see LINE_ON, LINE_NEW
     on_line = 0
@@ -1365,7 +1378,7 @@ def advance_env(b, state, command, physics):
 @njit(cache=True)
 def observe_env(b, state, command, physics, derived):
     """The derived quantities of environment b from its state, into `derived`."""
-    if physics[15] == TWO_POSITIONS_ONE_ANGLE:
+    if physics[16] == TWO_POSITIONS_ONE_ANGLE:
         _angle_observe_env(b, state, command, physics, derived)
         return
     q, xc, vee = state[0], state[1], state[3]
@@ -1389,7 +1402,7 @@ def observe_env(b, state, command, physics, derived):
 def step_env(b, state, command, physics, derived):
     """advance_env then observe_env for environment b: the simulation's step (for
     TWO_POSITIONS_ONE_ANGLE in one pass, observing from the kinematics the step computed)."""
-    if physics[15] == TWO_POSITIONS_ONE_ANGLE:
+    if physics[16] == TWO_POSITIONS_ONE_ANGLE:
         _angle_env(b, state, command, physics, derived, True)
         return
     advance_env(b, state, command, physics)
