@@ -238,7 +238,7 @@ def step(action, scale, clipped, command, physics, state, derived, extra, task, 
            the episode reached max_steps without terminating).
     """
     args = (action, scale, clipped, command, physics, state, derived, extra, task, out)
-    if action.shape[0] >= kernel.PARALLEL_MIN_ENVS:
+    if kernel.use_threads(action.shape[0], action.shape[1]):
         threads.call(_step_parallel, _step_serial, *args)
     else:
         _step_serial(*args)

@@ -17,7 +17,7 @@ from calt_env import scenarios
 from calt_env.baselines import AdaptiveController
 from calt_env.batch import TransportBatch
 from calt_env.evaluation import rollout
-from calt_env.physics import threads
+from calt_env.physics import kernel, threads
 
 
 def _thread_settings() -> tuple:
@@ -28,9 +28,11 @@ def _thread_settings() -> tuple:
 def _every_api() -> None:
     """Reset and step every front end, batched (threaded kernel) and single."""
     B = 8
-    batch = TransportBatch(scenarios.make("ring", n_agents=4), n_envs=B)
+    threaded = kernel.PARALLEL_MIN_AGENTS // 4  # environments of 4 agents that launch threads
+    assert kernel.use_threads(threaded, 4) and not kernel.use_threads(threaded - 1, 4)
+    batch = TransportBatch(scenarios.make("ring", n_agents=4), n_envs=threaded)
     batch.reset(0)
-    out = batch.step(np.zeros((B, 4, 3)))
+    out = batch.step(np.zeros((threaded, 4, 3)))
     out.terminated[:3] = True
     batch.autoreset(out, out.terminated)
     rollout(AdaptiveController(), "paper-5.1", seed=0, n_envs=B, duration=0.1)
@@ -85,11 +87,12 @@ def test_forked_pool_runs_batched_rollouts():
 def test_concurrent_threads_share_the_kernel():
     """Two Python threads stepping batched envs at once: one uses the thread pool, the other
     the serial build (workqueue would abort the process on a concurrent launch)."""
-    batches = [TransportBatch(scenarios.make("paper-5.1"), n_envs=16) for _ in range(2)]
-    reference = TransportBatch(scenarios.make("paper-5.1"), n_envs=16)
+    B = kernel.PARALLEL_MIN_AGENTS // 2  # paper-5.1's 2 agents: enough to launch threads
+    batches = [TransportBatch(scenarios.make("paper-5.1"), n_envs=B) for _ in range(2)]
+    reference = TransportBatch(scenarios.make("paper-5.1"), n_envs=B)
     for b in (*batches, reference):
         b.reset(3)
-    action = np.full((16, 2, 3), 0.05)
+    action = np.full((B, 2, 3), 0.05)
     errors = []
 
     def run(batch) -> None:

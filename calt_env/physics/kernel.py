@@ -49,8 +49,15 @@ _JACOBI_SWEEPS = 30  # a 3 x 3 one-sided Jacobi SVD converges in 3 to 5 sweeps
 LINEAR, STIFFENING = 0, 1  # contact_kind
 CONTACT_KINDS = {"linear": LINEAR, "stiffening": STIFFENING}  # by CONTACT_MODELS name
 
-# Below this many environments the thread-pool launch costs more than it saves.
-PARALLEL_MIN_ENVS = 4
+# Threads over environments pay from this many agents per call on: launching numba's
+# workqueue pool costs about 0.1 ms here (waking its workers), a serial agent-step 0.5-1 us
+# (measured on this project's 2-core machine; docs/benchmarks.md, "Threads").
+PARALLEL_MIN_AGENTS = 512
+
+
+def use_threads(n_envs: int, n_agents: int) -> bool:
+    """Whether a kernel call over n_envs environments of n_agents agents launches threads."""
+    return n_envs * n_agents >= PARALLEL_MIN_AGENTS
 
 
 # ------------------------------------------------------------------------------------------
@@ -355,6 +362,8 @@ _ANCHOR = 4
 def work_columns(n_substeps: int) -> int:
     """Columns of the scratch array `work` of physics."""
     return _ANCHOR + 12 * n_substeps
+
+
 # The exact step's end-effectors must land on x_i + u_i dt to this (m, relative to 1 + |x|):
 # the inverse kinematics is checked, not trusted.
 _LANDING_TOL = 1e-11
@@ -658,8 +667,9 @@ def _exact_angle(qv, u, geometry, lay, limit2, dt):
     root on the branch through delta = 0 (continuous with the current angle), and the
     positions take up the rest.
 
-    Returns (holds, (ya, yb, yj) the new coordinates, x at the start, and at the end the
-    pose (t, R, arm, x, c) of `_angle_pose`, bit for bit as it computes it from the new q).
+    Returns (holds, (ya, yb, yj) the new coordinates, the pose (t, R, arm, x, c) of
+    `_angle_pose` at the start, and the pose at the end, bit for bit as `_angle_pose` computes
+    it from the new q).
     It does not hold where sigma_min(J_s) < sqrt(limit2) at either end (the damped inverse
     may act within the step), without a root, where the end-effector lands off its line by
     more than _LANDING_TOL, or for a non-finite configuration."""
@@ -667,9 +677,10 @@ def _exact_angle(qv, u, geometry, lay, limit2, dt):
     t, R, arm, x, c = _angle_pose(qv, geometry, j)
     ca, cb, ck = _pick(c, pa), _pick(c, pb), _pick(c, kk)
     new = (qv[pa], qv[pb], qv[j])
-    end = (t, R, arm, x, c)
+    start = (t, R, arm, x, c)
+    end = start
     if _angle_near(ca, cb, ck, limit2):
-        return False, new, x, end
+        return False, new, start, end
     d = (u[0] * dt, u[1] * dt, u[2] * dt)  # the end-effector's displacement
     w = _angle_axis(j, R, geometry[0], geometry[1], t)
     dn = (w[1] * c[2] - w[2] * c[1], w[2] * c[0] - w[0] * c[2], w[0] * c[1] - w[1] * c[0])
@@ -677,7 +688,7 @@ def _exact_angle(qv, u, geometry, lay, limit2, dt):
     alpha, beta, rhs = -dk, ck, _pick(d, kk) - dk  # alpha cos(delta) + beta sin(delta) = rhs
     disc = alpha * alpha + beta * beta - rhs * rhs
     if not disc >= 0.0:  # out of reach, or NaN
-        return False, new, x, end
+        return False, new, start, end
     root = math.sqrt(disc)
     sgn = 1.0 if beta > 0.0 else -1.0
     delta = math.atan2(beta * rhs - sgn * alpha * root, alpha * rhs + sgn * beta * root)
@@ -693,51 +704,68 @@ def _exact_angle(qv, u, geometry, lay, limit2, dt):
     xe, ce = _angle_point(_with((qv[0], qv[1], qv[2]), pa, pb, ya, yb), te, Re, arme, j)
     end = (te, Re, arme, xe, ce)
     if _angle_near(_pick(ce, pa), _pick(ce, pb), _pick(ce, kk), limit2):
-        return False, new, x, end
+        return False, new, start, end
     e0, e1, e2 = xe[0] - (x[0] + d[0]), xe[1] - (x[1] + d[1]), xe[2] - (x[2] + d[2])
     scale = 1.0 + abs(x[0]) + abs(x[1]) + abs(x[2])
     if not math.sqrt(e0 * e0 + e1 * e1 + e2 * e2) <= _LANDING_TOL * scale:
-        return False, new, x, end
+        return False, new, start, end
     ok = (
         math.isfinite(ya) and math.isfinite(yb) and math.isfinite(yj)
         and math.isfinite(x[0]) and math.isfinite(x[1]) and math.isfinite(x[2])
     )  # fmt: skip
-    return ok, new, x, end
+    return ok, new, start, end
 
 
 @njit(cache=True)
-def _rk4_angle(qv, u, geometry, lay, limit2, thr, md, h, n_substeps, own, n):
+def _rk4_angle(qv, pose, u, geometry, lay, limit2, thr, md, h, n_substeps, own, n):
     """n_substeps classical RK4 steps of an agent's chosen coordinates alone, q' = J_s^+ u
-    (the velocity level: no agent depends on the payload or on another), from qv (8-tuple);
-    returns (ya, yb, yj). The end-effector at each stage state goes into three columns of
-    own[n] from _ANCHOR + 3 (4 sub + stage) (m), where the payload's RK4 stages meet it.
-    Only the angle changes J_s: its trigonometry, and the rotation or the arm it turns, are
-    evaluated per stage."""
+    (the velocity level: no agent depends on the payload or on another), from qv (8-tuple)
+    with its pose (t, R, arm, x, c) of `_angle_pose`. Moving the angle by delta turns the
+    end-effector about the angle's fixed axis n (Rodrigues): x = x0 + c0 sin(delta) +
+    (n x c0)(1 - cos(delta)) and c = c0 cos(delta) + (n x c0) sin(delta), the positions
+    adding their own shift, so a stage costs one sine and cosine and no kinematics.
+
+    Returns ((ya, yb, yj), the pose after the step, bit for bit as `_angle_pose` computes it
+    from the new q). The end-effector at each stage state goes into three columns of own[n]
+    from _ANCHOR + 3 (4 sub + stage) (m), where the payload's RK4 stages meet it."""
     pa, pb, kk, j = lay
-    t, R, arm, _, _ = _angle_pose(qv, geometry, j)
+    t, R, arm, x0, c0 = pose
+    w = _angle_axis(j, R, geometry[0], geometry[1], t)
+    d0 = (w[1] * c0[2] - w[2] * c0[1], w[2] * c0[0] - w[0] * c0[2], w[0] * c0[1] - w[1] * c0[0])
     u_a, u_b, u_k = _pick(u, pa), _pick(u, pb), _pick(u, kk)
-    p = (qv[0], qv[1], qv[2])
-    y0, y1, y2 = qv[pa], qv[pb], qv[j]
+    a0, b0, theta0 = qv[pa], qv[pb], qv[j]
+    y0, y1, y2 = a0, b0, theta0
     half, sixth = 0.5 * h, h / 6.0
     for sub in range(n_substeps):
         s0, s1, s2 = y0, y1, y2  # the stage state
         k0, k1, k2 = 0.0, 0.0, 0.0  # k1 + 2 k2 + 2 k3 + k4
         for stage in range(4):
-            ts = _turned(t, j, s2)
-            R, arm = _posed(ts, j, R, arm, geometry)
-            x, c = _angle_point(_with(p, pa, pb, s0, s1), ts, R, arm, j)
+            delta = s2 - theta0
+            sd, cd = math.sin(delta), math.cos(delta)
+            omc = sd * sd / (1.0 + cd) if cd > 0.0 else 1.0 - cd  # 1 - cos(delta)
+            turned = (
+                x0[0] + (c0[0] * sd + d0[0] * omc),
+                x0[1] + (c0[1] * sd + d0[1] * omc),
+                x0[2] + (c0[2] * sd + d0[2] * omc),
+            )
+            x = _with(turned, pa, pb, _pick(turned, pa) + (s0 - a0), _pick(turned, pb) + (s1 - b0))
             o = _ANCHOR + 3 * (4 * sub + stage)
             own[n, o], own[n, o + 1], own[n, o + 2] = x[0], x[1], x[2]
-            ca, cb, ck = _pick(c, pa), _pick(c, pb), _pick(c, kk)
+            ca = _pick(c0, pa) * cd + _pick(d0, pa) * sd
+            cb = _pick(c0, pb) * cd + _pick(d0, pb) * sd
+            ck = _pick(c0, kk) * cd + _pick(d0, kk) * sd
             near = _angle_near(ca, cb, ck, limit2)
             r = _angle_rates(ca, cb, ck, u_a, u_b, u_k, near, thr, md)
-            w = 2.0 if stage == 1 or stage == 2 else 1.0
-            k0, k1, k2 = k0 + w * r[0], k1 + w * r[1], k2 + w * r[2]
+            wt = 2.0 if stage == 1 or stage == 2 else 1.0
+            k0, k1, k2 = k0 + wt * r[0], k1 + wt * r[1], k2 + wt * r[2]
             if stage < 3:
                 step = half if stage < 2 else h
                 s0, s1, s2 = y0 + step * r[0], y1 + step * r[1], y2 + step * r[2]
         y0, y1, y2 = y0 + sixth * k0, y1 + sixth * k1, y2 + sixth * k2
-    return y0, y1, y2
+    te = _turned(t, j, y2)
+    Re, arme = _posed(te, j, R, arm, geometry)
+    xe, ce = _angle_point(_with((qv[0], qv[1], qv[2]), pa, pb, y0, y1), te, Re, arme, j)
+    return (y0, y1, y2), (te, Re, arme, xe, ce)
 
 
 @njit(cache=True)
@@ -889,19 +917,21 @@ def _angle_env(b, state, command, physics, derived, write):
         geometry = _agent_geometry(n, axes, links)
         qv = _configuration(q, b, n)
         u = (command[b, n, 0], command[b, n, 1], command[b, n, 2])
-        ok = False
         if family != NO_CLOSED_FORM:
             ok, new, start, end = _exact_angle(qv, u, geometry, lay, limit2, dt)
+        else:
+            ok, start = False, _angle_pose(qv, geometry, j)
         if ok:
-            own[n, 0], own[n, 1], own[n, 2], own[n, LINE_ON] = start[0], start[1], start[2], 1.0
+            x = start[3]
+            own[n, 0], own[n, 1], own[n, 2], own[n, LINE_ON] = x[0], x[1], x[2], 1.0
             on_line += 1
         else:
             own[n, LINE_ON] = 0.0
-            new = _rk4_angle(qv, u, geometry, lay, limit2, thr, md, h, n_substeps, own, n)
+            new, end = _rk4_angle(
+                qv, start, u, geometry, lay, limit2, thr, md, h, n_substeps, own, n
+            )
         q[b, n, pa], q[b, n, pb], q[b, n, j] = new[0], new[1], new[2]
         if write:
-            if not ok:
-                end = _angle_pose(_configuration(q, b, n), geometry, j)
             p = (q[b, n, 0], q[b, n, 1], q[b, n, 2])
             elbow, velocity, cond = _angle_observed(
                 p, end[1], end[2], end[4], u, lay, limit2, thr, md
@@ -1440,9 +1470,10 @@ _THREADED, _SERIAL = _make_loops(True), _make_loops(False)
 
 
 def _run(index: int, n_envs: int, *args) -> None:
-    """Loop `index` of _make_loops over environments: threaded from PARALLEL_MIN_ENVS on (below,
-    launching costs more), one threaded caller at a time (calt_env.physics.threads)."""
-    if n_envs >= PARALLEL_MIN_ENVS:
+    """Loop `index` of _make_loops over environments: threaded where use_threads (below,
+    launching costs more), one threaded caller at a time (calt_env.physics.threads). args[1]
+    is the command (B, N, 3)."""
+    if use_threads(n_envs, args[1].shape[1]):
         threads.call(_THREADED[index], _SERIAL[index], *args)
     else:
         _SERIAL[index](*args)
