@@ -445,7 +445,7 @@ def _exact_agent(b, n, q, command, axes, links, coords, limit2, dt, line):
     return math.isfinite(x[0]) and math.isfinite(x[1]) and math.isfinite(x[2])
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _exact_payload(b, xc, vc, command, line, offsets, stiffness, payload_mass, gravity, dt):
     """The payload of environment b over dt in closed form, in place, when every anchor
     moves on its line x_i(t) = x_i + u_i t (line[n, 0:3] = x_i m, command[b, n] = u_i m/s).
@@ -544,7 +544,7 @@ def _angle_near(ca, cb, ck, limit2):
     return e * (rho2 + ck * ck - limit2) <= rho2
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _angle_rates(ca, cb, ck, va, vb, vk, near, thr, md):
     """(r_a, r_b, r_j) = J_s^+ v for J_s = [e_pa, e_pb, c] and v = (v_pa, v_pb, v_k): J_s^-1 v,
     or where `near` the damped least-squares rates of `_damped`, from the closed-form SVD
@@ -635,7 +635,7 @@ def _posed(t, j, R, arm, geometry):
     return R, _arm(a1, a2, p12, p2T, t[6], t[7], t[8], t[9])
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _angle_pose(qv, geometry, j):
     """(t, R, arm, x, c) of configuration qv (8-tuple): what `_angle_point` needs, and its
     result."""
@@ -657,7 +657,7 @@ def _with(p, pa, pb, ya, yb):
     )
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _exact_angle(qv, u, geometry, lay, limit2, dt):
     """The closed-form step over dt of an agent at configuration qv (8-tuple) under the
     end-effector velocity u (m/s), if it holds: with J_s invertible along the step the
@@ -716,7 +716,7 @@ def _exact_angle(qv, u, geometry, lay, limit2, dt):
     return ok, new, start, end
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _rk4_angle(qv, pose, u, geometry, lay, limit2, thr, md, h, n_substeps, own, n):
     """n_substeps classical RK4 steps of an agent's chosen coordinates alone, q' = J_s^+ u
     (the velocity level: no agent depends on the payload or on another), from qv (8-tuple)
@@ -768,7 +768,7 @@ def _rk4_angle(qv, pose, u, geometry, lay, limit2, thr, md, h, n_substeps, own, 
     return (y0, y1, y2), (te, Re, arme, xe, ce)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _angle_observed(p, R, arm, c, u, lay, limit2, thr, md):
     """(elbow, realized velocity J_s J_s^+ u, condition number) of an agent at position p
     with rotation R, arm and angle column c: what observe stores besides x and the contact."""
@@ -836,7 +836,7 @@ def _contact_derived(b, xc, offsets, stiffness, stiffening, derived):
         out_force[b, n, 0], out_force[b, n, 1], out_force[b, n, 2] = kf * z0, kf * z1, kf * z2
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _payload_rk4(b, xc, vc, command, own, offsets, stiffness, mass, gravity, h,
                  n_substeps, stiffening):  # fmt: skip
     """n_substeps RK4 steps of the payload (7) of environment b, in place, its anchors given:
@@ -887,7 +887,7 @@ def _payload_rk4(b, xc, vc, command, own, offsets, stiffness, mass, gravity, h,
     vc[b, 0], vc[b, 1], vc[b, 2] = u0, u1, u2
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _angle_env(b, state, command, physics, derived, write):
     """advance_env for TWO_POSITIONS_ONE_ANGLE at the velocity level, and where `write`
     observe_env too, from the poses the step computed: each agent in closed form where
