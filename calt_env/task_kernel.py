@@ -69,7 +69,7 @@ def _finite_row(arr, b):
     return True
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def observe_env(b, row, sim, v_d, noise, task, obs):
     """Write the observations of environment b into obs[b] (N, obs_dim).
 
@@ -102,7 +102,7 @@ def observe_env(b, row, sim, v_d, noise, task, obs):
                 obs[b, n, o_int + k] = _saturate(integral[b, n, k])
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _reason(b, state, derived, attached, limits):
     """Termination code of environment b (0 while the episode goes on). A non-finite state
     wins over a torn payload, that over a collision, that over a roll limit."""
@@ -138,7 +138,7 @@ def _reason(b, state, derived, attached, limits):
     return 0
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _reward_env(b, vc, velocity, force, v_d, action, squeeze, weights, code, steps_left, reward):
     """reward[b] (N,): -min(c, max_step_cost), c = w_p |x_c' - v_d|^2 + w_a |x_i' - v_d|^2
     + w_s |f_i,xy - f_i^d|^2 + w_u |a_i|^2 (-max_step_cost where c is not finite). At a
@@ -179,6 +179,38 @@ def _source_key(module) -> int:
 _PHYSICS_SOURCE = _source_key(kernel)
 
 
+# Not cached on its own: it inlines physics/kernel.py, which numba's cache of this file
+# would not see change. It is compiled, and cached, as part of the step kernel that calls it,
+# whose cache key holds the physics source (_PHYSICS_SOURCE).
+@njit(cache=False)
+def _step_env(b, action, scale, clipped, command, physics, state, derived, extra, task, out):
+    """The task step of environment b (the arguments as in `step`): one function, with the
+    physics step and everything it calls inlined (a call passing these tuples costs more than
+    some of the work)."""
+    N = action.shape[1]
+    integral, attached, v_d_now, v_d_next, time, steps, noise, dt, max_steps = extra
+    obs, reward, reason = out
+    velocity, force = derived[2], derived[4]
+    for n in range(N):
+        for k in range(3):
+            a = min(max(action[b, n, k], -1.0), 1.0)
+            clipped[b, n, k] = a
+            command[b, n, k] = a * scale
+            integral[b, n, k] += dt * (velocity[b, n, k] - v_d_now[b, k])
+    kernel.step_env_inline(b, state, command, physics, derived)
+    time[b] += dt
+    steps[b] += 1
+    sim = (state[0], velocity, force, time, integral)
+    observe_env(b, b, sim, v_d_next, noise, task, obs)
+    code = _reason(b, state, derived, attached, task[3])
+    reason[b] = MAX_STEPS if code == 0 and steps[b] >= max_steps else code
+    steps_left = max(max_steps - steps[b] + 1, 1)
+    _reward_env(
+        b, state[2], velocity, force, v_d_next, clipped, task[0], task[2], code,
+        steps_left, reward,
+    )  # fmt: skip
+
+
 def _make_step(parallel: bool):
     """The step kernel, compiled with or without threads over environments."""
     physics_source = _PHYSICS_SOURCE
@@ -187,29 +219,8 @@ def _make_step(parallel: bool):
     def step_envs(action, scale, clipped, command, physics, state, derived, extra, task, out):
         if parallel or physics_source == 0:  # closure cells: part of numba's cache key
             pass
-        B, N = action.shape[0], action.shape[1]
-        integral, attached, v_d_now, v_d_next, time, steps, noise, dt, max_steps = extra
-        obs, reward, reason = out
-        velocity, force = derived[2], derived[4]
-        for b in prange(B):
-            for n in range(N):
-                for k in range(3):
-                    a = min(max(action[b, n, k], -1.0), 1.0)
-                    clipped[b, n, k] = a
-                    command[b, n, k] = a * scale
-                    integral[b, n, k] += dt * (velocity[b, n, k] - v_d_now[b, k])
-            kernel.step_env(b, state, command, physics, derived)
-            time[b] += dt
-            steps[b] += 1
-            sim = (state[0], velocity, force, time, integral)
-            observe_env(b, b, sim, v_d_next, noise, task, obs)
-            code = _reason(b, state, derived, attached, task[3])
-            reason[b] = MAX_STEPS if code == 0 and steps[b] >= max_steps else code
-            steps_left = max(max_steps - steps[b] + 1, 1)
-            _reward_env(
-                b, state[2], velocity, force, v_d_next, clipped, task[0], task[2], code,
-                steps_left, reward,
-            )  # fmt: skip
+        for b in prange(action.shape[0]):
+            _step_env(b, action, scale, clipped, command, physics, state, derived, extra, task, out)
 
     return step_envs
 

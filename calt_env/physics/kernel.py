@@ -1428,15 +1428,23 @@ def observe_env(b, state, command, physics, derived):
     )  # fmt: skip
 
 
-@njit(cache=True)
-def step_env(b, state, command, physics, derived):
+@njit(cache=True, inline="always")
+def step_env_inline(b, state, command, physics, derived):
     """advance_env then observe_env for environment b: the simulation's step (for
-    TWO_POSITIONS_ONE_ANGLE in one pass, observing from the kinematics the step computed)."""
+    TWO_POSITIONS_ONE_ANGLE in one pass, observing from the kinematics the step computed).
+    Inlined into its caller, which must not be a prange body (numba's gufunc builder rejects
+    the tuples it would hoist): call step_env there."""
     if physics[16] == TWO_POSITIONS_ONE_ANGLE:
         _angle_env(b, state, command, physics, derived, True)
         return
     advance_env(b, state, command, physics)
     observe_env(b, state, command, physics, derived)
+
+
+@njit(cache=True)
+def step_env(b, state, command, physics, derived):
+    """step_env_inline as a function of its own."""
+    step_env_inline(b, state, command, physics, derived)
 
 
 def _make_loops(parallel: bool):
