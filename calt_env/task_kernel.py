@@ -179,10 +179,23 @@ def _source_key(module) -> int:
 _PHYSICS_SOURCE = _source_key(kernel)
 
 
-# Not cached on its own: it inlines physics/kernel.py, which numba's cache of this file
-# would not see change. It is compiled, and cached, as part of the step kernel that calls it,
-# whose cache key holds the physics source (_PHYSICS_SOURCE).
+# Environments per call of _step_range: the call passes the argument tuples (a few hundred
+# machine words) once per chunk instead of once per environment.
+CHUNK = 64
+
+
+# Not cached on their own: they inline physics/kernel.py, which numba's cache of this file
+# would not see change. They are compiled, and cached, as part of the step kernel that calls
+# them, whose cache key holds the physics source (_PHYSICS_SOURCE).
 @njit(cache=False)
+def _step_range(start, stop, action, scale, clipped, command, physics, state, derived, extra,
+                task, out):  # fmt: skip
+    """_step_env for the environments start..stop - 1."""
+    for b in range(start, stop):
+        _step_env(b, action, scale, clipped, command, physics, state, derived, extra, task, out)
+
+
+@njit(cache=False, inline="always")
 def _step_env(b, action, scale, clipped, command, physics, state, derived, extra, task, out):
     """The task step of environment b (the arguments as in `step`): one function, with the
     physics step and everything it calls inlined (a call passing these tuples costs more than
@@ -219,8 +232,12 @@ def _make_step(parallel: bool):
     def step_envs(action, scale, clipped, command, physics, state, derived, extra, task, out):
         if parallel or physics_source == 0:  # closure cells: part of numba's cache key
             pass
-        for b in prange(action.shape[0]):
-            _step_env(b, action, scale, clipped, command, physics, state, derived, extra, task, out)
+        B = action.shape[0]
+        for c in prange((B + CHUNK - 1) // CHUNK):
+            _step_range(
+                c * CHUNK, min(B, (c + 1) * CHUNK), action, scale, clipped, command, physics,
+                state, derived, extra, task, out,
+            )  # fmt: skip
 
     return step_envs
 
