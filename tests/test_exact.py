@@ -248,3 +248,40 @@ def test_switch_at_the_singularity_is_seamless():
     assert paths[0] == kernel.EXACT and paths[-1] == kernel.EXACT
     assert worst_step <= 1e-11, worst_step
     assert worst <= TOL, worst
+
+
+def test_trigonometry_cache_changes_no_result():
+    """A step starts from the trigonometry of the angles the last step ended at (the cache in
+    physics' work array): stepping on gives, bit for bit, what a fresh kernel gives from a
+    copy of the state; a configuration changed by hand is not served from the cache; and the
+    cache is read (garbage planted in it, for the angles the state has, changes the step)."""
+    sim = TransportSim(scenarios.make("ring", n_agents=3), n_envs=32)
+    sim.reset(np.random.default_rng(11))
+    p = sim.params
+    warm = p.kernel_arguments(False, sim.h, sim.n_substeps, exact=True)
+    rng = np.random.default_rng(12)
+    state = tuple(np.array(a) for a in sim.state_arrays())
+    for _ in range(5):
+        kernel.advance(state, rng.uniform(-0.3, 0.3, sim.q.shape[:2] + (3,)), warm)
+    command = rng.uniform(-0.3, 0.3, sim.q.shape[:2] + (3,))
+
+    def step(physics, start):
+        copy = tuple(np.array(a) for a in start)
+        kernel.advance(copy, command, physics)
+        return copy
+
+    def fresh():
+        return p.kernel_arguments(False, sim.h, sim.n_substeps, exact=True)
+
+    after = step(warm, state)
+    for a, b in zip(after, step(fresh(), state)):
+        np.testing.assert_array_equal(a, b)
+    moved = tuple(np.array(a) for a in after)
+    moved[0][:, :, 4] += 0.05  # a pitch the cache never saw
+    for a, b in zip(step(warm, moved), step(fresh(), moved)):
+        np.testing.assert_array_equal(a, b)
+    later = step(warm, after)
+    work = warm[15]
+    assert np.array_equal(work[..., -15:-10], later[0][..., 3:8])  # the cache holds q's angles
+    work[..., -10:] = 0.5  # garbage trigonometry for those angles
+    assert not np.array_equal(step(warm, later)[0], step(fresh(), later)[0])

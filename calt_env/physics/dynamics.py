@@ -18,7 +18,7 @@ from calt_env.physics.kernel import (
     CONTACT_KINDS,
     NO_CLOSED_FORM,
     closed_form_family,
-    work_columns,
+    new_work,
 )
 from calt_env.physics.manipulator import ArmGeometry
 
@@ -73,7 +73,7 @@ class DynamicsParams:
             float(self.max_damping),
             float(h),
             int(n_substeps),
-            np.zeros((B, N, work_columns(n_substeps))),
+            new_work(B, N, n_substeps),
             int(structure),
             int(family),
             np.zeros((self.payload_mass.shape[0], 4), dtype=np.int64),

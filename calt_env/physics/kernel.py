@@ -357,11 +357,20 @@ LINE_ON, LINE_NEW = 3, 4
 # _ANCHOR + 12 n_substeps) of physics: the start (0:3) and LINE_ON as in `line`, then from
 # _ANCHOR the end-effector at each RK4 stage of an agent off its line (3 per stage).
 _ANCHOR = 4
+# After the anchors, from column -_CACHED: the five angles q[3:8] an agent's last step ended
+# at and their trigonometry (_trig), so that the next step starts without a sine or cosine
+# of the four angles it does not move. NaN angles (a new array) match no configuration.
+_CACHED = 15
 
 
 def work_columns(n_substeps: int) -> int:
     """Columns of the scratch array `work` of physics."""
-    return _ANCHOR + 12 * n_substeps
+    return _ANCHOR + 12 * n_substeps + _CACHED
+
+
+def new_work(n_envs: int, n_agents: int, n_substeps: int) -> np.ndarray:
+    """The scratch array `work` (B, N, work_columns) of physics, its trigonometry cache empty."""
+    return np.full((n_envs, n_agents, work_columns(n_substeps)), np.nan)
 
 
 # The exact step's end-effectors must land on x_i + u_i dt to this (m, relative to 1 + |x|):
@@ -639,12 +648,42 @@ def _posed(t, j, R, arm, geometry):
 def _angle_pose(qv, geometry, j):
     """(t, R, arm, x, c) of configuration qv (8-tuple): what `_angle_point` needs, and its
     result."""
+    return _pose_from(qv, _trig(qv), geometry, j)
+
+
+@njit(cache=True, inline="always")
+def _pose_from(qv, t, geometry, j):
+    """_angle_pose given the configuration's trigonometry t = _trig(qv)."""
     a1, a2, p12, p2T = geometry
-    t = _trig(qv)
     arm = _arm(a1, a2, p12, p2T, t[6], t[7], t[8], t[9])
     R = _rotation(t[0], t[1], t[2], t[3], t[4], t[5])
     x, c = _angle_point((qv[0], qv[1], qv[2]), t, R, arm, j)
     return t, R, arm, x, c
+
+
+@njit(cache=True, inline="always")
+def _cached_trig(own, n, qv):
+    """_trig(qv), from own[n]'s cache where it holds qv's angles bit for bit (the trigonometry
+    of the same numbers: the same result), else computed."""
+    o = own.shape[1] - _CACHED
+    for i in range(5):
+        if own[n, o + i] != qv[3 + i]:
+            return _trig(qv)
+    o += 5
+    return (
+        own[n, o], own[n, o + 1], own[n, o + 2], own[n, o + 3], own[n, o + 4],
+        own[n, o + 5], own[n, o + 6], own[n, o + 7], own[n, o + 8], own[n, o + 9],
+    )  # fmt: skip
+
+
+@njit(cache=True, inline="always")
+def _cache_trig(own, n, q, b, t):
+    """Store q[b, n]'s angles and their trigonometry t (= _trig of them) in own[n]'s cache."""
+    o = own.shape[1] - _CACHED
+    for i in range(5):
+        own[n, o + i] = q[b, n, 3 + i]
+    for i in range(10):
+        own[n, o + 5 + i] = t[i]
 
 
 @njit(cache=True)
@@ -658,7 +697,7 @@ def _with(p, pa, pb, ya, yb):
 
 
 @njit(cache=True, inline="always")
-def _exact_angle(qv, u, geometry, lay, limit2, dt):
+def _exact_angle(qv, start, u, geometry, lay, limit2, dt):
     """The closed-form step over dt of an agent at configuration qv (8-tuple) under the
     end-effector velocity u (m/s), if it holds: with J_s invertible along the step the
     end-effector moves on x + u t exactly. Angle theta: x(theta0 + delta) = x0 + c sin(delta)
@@ -667,17 +706,16 @@ def _exact_angle(qv, u, geometry, lay, limit2, dt):
     root on the branch through delta = 0 (continuous with the current angle), and the
     positions take up the rest.
 
-    Returns (holds, (ya, yb, yj) the new coordinates, the pose (t, R, arm, x, c) of
-    `_angle_pose` at the start, and the pose at the end, bit for bit as `_angle_pose` computes
-    it from the new q).
+    start is its pose (t, R, arm, x, c) of `_angle_pose`. Returns (holds, (ya, yb, yj) the new
+    coordinates, the start pose, and the pose at the end, bit for bit as `_angle_pose`
+    computes it from the new q).
     It does not hold where sigma_min(J_s) < sqrt(limit2) at either end (the damped inverse
     may act within the step), without a root, where the end-effector lands off its line by
     more than _LANDING_TOL, or for a non-finite configuration."""
     pa, pb, kk, j = lay
-    t, R, arm, x, c = _angle_pose(qv, geometry, j)
+    t, R, arm, x, c = start  # _angle_pose(qv, geometry, j)
     ca, cb, ck = _pick(c, pa), _pick(c, pb), _pick(c, kk)
     new = (qv[pa], qv[pb], qv[j])
-    start = (t, R, arm, x, c)
     end = start
     if _angle_near(ca, cb, ck, limit2):
         return False, new, start, end
@@ -917,10 +955,10 @@ def _angle_env(b, state, command, physics, derived, write):
         geometry = _agent_geometry(n, axes, links)
         qv = _configuration(q, b, n)
         u = (command[b, n, 0], command[b, n, 1], command[b, n, 2])
+        start = _pose_from(qv, _cached_trig(own, n, qv), geometry, j)
+        ok = False
         if family != NO_CLOSED_FORM:
-            ok, new, start, end = _exact_angle(qv, u, geometry, lay, limit2, dt)
-        else:
-            ok, start = False, _angle_pose(qv, geometry, j)
+            ok, new, _, end = _exact_angle(qv, start, u, geometry, lay, limit2, dt)
         if ok:
             x = start[3]
             own[n, 0], own[n, 1], own[n, 2], own[n, LINE_ON] = x[0], x[1], x[2], 1.0
@@ -931,6 +969,7 @@ def _angle_env(b, state, command, physics, derived, write):
                 qv, start, u, geometry, lay, limit2, thr, md, h, n_substeps, own, n
             )
         q[b, n, pa], q[b, n, pb], q[b, n, j] = new[0], new[1], new[2]
+        _cache_trig(own, n, q, b, end[0])
         if write:
             p = (q[b, n, 0], q[b, n, 1], q[b, n, 2])
             elbow, velocity, cond = _angle_observed(
