@@ -875,6 +875,33 @@ def _contact_derived(b, xc, offsets, stiffness, stiffening, derived):
 
 
 @njit(cache=True, inline="always")
+def _payload_stage(stage, w, step, sixth, f0, f1, f2, mass, gravity, y, ys, acc):
+    """One classical RK4 stage of the payload (7), x_c' = v_c, v_c' = f / M_c - g e3, with
+    the contact force f (N) at the stage state ys; y, ys = (x_c, v_c) as 6-tuples. Returns
+    (y, ys, acc): acc the running k1 + 2 k2 + 2 k3 + k4 (this stage's weight w), ys the next
+    stage state y + step k (stages 0-2), y the sub-step's result y + sixth acc (stage 3)."""
+    k = (ys[3], ys[4], ys[5], f0 / mass, f1 / mass, f2 / mass - gravity)
+    if stage == 0:
+        acc = k
+    else:
+        acc = (
+            acc[0] + w * k[0], acc[1] + w * k[1], acc[2] + w * k[2],
+            acc[3] + w * k[3], acc[4] + w * k[4], acc[5] + w * k[5],
+        )  # fmt: skip
+    if stage < 3:
+        ys = (
+            y[0] + step * k[0], y[1] + step * k[1], y[2] + step * k[2],
+            y[3] + step * k[3], y[4] + step * k[4], y[5] + step * k[5],
+        )  # fmt: skip
+    else:
+        y = (
+            y[0] + sixth * acc[0], y[1] + sixth * acc[1], y[2] + sixth * acc[2],
+            y[3] + sixth * acc[3], y[4] + sixth * acc[4], y[5] + sixth * acc[5],
+        )  # fmt: skip
+    return y, ys, acc
+
+
+@njit(cache=True, inline="always")
 def _payload_rk4(b, xc, vc, command, own, offsets, stiffness, mass, gravity, h,
                  n_substeps, stiffening):  # fmt: skip
     """n_substeps RK4 steps of the payload (7) of environment b, in place, its anchors given:
@@ -882,11 +909,9 @@ def _payload_rk4(b, xc, vc, command, own, offsets, stiffness, mass, gravity, h,
     time), the others at their own RK4 stage states (_rk4_angle)."""
     N = own.shape[0]
     half, sixth = 0.5 * h, h / 6.0
-    x0, x1, x2 = xc[b, 0], xc[b, 1], xc[b, 2]
-    u0, u1, u2 = vc[b, 0], vc[b, 1], vc[b, 2]
+    y = (xc[b, 0], xc[b, 1], xc[b, 2], vc[b, 0], vc[b, 1], vc[b, 2])  # x_c, x_c'
     for sub in range(n_substeps):
-        sx0, sx1, sx2, su0, su1, su2 = x0, x1, x2, u0, u1, u2
-        ax0, ax1, ax2, au0, au1, au2 = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+        ys, acc = y, (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)  # the stage state; k1 + 2 k2 + 2 k3 + k4
         for stage in range(4):
             w = 2.0 if stage == 1 or stage == 2 else 1.0
             step = half if stage < 2 else h
@@ -900,29 +925,20 @@ def _payload_rk4(b, xc, vc, command, own, offsets, stiffness, mass, gravity, h,
                 else:
                     o = _ANCHOR + 3 * (4 * sub + stage)
                     e0, e1, e2 = own[n, o], own[n, o + 1], own[n, o + 2]
-                z0 = e0 - (sx0 + offsets[b, n, 0])
-                z1 = e1 - (sx1 + offsets[b, n, 1])
-                z2 = e2 - (sx2 + offsets[b, n, 2])
+                z0 = e0 - (ys[0] + offsets[b, n, 0])
+                z1 = e1 - (ys[1] + offsets[b, n, 1])
+                z2 = e2 - (ys[2] + offsets[b, n, 2])
                 kf = stiffness[b, n]
                 if stiffening:
                     kf = kf * (z0 * z0 + z1 * z1 + z2 * z2)
                 f0 += kf * z0
                 f1 += kf * z1
                 f2 += kf * z2
-            a0, a1, a2 = f0 / mass, f1 / mass, f2 / mass - gravity
-            if stage == 0:
-                ax0, ax1, ax2, au0, au1, au2 = su0, su1, su2, a0, a1, a2
-            else:
-                ax0, ax1, ax2 = ax0 + w * su0, ax1 + w * su1, ax2 + w * su2
-                au0, au1, au2 = au0 + w * a0, au1 + w * a1, au2 + w * a2
-            if stage < 3:
-                sx0, sx1, sx2 = x0 + step * su0, x1 + step * su1, x2 + step * su2
-                su0, su1, su2 = u0 + step * a0, u1 + step * a1, u2 + step * a2
-            else:
-                x0, x1, x2 = x0 + sixth * ax0, x1 + sixth * ax1, x2 + sixth * ax2
-                u0, u1, u2 = u0 + sixth * au0, u1 + sixth * au1, u2 + sixth * au2
-    xc[b, 0], xc[b, 1], xc[b, 2] = x0, x1, x2
-    vc[b, 0], vc[b, 1], vc[b, 2] = u0, u1, u2
+            y, ys, acc = _payload_stage(
+                stage, w, step, sixth, f0, f1, f2, mass, gravity, y, ys, acc
+            )
+    xc[b, 0], xc[b, 1], xc[b, 2] = y[0], y[1], y[2]
+    vc[b, 0], vc[b, 1], vc[b, 2] = y[3], y[4], y[5]
 
 
 @njit(cache=True, inline="always")
@@ -1100,8 +1116,7 @@ def _advance_env(
         for i in range(9):  # V = I at each control step, so a step never depends on the last
             s[n, _VW + i] = 1.0 if i % 4 == 0 else 0.0
     half, sixth = 0.5 * h, h / 6.0
-    x0, x1, x2 = xc[b, 0], xc[b, 1], xc[b, 2]  # y: payload
-    u0, u1, u2 = vc[b, 0], vc[b, 1], vc[b, 2]
+    yp = (xc[b, 0], xc[b, 1], xc[b, 2], vc[b, 0], vc[b, 1], vc[b, 2])  # the payload: x_c, x_c'
     n_stages = 5 if project_velocity else 4  # stage 4: vee <- J_s J_s^+ vee at the new y
     have_kin = False  # s[:, _X], s[:, _JS] hold x, J_s at y (after a projection)
     for sub in range(n_substeps):
@@ -1111,8 +1126,7 @@ def _advance_env(
             for k in range(3):
                 s[n, _SC + k] = s[n, _YC + k]
                 s[n, _SV + k] = vee[b, n, k]
-        sx0, sx1, sx2, su0, su1, su2 = x0, x1, x2, u0, u1, u2  # the stage's payload state
-        ax0, ax1, ax2, au0, au1, au2 = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+        yps, acc = yp, (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)  # the stage state; k1 + 2 k2 + 2 k3 + k4
         for stage in range(n_stages):
             w = 2.0 if stage == 1 or stage == 2 else 1.0
             step = half if stage < 2 else h  # the next stage state is y + step * k
@@ -1123,9 +1137,9 @@ def _advance_env(
                     if stage == 4:
                         continue
                     kf = stiffness[b, n]
-                    f0 += kf * (line[n, 0] + command[b, n, 0] * tau - (sx0 + offsets[b, n, 0]))
-                    f1 += kf * (line[n, 1] + command[b, n, 1] * tau - (sx1 + offsets[b, n, 1]))
-                    f2 += kf * (line[n, 2] + command[b, n, 2] * tau - (sx2 + offsets[b, n, 2]))
+                    f0 += kf * (line[n, 0] + command[b, n, 0] * tau - (yps[0] + offsets[b, n, 0]))
+                    f1 += kf * (line[n, 1] + command[b, n, 1] * tau - (yps[1] + offsets[b, n, 1]))
+                    f2 += kf * (line[n, 2] + command[b, n, 2] * tau - (yps[2] + offsets[b, n, 2]))
                     continue
                 # --- kinematics at the stage state (only the chosen coordinates move)
                 if have_kin and stage == 0:
@@ -1241,9 +1255,9 @@ def _advance_env(
                         s[n, _JS + i] = J[i]
                     continue
                 # --- contact force (3)-(4)
-                z0 = x[0] - (sx0 + offsets[b, n, 0])
-                z1 = x[1] - (sx1 + offsets[b, n, 1])
-                z2 = x[2] - (sx2 + offsets[b, n, 2])
+                z0 = x[0] - (yps[0] + offsets[b, n, 0])
+                z1 = x[1] - (yps[1] + offsets[b, n, 1])
+                z2 = x[2] - (yps[2] + offsets[b, n, 2])
                 kf = stiffness[b, n]
                 if stiffening:
                     kf = kf * (z0 * z0 + z1 * z1 + z2 * z2)
@@ -1279,21 +1293,12 @@ def _advance_env(
             if stage == 4:
                 continue
             # --- payload (7): x_c' = v_c, v_c' = sum_i f_i / M_c - g e3
-            a0, a1, a2 = f0 / mass, f1 / mass, f2 / mass - gravity
-            if stage == 0:
-                ax0, ax1, ax2, au0, au1, au2 = su0, su1, su2, a0, a1, a2
-            else:
-                ax0, ax1, ax2 = ax0 + w * su0, ax1 + w * su1, ax2 + w * su2
-                au0, au1, au2 = au0 + w * a0, au1 + w * a1, au2 + w * a2
-            if stage < 3:
-                sx0, sx1, sx2 = x0 + step * su0, x1 + step * su1, x2 + step * su2
-                su0, su1, su2 = u0 + step * a0, u1 + step * a1, u2 + step * a2
-            else:
-                x0, x1, x2 = x0 + sixth * ax0, x1 + sixth * ax1, x2 + sixth * ax2
-                u0, u1, u2 = u0 + sixth * au0, u1 + sixth * au1, u2 + sixth * au2
+            yp, yps, acc = _payload_stage(
+                stage, w, step, sixth, f0, f1, f2, mass, gravity, yp, yps, acc
+            )
         have_kin = project_velocity
-    xc[b, 0], xc[b, 1], xc[b, 2] = x0, x1, x2
-    vc[b, 0], vc[b, 1], vc[b, 2] = u0, u1, u2
+    xc[b, 0], xc[b, 1], xc[b, 2] = yp[0], yp[1], yp[2]
+    vc[b, 0], vc[b, 1], vc[b, 2] = yp[3], yp[4], yp[5]
 
 
 # ------------------------------------------------------------------------------------------
