@@ -258,6 +258,19 @@ def _solve3(J, v0, v1, v2):
     )
 
 
+@njit(cache=True, inline="always")
+def _jacobi_angle(zeta):
+    """(cos, sin, tan) of the Jacobi rotation that zeroes the off-diagonal g of a symmetric
+    2 x 2 [[alpha, g], [g, beta]], zeta = (beta - alpha) / (2 g): the smaller root of
+    t^2 + 2 zeta t - 1 = 0, |angle| <= pi / 4."""
+    if abs(zeta) < 1e150:
+        t = math.copysign(1.0, zeta) / (abs(zeta) + math.sqrt(1.0 + zeta * zeta))
+    else:
+        t = 0.5 / zeta
+    c = 1.0 / math.sqrt(1.0 + t * t)
+    return c, c * t, t
+
+
 @njit(cache=True)
 def _jacobi_rotation(a, b, va, vb):
     """The Jacobi rotation making columns a, b (3-tuples) orthogonal, applied to them and to
@@ -269,13 +282,7 @@ def _jacobi_rotation(a, b, va, vb):
         return False, a, b, va, vb
     if min(alpha, beta) <= _EPS2 * max(alpha, beta):
         return False, a, b, va, vb  # a column below round-off of the other: sigma = 0
-    zeta = (beta - alpha) / (2.0 * gamma)
-    if abs(zeta) < 1e150:
-        t = math.copysign(1.0, zeta) / (abs(zeta) + math.sqrt(1.0 + zeta * zeta))
-    else:
-        t = 0.5 / zeta
-    c = 1.0 / math.sqrt(1.0 + t * t)
-    s = c * t
+    c, s, _ = _jacobi_angle((beta - alpha) / (2.0 * gamma))
     return (
         True,
         (c * a[0] - s * b[0], c * a[1] - s * b[1], c * a[2] - s * b[2]),
@@ -568,13 +575,8 @@ def _angle_rates(ca, cb, ck, va, vb, vk, near, thr, md):
         inv_rho = 1.0 / math.sqrt(rho2)
         rho = rho2 * inv_rho
         e_a, e_b, u_a, u_b = cb * inv_rho, -ca * inv_rho, ca * inv_rho, cb * inv_rho
-        zeta = (gamma - 1.0) * (0.5 * inv_rho)  # the Jacobi rotation of [[1, rho], [rho, gamma]]
-        if abs(zeta) < 1e150:
-            t = math.copysign(1.0, zeta) / (abs(zeta) + math.sqrt(1.0 + zeta * zeta))
-        else:
-            t = 0.5 / zeta
-        cs = 1.0 / math.sqrt(1.0 + t * t)
-        sn = cs * t
+        # the Jacobi rotation of [[1, rho], [rho, gamma]]
+        cs, sn, t = _jacobi_angle((gamma - 1.0) * (0.5 * inv_rho))
         lam1, lam2 = 1.0 - t * rho, gamma + t * rho
     else:  # c has no component on the positions: J_s^T J_s is diagonal
         e_a, e_b, u_a, u_b = 1.0, 0.0, 0.0, 1.0
@@ -875,6 +877,17 @@ def _contact_derived(b, xc, offsets, stiffness, stiffening, derived):
 
 
 @njit(cache=True, inline="always")
+def _count_path(path_counts, b, n_agents, on_line, exact):
+    """Count environment b's step in path_counts: EXACT, else MIXED (some agents on their
+    lines) or RK4, and its agent-steps on RK4 (all but the on_line agents)."""
+    if exact:
+        path_counts[b, EXACT] += 1
+    else:
+        path_counts[b, MIXED if on_line > 0 else RK4] += 1
+        path_counts[b, RK4_AGENTS] += n_agents - on_line
+
+
+@njit(cache=True, inline="always")
 def _payload_stage(stage, w, step, sixth, f0, f1, f2, mass, gravity, y, ys, acc):
     """One classical RK4 stage of the payload (7), x_c' = v_c, v_c' = f / M_c - g e3, with
     the contact force f (N) at the stage state ys; y, ys = (x_c, v_c) as 6-tuples. Returns
@@ -993,13 +1006,11 @@ def _angle_env(b, state, command, physics, derived, write):
             )
             _write_observed(b, n, end[3], elbow, velocity, cond, derived)
     stiffening = contact_kind == STIFFENING
-    if on_line == N and _exact_payload(
+    exact = on_line == N and _exact_payload(
         b, xc, vc, command, own, offsets, stiffness, payload_mass, gravity, dt
-    ):
-        path_counts[b, EXACT] += 1
-    else:
-        path_counts[b, MIXED if on_line > 0 else RK4] += 1
-        path_counts[b, RK4_AGENTS] += N - on_line
+    )
+    _count_path(path_counts, b, N, on_line, exact)
+    if not exact:
         _payload_rk4(
             b, xc, vc, command, own, offsets, stiffness, payload_mass[b], gravity, h,
             n_substeps, stiffening,
@@ -1431,13 +1442,11 @@ def advance_env(b, state, command, physics):
             if _exact_agent(b, n, q, command, axes, links, coords, limit2, dt, line):
                 line[n, LINE_ON] = 1.0
                 on_line += 1
-    if on_line == N and _exact_payload(
+    exact = on_line == N and _exact_payload(
         b, xc, vc, command, line, offsets, stiffness, payload_mass, gravity, dt
-    ):
-        path_counts[b, EXACT] += 1
-    else:
-        path_counts[b, MIXED if on_line > 0 else RK4] += 1
-        path_counts[b, RK4_AGENTS] += N - on_line
+    )
+    _count_path(path_counts, b, N, on_line, exact)
+    if not exact:
         _advance_env(
             b, q, xc, vc, vee, command, offsets, stiffness, payload_mass, agent_mass, axes,
             links, coords, contact_kind, force_level, project_velocity, gravity, thr, md, h,
