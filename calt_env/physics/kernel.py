@@ -9,6 +9,12 @@ singular arm), in place;
 where it matters, so results agree with it to round-off (~1e-15 relative per evaluation).
 
 Differences in method, none of which changes a result beyond round-off:
+  * Coordinates of two positions and one angle at the velocity level (the paper's (x, y,
+    roll)) take their own path, `_angle_env`: J_s = [e_pa, e_pb, c] has a closed-form SVD
+    and condition number, each agent moves alone (in closed form, or on its own RK4 with
+    the end-effector turned about the angle's axis per stage) and the payload takes RK4
+    against the agents' stage anchors (docs/physics.md). What follows describes the general
+    path, which serves the rest.
   * J_t is never formed: only the 3 columns of J_s = J_t[:, coordinates] are computed. The
     rates are nonzero only in those coordinates, so the other 5 entries of q stay constant
     over a control step: their trigonometry, the body-frame arm (if neither joint angle is
