@@ -56,9 +56,11 @@ LINEAR, STIFFENING = 0, 1  # contact_kind
 CONTACT_KINDS = {"linear": LINEAR, "stiffening": STIFFENING}  # by CONTACT_MODELS name
 
 # Threads over environments pay from this many agents per call on: launching numba's
-# workqueue pool costs about 0.1 ms here (waking its workers), a serial agent-step 0.5-1 us
-# (measured on this project's 2-core machine; docs/benchmarks.md, "Threads").
-PARALLEL_MIN_AGENTS = 512
+# workqueue pool costs 0.1-0.3 ms here (waking its workers), a serial agent-step of the task
+# 0.3-0.6 us. Measured on this project's 2-core machine, serial against threaded, ring,
+# random actions: serial was faster in 9 of 10 runs at 512 and 1024 agents, even at 2048
+# agents in 4 of 6, threaded faster from 4096 agents on (docs/architecture.md).
+PARALLEL_MIN_AGENTS = 2048
 
 
 def use_threads(n_envs: int, n_agents: int) -> bool:
