@@ -717,18 +717,18 @@ def _exact_angle(qv, start, u, geometry, lay, limit2, dt):
     positions take up the rest.
 
     start is its pose (t, R, arm, x, c) of `_angle_pose`. Returns (holds, (ya, yb, yj) the new
-    coordinates, the start pose, and the pose at the end, bit for bit as `_angle_pose`
-    computes it from the new q).
+    coordinates, the pose at the end, bit for bit as `_angle_pose` computes it from the new
+    q).
     It does not hold where sigma_min(J_s) < sqrt(limit2) at either end (the damped inverse
     may act within the step), without a root, where the end-effector lands off its line by
     more than _LANDING_TOL, or for a non-finite configuration."""
     pa, pb, kk, j = lay
-    t, R, arm, x, c = start  # _angle_pose(qv, geometry, j)
+    t, R, arm, x, c = start
     ca, cb, ck = _pick(c, pa), _pick(c, pb), _pick(c, kk)
     new = (qv[pa], qv[pb], qv[j])
     end = start
     if _angle_near(ca, cb, ck, limit2):
-        return False, new, start, end
+        return False, new, end
     d = (u[0] * dt, u[1] * dt, u[2] * dt)  # the end-effector's displacement
     w = _angle_axis(j, R, geometry[0], geometry[1], t)
     dn = (w[1] * c[2] - w[2] * c[1], w[2] * c[0] - w[0] * c[2], w[0] * c[1] - w[1] * c[0])
@@ -736,7 +736,7 @@ def _exact_angle(qv, start, u, geometry, lay, limit2, dt):
     alpha, beta, rhs = -dk, ck, _pick(d, kk) - dk  # alpha cos(delta) + beta sin(delta) = rhs
     disc = alpha * alpha + beta * beta - rhs * rhs
     if not disc >= 0.0:  # out of reach, or NaN
-        return False, new, start, end
+        return False, new, end
     root = math.sqrt(disc)
     sgn = 1.0 if beta > 0.0 else -1.0
     delta = math.atan2(beta * rhs - sgn * alpha * root, alpha * rhs + sgn * beta * root)
@@ -752,16 +752,16 @@ def _exact_angle(qv, start, u, geometry, lay, limit2, dt):
     xe, ce = _angle_point(_with((qv[0], qv[1], qv[2]), pa, pb, ya, yb), te, Re, arme, j)
     end = (te, Re, arme, xe, ce)
     if _angle_near(_pick(ce, pa), _pick(ce, pb), _pick(ce, kk), limit2):
-        return False, new, start, end
+        return False, new, end
     e0, e1, e2 = xe[0] - (x[0] + d[0]), xe[1] - (x[1] + d[1]), xe[2] - (x[2] + d[2])
     scale = 1.0 + abs(x[0]) + abs(x[1]) + abs(x[2])
     if not math.sqrt(e0 * e0 + e1 * e1 + e2 * e2) <= _LANDING_TOL * scale:
-        return False, new, start, end
+        return False, new, end
     ok = (
         math.isfinite(ya) and math.isfinite(yb) and math.isfinite(yj)
         and math.isfinite(x[0]) and math.isfinite(x[1]) and math.isfinite(x[2])
     )  # fmt: skip
-    return ok, new, start, end
+    return ok, new, end
 
 
 @njit(cache=True, inline="always")
@@ -995,7 +995,7 @@ def _angle_env(b, state, command, physics, derived, write):
         start = _pose_from(qv, _cached_trig(own, n, qv), geometry, j)
         ok = False
         if family != NO_CLOSED_FORM:
-            ok, new, _, end = _exact_angle(qv, start, u, geometry, lay, limit2, dt)
+            ok, new, end = _exact_angle(qv, start, u, geometry, lay, limit2, dt)
         if ok:
             x = start[3]
             own[n, 0], own[n, 1], own[n, 2], own[n, LINE_ON] = x[0], x[1], x[2], 1.0
