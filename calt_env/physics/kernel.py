@@ -869,10 +869,10 @@ def _write_observed(b, n, x, elbow, velocity, condition, derived):
 
 
 @njit(cache=True)
-def _contact_derived(b, xc, offsets, stiffness, stiffening, derived):
+def _contact_derived(b, xc, offsets, stiffness, stiffening, out_x, out_deformation, out_force):
     """Deformation z = x - (x_c + r_i) and contact force f = grad P(z) (3)-(4) of environment
-    b's agents, from the positions already in derived[0]."""
-    out_x, out_deformation, out_force = derived[0], derived[3], derived[4]
+    b's agents into out_deformation, out_force (B, N, 3), from the end-effector positions
+    already in out_x."""
     for n in range(out_x.shape[1]):
         z0 = out_x[b, n, 0] - (xc[b, 0] + offsets[b, n, 0])
         z1 = out_x[b, n, 1] - (xc[b, 1] + offsets[b, n, 1])
@@ -1024,7 +1024,7 @@ def _angle_env(b, state, command, physics, derived, write):
             n_substeps, stiffening,
         )  # fmt: skip
     if write:
-        _contact_derived(b, xc, offsets, stiffness, stiffening, derived)
+        _contact_derived(b, xc, offsets, stiffness, stiffening, derived[0], derived[3], derived[4])
 
 
 @njit(cache=True)
@@ -1048,7 +1048,8 @@ def _angle_observe_env(b, state, command, physics, derived):
         p = (q[b, n, 0], q[b, n, 1], q[b, n, 2])
         elbow, velocity, cond = _angle_observed(p, R, arm, c, u, lay, limit2, thr, md)
         _write_observed(b, n, x, elbow, velocity, cond, derived)
-    _contact_derived(b, xc, offsets, stiffness, contact_kind == STIFFENING, derived)
+    stiffening = contact_kind == STIFFENING
+    _contact_derived(b, xc, offsets, stiffness, stiffening, derived[0], derived[3], derived[4])
 
 
 # ------------------------------------------------------------------------------------------
@@ -1352,16 +1353,9 @@ def _observe_env(
         cps, sps = math.cos(q[b, n, 3]), math.sin(q[b, n, 3])
         cth, sth = math.cos(q[b, n, 4]), math.sin(q[b, n, 4])
         cph, sph = math.cos(q[b, n, 5]), math.sin(q[b, n, 5])
-        arm = _arm(
-            (axes[n, 0, 0], axes[n, 0, 1], axes[n, 0, 2]),
-            (axes[n, 1, 0], axes[n, 1, 1], axes[n, 1, 2]),
-            (links[n, 0, 0], links[n, 0, 1], links[n, 0, 2]),
-            (links[n, 1, 0], links[n, 1, 1], links[n, 1, 2]),
-            math.cos(q[b, n, 6]),
-            math.sin(q[b, n, 6]),
-            math.cos(q[b, n, 7]),
-            math.sin(q[b, n, 7]),
-        )
+        a1, a2, p12, p2T = _agent_geometry(n, axes, links)
+        ce1, se1 = math.cos(q[b, n, 6]), math.sin(q[b, n, 6])
+        arm = _arm(a1, a2, p12, p2T, ce1, se1, math.cos(q[b, n, 7]), math.sin(q[b, n, 7]))
         R = _rotation(cps, sps, cth, sth, cph, sph)
         p = (q[b, n, 0], q[b, n, 1], q[b, n, 2])
         x, J = _outer(p, R, arm, cps, sps, cth, sth, c0, c1, c2)
@@ -1369,12 +1363,6 @@ def _observe_env(
         out_elbow[b, n, 0] = p[0] + (R[0] * ex + R[1] * ey + R[2] * ez)
         out_elbow[b, n, 1] = p[1] + (R[3] * ex + R[4] * ey + R[5] * ez)
         out_elbow[b, n, 2] = p[2] + (R[6] * ex + R[7] * ey + R[8] * ez)
-        z0 = x[0] - (xc[b, 0] + offsets[b, n, 0])
-        z1 = x[1] - (xc[b, 1] + offsets[b, n, 1])
-        z2 = x[2] - (xc[b, 2] + offsets[b, n, 2])
-        kf = stiffness[b, n]
-        if contact_kind == STIFFENING:
-            kf = kf * (z0 * z0 + z1 * z1 + z2 * z2)
         if force_level:
             v0, v1, v2 = vee[b, n, 0], vee[b, n, 1], vee[b, n, 2]
         else:
@@ -1391,12 +1379,9 @@ def _observe_env(
         for k in range(3):
             out_x[b, n, k] = x[k]
             out_velocity[b, n, k] = v[k]
-        out_deformation[b, n, 0] = z0
-        out_deformation[b, n, 1] = z1
-        out_deformation[b, n, 2] = z2
-        out_force[b, n, 0] = kf * z0
-        out_force[b, n, 1] = kf * z1
-        out_force[b, n, 2] = kf * z2
+    _contact_derived(
+        b, xc, offsets, stiffness, contact_kind == STIFFENING, out_x, out_deformation, out_force
+    )
 
 
 # ------------------------------------------------------------------------------------------
