@@ -1028,17 +1028,11 @@ def _angle_env(b, state, command, physics, derived, write):
 
 
 @njit(cache=True)
-def _angle_observe_env(b, state, command, physics, derived):
-    """observe_env for TWO_POSITIONS_ONE_ANGLE at the velocity level."""
-    q, xc = state[0], state[1]
-    offsets, stiffness, axes, links, coords = (
-        physics[0],
-        physics[1],
-        physics[4],
-        physics[5],
-        physics[6],
-    )
-    contact_kind, thr, md = physics[7], physics[11], physics[12]
+def _angle_observe_env(
+    b, q, xc, command, offsets, stiffness, axes, links, coords, contact_kind, thr, md, derived
+):
+    """observe_env for TWO_POSITIONS_ONE_ANGLE at the velocity level (the arguments as
+    observe_env unpacks them)."""
     lay = _layout(coords)
     limit2 = (1.1 * thr) ** 2
     for n in range(q.shape[1]):
@@ -1454,9 +1448,6 @@ def advance_env(b, state, command, physics):
 @njit(cache=True)
 def observe_env(b, state, command, physics, derived):
     """The derived quantities of environment b from its state, into `derived`."""
-    if physics[16] == TWO_POSITIONS_ONE_ANGLE:
-        _angle_observe_env(b, state, command, physics, derived)
-        return
     q, xc, vee = state[0], state[1], state[3]
     offsets, stiffness, axes, links, coords = (
         physics[0],
@@ -1466,6 +1457,12 @@ def observe_env(b, state, command, physics, derived):
         physics[6],
     )
     contact_kind, force_level, thr, md = physics[7], physics[8], physics[11], physics[12]
+    if physics[16] == TWO_POSITIONS_ONE_ANGLE:
+        _angle_observe_env(
+            b, q, xc, command, offsets, stiffness, axes, links, coords, contact_kind, thr, md,
+            derived,
+        )  # fmt: skip
+        return
     out_x, out_elbow, out_velocity, out_deformation, out_force, out_condition = derived
     _observe_env(
         b, q, xc, vee, command, offsets, stiffness, axes, links, coords, contact_kind,
