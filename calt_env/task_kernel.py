@@ -1,7 +1,8 @@
 """The fused numba kernel of one task step, for all B environments in one pass.
 
 Per environment b, in this order (calt_env/task.py states the task; tests/reference.py keeps
-a numpy statement of the observation, reward and termination as this kernel's oracle):
+a numpy statement of the observation, reward and termination as this kernel's oracle; steps
+1-2, 3 and 4-5 each run over a range of kernel.CHUNK environments before the next):
   1. clip the normalized action to [-1, 1] and scale it to the command (m/s or N);
   2. add dt (x_i' - v_d(t)) to the velocity-error integral (rectangle rule);
   3. the physics step of calt_env/physics/kernel.py (RK4 sub-steps, then the derived
@@ -179,38 +180,41 @@ def _source_key(module) -> int:
 _PHYSICS_SOURCE = _source_key(kernel)
 
 
-# Environments per call of _step_range: the call passes the argument tuples (a few hundred
-# machine words) once per chunk instead of once per environment.
-CHUNK = 64
-
-
 # Not cached on their own: they inline physics/kernel.py, which numba's cache of this file
 # would not see change. They are compiled, and cached, as part of the step kernel that calls
 # them, whose cache key holds the physics source (_PHYSICS_SOURCE).
 @njit(cache=False)
 def _step_range(start, stop, action, scale, clipped, command, physics, state, derived, extra,
                 task, out):  # fmt: skip
-    """_step_env for the environments start..stop - 1."""
+    """The task step of the environments start..stop - 1 (the arguments as in `step`): one
+    function, with the physics step of the range and everything it calls inlined (a call
+    passing these tuples costs more than some of the work)."""
     for b in range(start, stop):
-        _step_env(b, action, scale, clipped, command, physics, state, derived, extra, task, out)
+        _command_env(b, action, scale, clipped, command, derived, extra)
+    kernel.step_range_inline(start, stop, state, command, physics, derived)
+    for b in range(start, stop):
+        _after_physics(b, clipped, state, derived, extra, task, out)
 
 
 @njit(cache=False, inline="always")
-def _step_env(b, action, scale, clipped, command, physics, state, derived, extra, task, out):
-    """The task step of environment b (the arguments as in `step`): one function, with the
-    physics step and everything it calls inlined (a call passing these tuples costs more than
-    some of the work)."""
-    N = action.shape[1]
-    integral, attached, v_d_now, v_d_next, time, steps, noise, dt, max_steps = extra
-    obs, reward, reason = out
-    velocity, force = derived[2], derived[4]
-    for n in range(N):
+def _command_env(b, action, scale, clipped, command, derived, extra):
+    """Steps 1 and 2 of environment b: the clipped action, its command, the error integral."""
+    integral, v_d_now, dt = extra[0], extra[2], extra[7]
+    velocity = derived[2]
+    for n in range(action.shape[1]):
         for k in range(3):
             a = min(max(action[b, n, k], -1.0), 1.0)
             clipped[b, n, k] = a
             command[b, n, k] = a * scale
             integral[b, n, k] += dt * (velocity[b, n, k] - v_d_now[b, k])
-    kernel.step_env_inline(b, state, command, physics, derived)
+
+
+@njit(cache=False, inline="always")
+def _after_physics(b, clipped, state, derived, extra, task, out):
+    """Steps 4 and 5 of environment b: the clock, observation, termination and reward."""
+    integral, attached, _, v_d_next, time, steps, noise, dt, max_steps = extra
+    obs, reward, reason = out
+    velocity, force = derived[2], derived[4]
     time[b] += dt
     steps[b] += 1
     sim = (state[0], velocity, force, time, integral)
@@ -233,10 +237,10 @@ def _make_step(parallel: bool):
         if parallel or physics_source == 0:  # closure cells: part of numba's cache key
             pass
         B = action.shape[0]
-        for c in prange((B + CHUNK - 1) // CHUNK):
+        for c in prange((B + kernel.CHUNK - 1) // kernel.CHUNK):
             _step_range(
-                c * CHUNK, min(B, (c + 1) * CHUNK), action, scale, clipped, command, physics,
-                state, derived, extra, task, out,
+                c * kernel.CHUNK, min(B, (c + 1) * kernel.CHUNK), action, scale, clipped,
+                command, physics, state, derived, extra, task, out,
             )  # fmt: skip
 
     return step_envs

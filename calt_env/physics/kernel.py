@@ -10,10 +10,11 @@ where it matters, so results agree with it to round-off (~1e-15 relative per eva
 
 Differences in method, none of which changes a result beyond round-off:
   * Coordinates of two positions and one angle at the velocity level (the paper's (x, y,
-    roll)) take their own path, `_angle_env`: J_s = [e_pa, e_pb, c] has a closed-form SVD
+    roll)) take their own path, `_angle_range`: J_s = [e_pa, e_pb, c] has a closed-form SVD
     and condition number, each agent moves alone (in closed form, or on its own RK4 with
-    the end-effector turned about the angle's axis per stage) and the payload takes RK4
-    against the agents' stage anchors (docs/physics.md). What follows describes the general
+    the end-effector turned about the angle's axis per stage, the RK4 agents of a range of
+    environments stage by stage together) and the payload takes RK4 against the agents'
+    stage anchors (docs/physics.md). What follows describes the general
     path, which serves the rest.
   * J_t is never formed: only the 3 columns of J_s = J_t[:, coordinates] are computed. The
     rates are nonzero only in those coordinates, so the other 5 entries of q stay constant
@@ -368,19 +369,37 @@ EXACT, RK4, MIXED, RK4_AGENTS = 0, 1, 2, 3
 # (0:3, m), 1.0 when it moves on its exact line (LINE_ON), its chosen coordinates after the
 # step (LINE_NEW:).
 LINE_ON, LINE_NEW = 3, 4
-# The two-positions-one-angle path keeps its agents' rows in the scratch array `work` (B, N,
-# _ANCHOR + 12 n_substeps) of physics: the start (0:3) and LINE_ON as in `line`, then from
-# _ANCHOR the end-effector at each RK4 stage of an agent off its line (3 per stage).
-_ANCHOR = 4
-# After the anchors, from column -_CACHED: the five angles q[3:8] an agent's last step ended
-# at and their trigonometry (_trig), so that the next step starts without a sine or cosine
-# of the four angles it does not move. NaN angles (a new array) match no configuration.
+# The two-positions-one-angle path keeps a scratch row per agent of the environments it
+# steps together (_angle_range; scratch_columns): the start (0:3) and LINE_ON as in `line`;
+# from _LANE the state of an agent's RK4 while it waits for the others of the range
+# (_rk4_lanes); then from _ANCHOR the end-effector at each RK4 stage of an agent off its line
+# (3 per stage). Allocated per range, not kept in `work`: a wider `work` is streamed through
+# the caches whole at every step, which costs more at large B than the allocation (measured:
+# 24 lane columns in `work` took 11 % more per agent-step at B = 16384 than at 1024).
+_LANE = 4
+# An RK4 agent's columns from _LANE: its end-effector x0 (m) and angle column c0 at the
+# start, d0 = n x c0 (n the angle's axis), the command (u_pa, u_pb, u_k) (m/s), the start
+# coordinates (a0, b0, theta0), and the RK4 sub-step's y, stage state s and k1 + 2 k2 + 2 k3 +
+# k4 (3 each, in the order pa, pb, angle).
+_X0, _C0, _D0, _U, _Q0, _Y, _S, _K = 4, 7, 10, 13, 16, 19, 22, 25
+_ANCHOR = 28
+# `work` (B, N, _CACHED) of physics keeps, from one step to the next, the five angles q[3:8]
+# an agent's last step ended at and their trigonometry (_trig), so that the next step starts
+# without a sine or cosine of the four angles it does not move. NaN angles (a new array)
+# match no configuration.
 _CACHED = 15
 
 
 def work_columns(n_substeps: int) -> int:
-    """Columns of the scratch array `work` of physics."""
-    return _ANCHOR + 12 * n_substeps + _CACHED
+    """Columns of the array `work` of physics (the trigonometry cache; n_substeps sizes the
+    per-range scratch instead, scratch_columns)."""
+    return _CACHED
+
+
+@njit(cache=True)
+def scratch_columns(n_substeps):
+    """Columns of _angle_range's scratch rows."""
+    return _ANCHOR + 12 * n_substeps
 
 
 def new_work(n_envs: int, n_agents: int, n_substeps: int) -> np.ndarray:
@@ -470,9 +489,10 @@ def _exact_agent(b, n, q, command, axes, links, coords, limit2, dt, line):
 
 
 @njit(cache=True, inline="always")
-def _exact_payload(b, xc, vc, command, line, offsets, stiffness, payload_mass, gravity, dt):
+def _exact_payload(b, xc, vc, command, line, r0, offsets, stiffness, payload_mass, gravity, dt):
     """The payload of environment b over dt in closed form, in place, when every anchor
-    moves on its line x_i(t) = x_i + u_i t (line[n, 0:3] = x_i m, command[b, n] = u_i m/s).
+    moves on its line x_i(t) = x_i + u_i t (line[r0 + n, 0:3] = x_i m, command[b, n] = u_i
+    m/s).
 
     On linear springs (7): M x_c'' = -K (x_c - P - Q t), K = sum k_i, P = (sum k_i (x_i -
     r_i) - M g e3) / K, Q = sum k_i u_i / K: e = x_c - P - Q t obeys e'' = -omega^2 e.
@@ -480,12 +500,12 @@ def _exact_payload(b, xc, vc, command, line, offsets, stiffness, payload_mass, g
     non-finite result."""
     x_c0, x_c1, x_c2 = xc[b, 0], xc[b, 1], xc[b, 2]
     K, kz0, kz1, kz2, ku0, ku1, ku2 = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
-    for n in range(line.shape[0]):
+    for n in range(offsets.shape[1]):
         k = stiffness[b, n]
         K += k
-        kz0 += k * (line[n, 0] - (x_c0 + offsets[b, n, 0]))
-        kz1 += k * (line[n, 1] - (x_c1 + offsets[b, n, 1]))
-        kz2 += k * (line[n, 2] - (x_c2 + offsets[b, n, 2]))
+        kz0 += k * (line[r0 + n, 0] - (x_c0 + offsets[b, n, 0]))
+        kz1 += k * (line[r0 + n, 1] - (x_c1 + offsets[b, n, 1]))
+        kz2 += k * (line[r0 + n, 2] - (x_c2 + offsets[b, n, 2]))
         ku0 += k * command[b, n, 0]
         ku1 += k * command[b, n, 1]
         ku2 += k * command[b, n, 2]
@@ -765,55 +785,90 @@ def _exact_angle(qv, start, u, geometry, lay, limit2, dt):
 
 
 @njit(cache=True, inline="always")
-def _rk4_angle(qv, pose, u, geometry, lay, limit2, thr, md, h, n_substeps, own, n):
-    """n_substeps classical RK4 steps of an agent's chosen coordinates alone, q' = J_s^+ u
-    (the velocity level: no agent depends on the payload or on another), from qv (8-tuple)
-    with its pose (t, R, arm, x, c) of `_angle_pose`. Moving the angle by delta turns the
-    end-effector about the angle's fixed axis n (Rodrigues): x = x0 + c0 sin(delta) +
-    (n x c0)(1 - cos(delta)) and c = c0 cos(delta) + (n x c0) sin(delta), the positions
-    adding their own shift, so a stage costs one sine and cosine and no kinematics.
-
-    Returns ((ya, yb, yj), the pose after the step, bit for bit as `_angle_pose` computes it
-    from the new q). The end-effector at each stage state goes into three columns of own[n]
-    from _ANCHOR + 3 (4 sub + stage) (m), where the payload's RK4 stages meet it."""
+def _rk4_begin(own, n, qv, pose, u, geometry, lay):
+    """Ready an agent for _rk4_lanes: the start of its RK4 from configuration qv (8-tuple)
+    with its pose (t, R, arm, x, c) of `_angle_pose`, under the command u (m/s), into its
+    scratch row own[n]'s columns from _LANE."""
     pa, pb, kk, j = lay
     t, R, arm, x0, c0 = pose
     w = _angle_axis(j, R, geometry[0], geometry[1], t)
     d0 = (w[1] * c0[2] - w[2] * c0[1], w[2] * c0[0] - w[0] * c0[2], w[0] * c0[1] - w[1] * c0[0])
-    u_a, u_b, u_k = _pick(u, pa), _pick(u, pb), _pick(u, kk)
-    a0, b0, theta0 = qv[pa], qv[pb], qv[j]
-    y0, y1, y2 = a0, b0, theta0
-    half, sixth = 0.5 * h, h / 6.0
+    for k in range(3):
+        own[n, _X0 + k], own[n, _C0 + k], own[n, _D0 + k] = x0[k], c0[k], d0[k]
+    own[n, _U], own[n, _U + 1], own[n, _U + 2] = _pick(u, pa), _pick(u, pb), _pick(u, kk)
+    own[n, _Q0], own[n, _Q0 + 1], own[n, _Q0 + 2] = qv[pa], qv[pb], qv[j]
+    own[n, _Y], own[n, _Y + 1], own[n, _Y + 2] = qv[pa], qv[pb], qv[j]
+
+
+@njit(cache=True, inline="always")
+def _rk4_stage(w, r, stage, sub, lay, limit2, thr, md, h):
+    """RK4 stage `stage` of sub-step `sub` of the agent of scratch row w[r] (indexed, not
+    sliced: a view costs a reference count): q' = J_s^+ u at the stage state s, the velocity
+    level (no agent depends on the payload or on another). Moving the angle by delta turns
+    the end-effector about the angle's fixed axis n (Rodrigues): x = x0 + c0 sin(delta) +
+    (n x c0)(1 - cos(delta)) and c = c0 cos(delta) + (n x c0) sin(delta), the positions
+    adding their own shift, so a stage costs one sine and cosine and no kinematics. Writes
+    the stage's end-effector (m) from column _ANCHOR + 3 (4 sub + stage), where the payload's
+    RK4 stages meet it, adds the stage's rates into k, and sets the next stage state."""
+    pa, pb, kk, _ = lay
+    s0, s1, s2 = w[r, _S], w[r, _S + 1], w[r, _S + 2]
+    delta = s2 - w[r, _Q0 + 2]
+    sd, cd = math.sin(delta), math.cos(delta)
+    omc = sd * sd / (1.0 + cd) if cd > 0.0 else 1.0 - cd  # 1 - cos(delta)
+    x0 = (w[r, _X0], w[r, _X0 + 1], w[r, _X0 + 2])
+    c0 = (w[r, _C0], w[r, _C0 + 1], w[r, _C0 + 2])
+    d0 = (w[r, _D0], w[r, _D0 + 1], w[r, _D0 + 2])
+    turned = (
+        x0[0] + (c0[0] * sd + d0[0] * omc),
+        x0[1] + (c0[1] * sd + d0[1] * omc),
+        x0[2] + (c0[2] * sd + d0[2] * omc),
+    )
+    x = _with(
+        turned, pa, pb,
+        _pick(turned, pa) + (s0 - w[r, _Q0]), _pick(turned, pb) + (s1 - w[r, _Q0 + 1]),
+    )  # fmt: skip
+    o = _ANCHOR + 3 * (4 * sub + stage)
+    w[r, o], w[r, o + 1], w[r, o + 2] = x[0], x[1], x[2]
+    ca = _pick(c0, pa) * cd + _pick(d0, pa) * sd
+    cb = _pick(c0, pb) * cd + _pick(d0, pb) * sd
+    ck = _pick(c0, kk) * cd + _pick(d0, kk) * sd
+    near = _angle_near(ca, cb, ck, limit2)
+    rate = _angle_rates(ca, cb, ck, w[r, _U], w[r, _U + 1], w[r, _U + 2], near, thr, md)
+    k0, k1, k2 = 0.0, 0.0, 0.0
+    if stage > 0:
+        k0, k1, k2 = w[r, _K], w[r, _K + 1], w[r, _K + 2]
+    wt = 2.0 if stage == 1 or stage == 2 else 1.0
+    w[r, _K], w[r, _K + 1], w[r, _K + 2] = k0 + wt * rate[0], k1 + wt * rate[1], k2 + wt * rate[2]
+    if stage < 3:
+        step = 0.5 * h if stage < 2 else h
+        w[r, _S] = w[r, _Y] + step * rate[0]
+        w[r, _S + 1] = w[r, _Y + 1] + step * rate[1]
+        w[r, _S + 2] = w[r, _Y + 2] + step * rate[2]
+
+
+@njit(cache=True, inline="always")
+def _rk4_lanes(w, queue, count, lay, limit2, thr, md, h, n_substeps):
+    """n_substeps classical RK4 steps of the chosen coordinates of the `count` agents that
+    _rk4_begin readied in the scratch rows w[queue[:count]], stage by stage across them.
+    The agents are independent, so the processor overlaps one agent's stage (a chain of a
+    sine, square roots and divisions) with the next one's, where one agent alone would wait
+    on each: 1.7x the rate of finishing one agent before the next, measured here.
+    The same operations in the same order as one agent alone: the same result, bit for bit.
+    Leaves the new coordinates (a, b, theta) in the agents' _Y columns."""
+    sixth = h / 6.0
     for sub in range(n_substeps):
-        s0, s1, s2 = y0, y1, y2  # the stage state
-        k0, k1, k2 = 0.0, 0.0, 0.0  # k1 + 2 k2 + 2 k3 + k4
+        for i in range(count):
+            r = queue[i]
+            for k in range(3):  # the sub-step's first stage state: y
+                w[r, _S + k] = w[r, _Y + k]
         for stage in range(4):
-            delta = s2 - theta0
-            sd, cd = math.sin(delta), math.cos(delta)
-            omc = sd * sd / (1.0 + cd) if cd > 0.0 else 1.0 - cd  # 1 - cos(delta)
-            turned = (
-                x0[0] + (c0[0] * sd + d0[0] * omc),
-                x0[1] + (c0[1] * sd + d0[1] * omc),
-                x0[2] + (c0[2] * sd + d0[2] * omc),
-            )
-            x = _with(turned, pa, pb, _pick(turned, pa) + (s0 - a0), _pick(turned, pb) + (s1 - b0))
-            o = _ANCHOR + 3 * (4 * sub + stage)
-            own[n, o], own[n, o + 1], own[n, o + 2] = x[0], x[1], x[2]
-            ca = _pick(c0, pa) * cd + _pick(d0, pa) * sd
-            cb = _pick(c0, pb) * cd + _pick(d0, pb) * sd
-            ck = _pick(c0, kk) * cd + _pick(d0, kk) * sd
-            near = _angle_near(ca, cb, ck, limit2)
-            r = _angle_rates(ca, cb, ck, u_a, u_b, u_k, near, thr, md)
-            wt = 2.0 if stage == 1 or stage == 2 else 1.0
-            k0, k1, k2 = k0 + wt * r[0], k1 + wt * r[1], k2 + wt * r[2]
-            if stage < 3:
-                step = half if stage < 2 else h
-                s0, s1, s2 = y0 + step * r[0], y1 + step * r[1], y2 + step * r[2]
-        y0, y1, y2 = y0 + sixth * k0, y1 + sixth * k1, y2 + sixth * k2
-    te = _turned(t, j, y2)
-    Re, arme = _posed(te, j, R, arm, geometry)
-    xe, ce = _angle_point(_with((qv[0], qv[1], qv[2]), pa, pb, y0, y1), te, Re, arme, j)
-    return (y0, y1, y2), (te, Re, arme, xe, ce)
+            for i in range(count):
+                _rk4_stage(w, queue[i], stage, sub, lay, limit2, thr, md, h)
+        for i in range(count):
+            r = queue[i]
+            w[r, _Y] = w[r, _Y] + sixth * w[r, _K]
+            w[r, _Y + 1] = w[r, _Y + 1] + sixth * w[r, _K + 1]
+            w[r, _Y + 2] = w[r, _Y + 2] + sixth * w[r, _K + 2]
 
 
 @njit(cache=True, inline="always")
@@ -923,12 +978,12 @@ def _payload_stage(stage, w, step, sixth, f0, f1, f2, mass, gravity, y, ys, acc)
 
 
 @njit(cache=True, inline="always")
-def _payload_rk4(b, xc, vc, command, own, offsets, stiffness, mass, gravity, h,
+def _payload_rk4(b, xc, vc, command, own, r0, offsets, stiffness, mass, gravity, h,
                  n_substeps, stiffening):  # fmt: skip
     """n_substeps RK4 steps of the payload (7) of environment b, in place, its anchors given:
-    an agent with own[n, LINE_ON] > 0 at own[n, 0:3] + command[b, n] tau (tau the stage
-    time), the others at their own RK4 stage states (_rk4_angle)."""
-    N = own.shape[0]
+    agent n with own[r0 + n, LINE_ON] > 0 at own[r0 + n, 0:3] + command[b, n] tau (tau the
+    stage time), the others at their own RK4 stage states (_rk4_lanes)."""
+    N = offsets.shape[1]
     half, sixth = 0.5 * h, h / 6.0
     y = (xc[b, 0], xc[b, 1], xc[b, 2], vc[b, 0], vc[b, 1], vc[b, 2])  # x_c, x_c'
     for sub in range(n_substeps):
@@ -939,13 +994,14 @@ def _payload_rk4(b, xc, vc, command, own, offsets, stiffness, mass, gravity, h,
             tau = sub * h + (0.0 if stage == 0 else half if stage < 3 else h)
             f0, f1, f2 = 0.0, 0.0, 0.0
             for n in range(N):  # the contact force (3)-(4) of each anchor
-                if own[n, LINE_ON] > 0.0:
-                    e0 = own[n, 0] + command[b, n, 0] * tau
-                    e1 = own[n, 1] + command[b, n, 1] * tau
-                    e2 = own[n, 2] + command[b, n, 2] * tau
+                r = r0 + n
+                if own[r, LINE_ON] > 0.0:
+                    e0 = own[r, 0] + command[b, n, 0] * tau
+                    e1 = own[r, 1] + command[b, n, 1] * tau
+                    e2 = own[r, 2] + command[b, n, 2] * tau
                 else:
                     o = _ANCHOR + 3 * (4 * sub + stage)
-                    e0, e1, e2 = own[n, o], own[n, o + 1], own[n, o + 2]
+                    e0, e1, e2 = own[r, o], own[r, o + 1], own[r, o + 2]
                 z0 = e0 - (ys[0] + offsets[b, n, 0])
                 z1 = e1 - (ys[1] + offsets[b, n, 1])
                 z2 = e2 - (ys[2] + offsets[b, n, 2])
@@ -963,13 +1019,14 @@ def _payload_rk4(b, xc, vc, command, own, offsets, stiffness, mass, gravity, h,
 
 
 @njit(cache=True, inline="always")
-def _angle_env(b, state, command, physics, derived, write):
-    """advance_env for TWO_POSITIONS_ONE_ANGLE at the velocity level, and where `write`
-    observe_env too, from the poses the step computed: each agent in closed form where
-    `family` admits it and it holds (_exact_angle), else on its own RK4 sub-steps
-    (_rk4_angle); the payload in closed form if every agent is on its line
-    (_exact_payload), else on RK4 against the agents' anchors (_payload_rk4). path_counts[b]
-    counts the step and its agent-steps on RK4, as advance_env."""
+def _angle_range(start, stop, state, command, physics, derived, write):
+    """advance_env for TWO_POSITIONS_ONE_ANGLE at the velocity level, for the environments
+    start..stop - 1, and where `write` observe_env too, from the poses the step computed:
+    each agent in closed form where `family` admits it and it holds (_exact_angle), else on
+    its own RK4 sub-steps, all such agents of the range together (_rk4_lanes); the payload
+    in closed form if every agent is on its line (_exact_payload), else on RK4 against the
+    agents' anchors (_payload_rk4). path_counts[b] counts each step and its agent-steps on
+    RK4, as advance_env."""
     q, xc, vc = state[0], state[1], state[2]
     offsets, stiffness, payload_mass = physics[0], physics[1], physics[2]
     axes, links, coords, contact_kind = physics[4], physics[5], physics[6], physics[7]
@@ -986,45 +1043,78 @@ def _angle_env(b, state, command, physics, derived, write):
     pa, pb, j = lay[0], lay[1], lay[3]
     limit2 = (1.1 * thr) ** 2
     dt = h * n_substeps
-    own = work[b]  # this environment's scratch rows: no allocation per step
-    on_line = 0
-    for n in range(N):
-        geometry = _agent_geometry(n, axes, links)
+    rows = (stop - start) * N  # one per agent of the range: row (b - start) N + n
+    scratch = np.empty((rows, scratch_columns(n_substeps)))
+    queue = np.empty(rows, np.int64)  # the rows of the agents on RK4
+    count = 0
+    for b in range(start, stop):
+        cache = work[b]
+        for n in range(N):
+            r = (b - start) * N + n
+            geometry = _agent_geometry(n, axes, links)
+            qv = _configuration(q, b, n)
+            u = (command[b, n, 0], command[b, n, 1], command[b, n, 2])
+            t = _cached_trig(cache, n, qv)
+            begin = _pose_from(qv, t, geometry, j)
+            ok = False
+            if family != NO_CLOSED_FORM:
+                ok, new, end = _exact_angle(qv, begin, u, geometry, lay, limit2, dt)
+            if not ok:  # to RK4, with its start's trigonometry cached for the end below
+                scratch[r, LINE_ON] = 0.0
+                _rk4_begin(scratch, r, qv, begin, u, geometry, lay)
+                _cache_trig(cache, n, q, b, t)
+                queue[count] = r
+                count += 1
+                continue
+            x = begin[3]
+            scratch[r, 0], scratch[r, 1], scratch[r, 2], scratch[r, LINE_ON] = x[0], x[1], x[2], 1.0
+            q[b, n, pa], q[b, n, pb], q[b, n, j] = new[0], new[1], new[2]
+            _cache_trig(cache, n, q, b, end[0])
+            if write:
+                _observe_agent(b, n, q, end, u, lay, limit2, thr, md, derived)
+    _rk4_lanes(scratch, queue, count, lay, limit2, thr, md, h, n_substeps)
+    for i in range(count):
+        r = queue[i]
+        b, n = start + r // N, r % N
         qv = _configuration(q, b, n)
-        u = (command[b, n, 0], command[b, n, 1], command[b, n, 2])
-        start = _pose_from(qv, _cached_trig(own, n, qv), geometry, j)
-        ok = False
-        if family != NO_CLOSED_FORM:
-            ok, new, end = _exact_angle(qv, start, u, geometry, lay, limit2, dt)
-        if ok:
-            x = start[3]
-            own[n, 0], own[n, 1], own[n, 2], own[n, LINE_ON] = x[0], x[1], x[2], 1.0
-            on_line += 1
-        else:
-            own[n, LINE_ON] = 0.0
-            new, end = _rk4_angle(
-                qv, start, u, geometry, lay, limit2, thr, md, h, n_substeps, own, n
-            )
-        q[b, n, pa], q[b, n, pb], q[b, n, j] = new[0], new[1], new[2]
-        _cache_trig(own, n, q, b, end[0])
+        t = _cached_trig(work[b], n, qv)  # the start's: cached above
+        y0, y1, y2 = scratch[r, _Y], scratch[r, _Y + 1], scratch[r, _Y + 2]
+        q[b, n, pa], q[b, n, pb], q[b, n, j] = y0, y1, y2
+        te = _turned(t, j, y2)
+        end = _pose_from(_configuration(q, b, n), te, _agent_geometry(n, axes, links), j)
+        _cache_trig(work[b], n, q, b, te)
         if write:
-            p = (q[b, n, 0], q[b, n, 1], q[b, n, 2])
-            elbow, velocity, cond = _angle_observed(
-                p, end[1], end[2], end[4], u, lay, limit2, thr, md
-            )
-            _write_observed(b, n, end[3], elbow, velocity, cond, derived)
+            u = (command[b, n, 0], command[b, n, 1], command[b, n, 2])
+            _observe_agent(b, n, q, end, u, lay, limit2, thr, md, derived)
     stiffening = contact_kind == STIFFENING
-    exact = on_line == N and _exact_payload(
-        b, xc, vc, command, own, offsets, stiffness, payload_mass, gravity, dt
-    )
-    _count_path(path_counts, b, N, on_line, exact)
-    if not exact:
-        _payload_rk4(
-            b, xc, vc, command, own, offsets, stiffness, payload_mass[b], gravity, h,
-            n_substeps, stiffening,
-        )  # fmt: skip
-    if write:
-        _contact_derived(b, xc, offsets, stiffness, stiffening, derived[0], derived[3], derived[4])
+    for b in range(start, stop):
+        r0 = (b - start) * N
+        on_line = 0
+        for n in range(N):
+            if scratch[r0 + n, LINE_ON] > 0.0:
+                on_line += 1
+        exact = on_line == N and _exact_payload(
+            b, xc, vc, command, scratch, r0, offsets, stiffness, payload_mass, gravity, dt
+        )
+        _count_path(path_counts, b, N, on_line, exact)
+        if not exact:
+            _payload_rk4(
+                b, xc, vc, command, scratch, r0, offsets, stiffness, payload_mass[b], gravity,
+                h, n_substeps, stiffening,
+            )  # fmt: skip
+        if write:
+            _contact_derived(
+                b, xc, offsets, stiffness, stiffening, derived[0], derived[3], derived[4]
+            )
+
+
+@njit(cache=True, inline="always")
+def _observe_agent(b, n, q, pose, u, lay, limit2, thr, md, derived):
+    """What observe stores of agent n of environment b, at its new q with its pose (t, R,
+    arm, x, c) under the command u, into derived (all but the contact: _contact_derived)."""
+    p = (q[b, n, 0], q[b, n, 1], q[b, n, 2])
+    elbow, velocity, cond = _angle_observed(p, pose[1], pose[2], pose[4], u, lay, limit2, thr, md)
+    _write_observed(b, n, pose[3], elbow, velocity, cond, derived)
 
 
 @njit(cache=True)
@@ -1391,7 +1481,7 @@ def _observe_env(
 #              singular_threshold, max_damping, h s, n_substeps, work (B, N,
 #              work_columns(n_substeps)): scratch rows, structure: closed_form_family of
 #              the coordinates at the velocity level (NO_CLOSED_FORM in force mode), which
-#              selects the two-positions-one-angle path of _angle_env whatever the
+#              selects the two-positions-one-angle path of _angle_range whatever the
 #              propagator, family: the closed_form_family the exact propagator uses,
 #              NO_CLOSED_FORM for RK4 only (force mode and the stiffening contact always
 #              take RK4),
@@ -1414,7 +1504,7 @@ def advance_env(b, state, command, physics):
     without `family`. path_counts[b] counts the step and its agent-steps on RK4."""
     q, xc, vc, vee = state
     if physics[16] == TWO_POSITIONS_ONE_ANGLE:  # write=False: the stand-in is never touched
-        _angle_env(b, state, command, physics, (q, q, q, q, q, xc), False)
+        _angle_range(b, b + 1, state, command, physics, (q, q, q, q, q, xc), False)
         return
     offsets, stiffness, payload_mass, agent_mass, axes, links, coords = physics[:7]
     contact_kind, force_level, project_velocity, gravity = physics[7:11]
@@ -1430,7 +1520,7 @@ def advance_env(b, state, command, physics):
                 line[n, LINE_ON] = 1.0
                 on_line += 1
     exact = on_line == N and _exact_payload(
-        b, xc, vc, command, line, offsets, stiffness, payload_mass, gravity, dt
+        b, xc, vc, command, line, 0, offsets, stiffness, payload_mass, gravity, dt
     )
     _count_path(path_counts, b, N, on_line, exact)
     if not exact:
@@ -1471,34 +1561,54 @@ def observe_env(b, state, command, physics, derived):
     )  # fmt: skip
 
 
-@njit(cache=True, inline="always")
-def step_env_inline(b, state, command, physics, derived):
-    """advance_env then observe_env for environment b: the simulation's step (for
-    TWO_POSITIONS_ONE_ANGLE in one pass, observing from the kinematics the step computed).
-    Inlined into its caller, which must not be a prange body (numba's gufunc builder rejects
-    the tuples it would hoist): call step_env there."""
-    if physics[16] == TWO_POSITIONS_ONE_ANGLE:
-        _angle_env(b, state, command, physics, derived, True)
-        return
-    advance_env(b, state, command, physics)
-    observe_env(b, state, command, physics, derived)
+# Environments per call of the range functions below (and of the task kernel's): a call
+# passes its argument tuples (a few hundred machine words) once per range, not once per
+# environment, and the RK4 agents of a range run stage by stage together (_rk4_lanes).
+CHUNK = 64
 
 
 @njit(cache=True)
-def step_env(b, state, command, physics, derived):
-    """step_env_inline as a function of its own."""
-    step_env_inline(b, state, command, physics, derived)
+def advance_range(start, stop, state, command, physics):
+    """advance_env for the environments start..stop - 1."""
+    if physics[16] == TWO_POSITIONS_ONE_ANGLE:  # write=False: the stand-in is never touched
+        q, xc = state[0], state[1]
+        _angle_range(start, stop, state, command, physics, (q, q, q, q, q, xc), False)
+        return
+    for b in range(start, stop):
+        advance_env(b, state, command, physics)
+
+
+@njit(cache=True, inline="always")
+def step_range_inline(start, stop, state, command, physics, derived):
+    """advance_env then observe_env for the environments start..stop - 1: the simulation's
+    step (for TWO_POSITIONS_ONE_ANGLE in one pass, observing from the kinematics the step
+    computed). Inlined into its caller, which must not be a prange body (numba's gufunc
+    builder rejects the tuples it would hoist): call step_range there."""
+    if physics[16] == TWO_POSITIONS_ONE_ANGLE:
+        _angle_range(start, stop, state, command, physics, derived, True)
+        return
+    for b in range(start, stop):
+        advance_env(b, state, command, physics)
+        observe_env(b, state, command, physics, derived)
+
+
+@njit(cache=True)
+def step_range(start, stop, state, command, physics, derived):
+    """step_range_inline as a function of its own."""
+    step_range_inline(start, stop, state, command, physics, derived)
 
 
 def _make_loops(parallel: bool):
-    """The three loops over environments, compiled with or without numba's threads."""
+    """The three loops over environments, compiled with or without numba's threads: over
+    ranges of CHUNK environments (observe over single ones: it has no RK4 to batch)."""
 
     @njit(cache=True, parallel=parallel)
     def advance_envs(state, command, physics):
         if parallel:  # a closure cell, so numba's cache tells the two builds apart
             pass
-        for b in prange(command.shape[0]):
-            advance_env(b, state, command, physics)
+        B = command.shape[0]
+        for c in prange((B + CHUNK - 1) // CHUNK):
+            advance_range(c * CHUNK, min(B, (c + 1) * CHUNK), state, command, physics)
 
     @njit(cache=True, parallel=parallel)
     def observe_envs(state, command, physics, derived):
@@ -1511,8 +1621,9 @@ def _make_loops(parallel: bool):
     def step_envs(state, command, physics, derived):
         if parallel:
             pass
-        for b in prange(command.shape[0]):
-            step_env(b, state, command, physics, derived)
+        B = command.shape[0]
+        for c in prange((B + CHUNK - 1) // CHUNK):
+            step_range(c * CHUNK, min(B, (c + 1) * CHUNK), state, command, physics, derived)
 
     return advance_envs, observe_envs, step_envs
 
