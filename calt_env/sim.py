@@ -16,6 +16,9 @@ from calt_env.physics.contact import CONTACT_MODELS
 from calt_env.physics.dynamics import DynamicsParams
 from calt_env.physics.manipulator import ArmGeometry
 
+_NO_START = np.full(3, np.nan)  # reset_rows: the payload starts at the agents' mean
+_NO_NOISE = np.zeros((0, 3))  # reset_rows: no start noise
+
 
 class TransportSim:
     """B environments of the cooperative-transport physics.
@@ -39,6 +42,9 @@ class TransportSim:
         self.h = config.dt / self.n_substeps
         self.arm = ArmGeometry.from_config(config.joint_axes, config.link_vectors)
         self._q0 = np.asarray(config.initial_q, dtype=float)  # (N, 8)
+        if config.payload_initial_position is not None:
+            self._start = np.asarray(config.payload_initial_position, dtype=float)  # (3,) m
+        self._zero_command = np.zeros((B, N, 3))  # what reset observes under
         self.q = np.zeros((B, N, 8))
         self.payload_position = np.zeros((B, 3))
         self.payload_velocity = np.zeros((B, 3))
@@ -112,18 +118,21 @@ class TransportSim:
             q[..., 0:3] += rng.normal(0.0, cfg.initial_position_noise, size=(n, N, 3))
         if cfg.initial_angle_noise > 0.0:
             q[..., 3:8] += rng.normal(0.0, cfg.initial_angle_noise, size=(n, N, 5))
-        x = self._derived(q, np.zeros((n, 3)), np.zeros((n, N, 3)), idx, np.zeros((n, N, 3)))[0]
-        if cfg.payload_initial_position is None:
-            x_c = x.mean(axis=1)
-        else:
-            x_c = np.broadcast_to(np.asarray(cfg.payload_initial_position), (n, 3)).copy()
-        self.params.offsets[idx] = x - x_c[:, None, :]
+        start = _NO_START if cfg.payload_initial_position is None else self._start
+        start_noise = _NO_NOISE
         if cfg.initial_deformation_noise > 0.0:
-            x_c = x_c + rng.normal(0.0, cfg.initial_deformation_noise, size=(n, 3))
-        self.q[idx] = q
-        self.payload_position[idx] = x_c
-        self.payload_velocity[idx] = 0.0
-        self._v_ee[idx] = 0.0
+            start_noise = rng.normal(0.0, cfg.initial_deformation_noise, size=(n, 3))
+        # q, rest, offsets, payload and the derived quantities, in one kernel pass
+        kernel.reset_rows(
+            idx,
+            q,
+            start,
+            start_noise,
+            self.state_arrays(),
+            self.physics_arguments(),
+            self.derived_arrays(),
+            self._zero_command,
+        )
         self.time[idx] = 0.0
         self.steps[idx] = 0
         self.attached[idx] = True
@@ -132,7 +141,6 @@ class TransportSim:
         if self.schedule_params.shape[1] > 0:
             self.schedule_params[idx] = cfg.desired_velocity.draw(rng, n, horizon)
         self._update_desired_velocity()
-        self._observe(idx, np.zeros((n, N, 3)))
 
     def desired_velocity(self) -> np.ndarray:
         """v_d at the current time of each environment, (B, 3) m/s (evaluated once per reset
@@ -228,43 +236,6 @@ class TransportSim:
         if failing.any():
             self.attached[failing, cfg.failure_agent] = False
             self.params.stiffness[failing, cfg.failure_agent] = 0.0
-
-    def _derived(
-        self,
-        q: np.ndarray,
-        x_c: np.ndarray,
-        offsets: np.ndarray,
-        idx: np.ndarray,
-        command: np.ndarray,
-    ) -> tuple[np.ndarray, ...]:
-        """(x, elbow, velocity, deformation, force, condition) of environments `idx` at the
-        configuration q (n, N, 8) and payload position x_c (n, 3), by the kernel."""
-        p = self.params
-        n, N = q.shape[:2]
-        out = tuple(np.empty((n, N, 3)) for _ in range(5)) + (np.empty((n, N)),)
-        state = tuple(
-            np.ascontiguousarray(a) for a in (q, x_c, self.payload_velocity[idx], self._v_ee[idx])
-        )
-        physics = (np.ascontiguousarray(offsets), np.ascontiguousarray(p.stiffness[idx]))
-        kernel.observe(
-            state,
-            np.ascontiguousarray(command, dtype=float),
-            physics + self._physics_arguments[2:],
-            out,
-        )
-        return out
-
-    def _observe(self, idx: np.ndarray, command: np.ndarray) -> None:
-        """Recompute the derived quantities of environments `idx` from the state."""
-        x, elbow, velocity, z, f, condition = self._derived(
-            self.q[idx], self.payload_position[idx], self.params.offsets[idx], idx, command
-        )
-        self.ee_position[idx] = x
-        self.elbow_position[idx] = elbow
-        self.ee_velocity[idx] = velocity
-        self.deformation[idx] = z
-        self.contact_force[idx] = f
-        self.condition[idx] = condition
 
     def is_finite(self) -> np.ndarray:
         """(B,) True where every state variable is finite."""

@@ -322,3 +322,65 @@ def test_matches_transport_sim(overrides):
         ]:
             assert_close(obs[name], ref, what=name)
         assert_condition_close(obs["condition"], sim.condition)
+
+
+@pytest.mark.parametrize(
+    "name, overrides",
+    [
+        ("ring", {"n_agents": 4}),
+        ("paper-5.1", {"action_mode": "force", "payload_mass": (0.2, 2.0)}),
+        ("ring", {"n_agents": 3, "payload_initial_position": (0.1, -0.2, 0.3)}),
+    ],
+)
+def test_partial_reset_matches_numpy_statement(name, overrides):
+    """TransportSim.reset (kernel.reset_rows) against the numpy statement of a new episode:
+    the draws in their order (mass, stiffness scale, position and angle noise, deformation
+    noise), the load undeformed before its noise (r_i = x_i - x_c, x_c the agents' mean or
+    the configured start), at rest, the derived quantities those of the new state; the
+    environments not reset keep every array."""
+    config = scenarios.make(
+        name,
+        initial_position_noise=0.01,
+        initial_angle_noise=0.02,
+        initial_deformation_noise=0.005,
+        stiffness_scale_range=(0.5, 1.5),
+        **overrides,
+    )
+    B, N = 6, config.n_agents
+    sim = TransportSim(config, n_envs=B)
+    sim.reset(np.random.default_rng(1))
+    sim.step(np.random.default_rng(2).uniform(-0.1, 0.1, (B, N, 3)))
+    mask = np.array([True, False, True, True, False, False])
+    keep = {k: getattr(sim, k).copy() for k in ("q", "payload_position", "ee_position")}
+    sim.reset(np.random.default_rng(7), mask)
+
+    rng, n = np.random.default_rng(7), int(mask.sum())
+    lo, hi = config.payload_mass_range
+    mass = rng.uniform(lo, hi, size=n) if hi > lo else np.full(n, lo)
+    s_lo, s_hi = config.stiffness_scale_range
+    stiffness = np.asarray(config.stiffness) * rng.uniform(s_lo, s_hi, size=(n, N))
+    q = np.broadcast_to(np.asarray(config.initial_q, float), (n, N, 8)).copy()
+    q[..., 0:3] += rng.normal(0.0, 0.01, size=(n, N, 3))
+    q[..., 3:8] += rng.normal(0.0, 0.02, size=(n, N, 5))
+    x = kinematics(q, sim.arm).x
+    start = config.payload_initial_position
+    x_c = x.mean(axis=1) if start is None else np.tile(np.asarray(start, float), (n, 1))
+    offsets = x - x_c[:, None, :]
+    x_c = x_c + rng.normal(0.0, 0.005, size=(n, 3))
+
+    np.testing.assert_allclose(sim.params.payload_mass[mask], mass, rtol=0, atol=0)
+    np.testing.assert_allclose(sim.params.stiffness[mask], stiffness, rtol=1e-15)
+    np.testing.assert_array_equal(sim.q[mask], q)
+    np.testing.assert_allclose(sim.params.offsets[mask], offsets, atol=1e-14)
+    np.testing.assert_allclose(sim.payload_position[mask], x_c, atol=1e-14)
+    assert not sim.payload_velocity[mask].any() and not sim._v_ee[mask].any()
+    assert not sim.time[mask].any() and not sim.steps[mask].any()
+    p = sim.params
+    kin, z, f = contact_state(q, x_c, offsets, stiffness, p.arm, p.contact)
+    np.testing.assert_allclose(sim.ee_position[mask], kin.x, atol=1e-14)
+    np.testing.assert_allclose(sim.elbow_position[mask], kin.elbow, atol=1e-14)
+    np.testing.assert_allclose(sim.deformation[mask], z, atol=1e-14)
+    np.testing.assert_allclose(sim.contact_force[mask], f, rtol=1e-12, atol=1e-12)
+    assert not sim.ee_velocity[mask].any()  # at rest: nothing commanded, nothing integrated
+    for k, before in keep.items():
+        np.testing.assert_array_equal(getattr(sim, k)[~mask], before[~mask])

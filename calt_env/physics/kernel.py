@@ -1561,6 +1561,45 @@ def observe_env(b, state, command, physics, derived):
     )  # fmt: skip
 
 
+@njit(cache=True)
+def reset_rows(rows, q_new, start, start_noise, state, physics, derived, command):
+    """New episodes in environments rows (n,) int64, in place: q[rows] = q_new (n, N, 8), at
+    rest; the load undeformed, r_i = x_i(0) - x_c(0) (PAPER.md Sec. 1), x_c(0) = start (3,)
+    m, or where start is NaN the agents' mean end-effector; then the payload offset by
+    start_noise (n, 3) m where start_noise is not empty; the derived quantities observed
+    under command (B, N, 3), zero (one observe_env, its contact redone once x_c and r_i are
+    known). What TransportSim.reset computed in numpy, in one pass with the same operations
+    (the same result, bit for bit)."""
+    q, xc, vc, vee = state
+    offsets = physics[0]
+    x = derived[0]
+    N = q.shape[1]
+    for i in range(rows.size):
+        b = rows[i]
+        for n in range(N):
+            for k in range(8):
+                q[b, n, k] = q_new[i, n, k]
+            for k in range(3):
+                vee[b, n, k] = 0.0
+        for k in range(3):
+            vc[b, k] = 0.0
+        observe_env(b, state, command, physics, derived)  # all but the contact is final
+        for k in range(3):
+            if math.isnan(start[k]):
+                total = x[b, 0, k]
+                for n in range(1, N):
+                    total += x[b, n, k]
+                xc[b, k] = total / N
+            else:
+                xc[b, k] = start[k]
+            for n in range(N):
+                offsets[b, n, k] = x[b, n, k] - xc[b, k]
+            if start_noise.shape[0] > 0:
+                xc[b, k] = xc[b, k] + start_noise[i, k]
+        stiffening = physics[7] == STIFFENING
+        _contact_derived(b, xc, offsets, physics[1], stiffening, x, derived[3], derived[4])
+
+
 # Environments per call of the range functions below (and of the task kernel's): a call
 # passes its argument tuples (a few hundred machine words) once per range, not once per
 # environment, and the RK4 agents of a range run stage by stage together (_rk4_lanes).
