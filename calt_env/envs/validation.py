@@ -6,6 +6,8 @@ from typing import Any
 
 import numpy as np
 
+from calt_env.task_kernel import all_finite
+
 
 def as_action_array(value: Any, shape: tuple[int, ...], name: str = "action") -> np.ndarray:
     """`value` as a float64 array of `shape`, or ValueError naming `name`.
@@ -22,6 +24,6 @@ def as_action_array(value: Any, shape: tuple[int, ...], name: str = "action") ->
         raise ValueError(f"{name}: not a numeric array: {value!r}") from exc
     if arr.shape != shape:
         raise ValueError(f"{name}: expected shape {shape}, got {arr.shape}")
-    if not np.all(np.isfinite(arr)):
+    if not all_finite(np.ascontiguousarray(arr)):  # one pass, no temporary array
         raise ValueError(f"{name}: contains NaN or inf: {arr}")
     return arr
