@@ -22,6 +22,7 @@ import hashlib
 import math
 from pathlib import Path
 
+import numpy as np
 from numba import njit, prange
 
 from calt_env.physics import kernel, threads
@@ -40,14 +41,21 @@ def _saturate(value):
     return min(max(value, -OBS_LIMIT), OBS_LIMIT)
 
 
+# The exponent bits of a float64: all set in an infinity or a NaN, and nowhere else.
+_EXPONENT = 0x7FF0000000000000
+
+
 @njit(cache=True)
 def all_finite(arr):
-    """True when every entry of the C-contiguous array is finite."""
-    flat = arr.ravel()
-    for i in range(flat.size):  # noqa: SIM110 (a generator expression would not compile)
-        if not math.isfinite(flat[i]):
-            return False
-    return True
+    """True when every entry of the C-contiguous float64 array is finite. By the largest
+    exponent field, without a branch per entry, so the loop vectorizes: about 2x the rate
+    of numpy's isfinite-and-all over 196,608 entries here (an early exit per entry made
+    the loop 1.4x slower than numpy), and 2-3 us less at a handful."""
+    flat = arr.ravel().view(np.int64)
+    largest = 0
+    for i in range(flat.size):
+        largest = max(largest, flat[i] & _EXPONENT)
+    return largest != _EXPONENT
 
 
 @njit(cache=True)

@@ -177,3 +177,20 @@ def test_observing_some_rows_checks_its_arguments():
         task_.observe(sim, fused.rng, rows=[3], out=out)
     task_.observe(sim, fused.rng, rows=[1], out=out)
     assert not out[0].any() and out[1].any() and not out[2].any()
+
+
+@pytest.mark.parametrize("size", [1, 7, 4096 + 3])
+def test_all_finite_agrees_with_numpy_on_every_kind_of_float(size):
+    """task_kernel.all_finite reads the exponent bits: every non-finite value, whatever its
+    sign or payload, and no finite one (the largest, the subnormals, the zeros) must trip it,
+    at every position (the start, the vectorized body, the tail)."""
+    from calt_env.task_kernel import all_finite
+
+    payload_nan = np.array([0x7FF0000000000001], np.int64).view(np.float64)[0]  # signalling
+    specials = [np.nan, -np.nan, np.inf, -np.inf, payload_nan]
+    finite = [0.0, -0.0, 5e-324, -5e-324, np.finfo(float).max, -np.finfo(float).max, 1.0]
+    for position in sorted({0, size // 2, size - 1}):
+        for value in specials + finite:
+            arr = np.random.default_rng(size).uniform(-1e3, 1e3, (size, 1, 1))
+            arr.ravel()[position] = value
+            assert all_finite(arr) == bool(np.isfinite(arr).all()), (value, position)
