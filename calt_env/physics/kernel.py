@@ -846,29 +846,39 @@ def _rk4_stage(w, r, stage, sub, lay, limit2, thr, md, h):
         w[r, _S + 2] = w[r, _Y + 2] + step * rate[2]
 
 
+# Agents per group of _rk4_lanes: enough chains to overlap (4 already gave 1.7x in a
+# microbenchmark), few enough that the group's scratch rows stay in L1 through its stages
+# (a group of every RK4 agent of a range, up to 256 rows of 0.4 kB, made propagator="rk4"
+# 0.91x the one-agent-at-a-time loop).
+LANES = 8
+
+
 @njit(cache=True, inline="always")
 def _rk4_lanes(w, queue, count, lay, limit2, thr, md, h, n_substeps):
     """n_substeps classical RK4 steps of the chosen coordinates of the `count` agents that
-    _rk4_begin readied in the scratch rows w[queue[:count]], stage by stage across them.
-    The agents are independent, so the processor overlaps one agent's stage (a chain of a
-    sine, square roots and divisions) with the next one's, where one agent alone would wait
-    on each: 1.7x the rate of finishing one agent before the next, measured here.
-    The same operations in the same order as one agent alone: the same result, bit for bit.
-    Leaves the new coordinates (a, b, theta) in the agents' _Y columns."""
+    _rk4_begin readied in the scratch rows w[queue[:count]], in groups of LANES agents taken
+    stage by stage together. The agents are independent, so the processor overlaps one
+    agent's stage (a chain of a sine, square roots and divisions) with the next one's, where
+    one agent alone would wait on each: 1.7x the rate of finishing one agent before the
+    next, measured here. The same operations in the same order as one agent alone: the same
+    result, bit for bit. Leaves the new coordinates (a, b, theta) in the agents' _Y
+    columns."""
     sixth = h / 6.0
-    for sub in range(n_substeps):
-        for i in range(count):
-            r = queue[i]
-            for k in range(3):  # the sub-step's first stage state: y
-                w[r, _S + k] = w[r, _Y + k]
-        for stage in range(4):
-            for i in range(count):
-                _rk4_stage(w, queue[i], stage, sub, lay, limit2, thr, md, h)
-        for i in range(count):
-            r = queue[i]
-            w[r, _Y] = w[r, _Y] + sixth * w[r, _K]
-            w[r, _Y + 1] = w[r, _Y + 1] + sixth * w[r, _K + 1]
-            w[r, _Y + 2] = w[r, _Y + 2] + sixth * w[r, _K + 2]
+    for first in range(0, count, LANES):
+        last = min(first + LANES, count)
+        for sub in range(n_substeps):
+            for i in range(first, last):
+                r = queue[i]
+                for k in range(3):  # the sub-step's first stage state: y
+                    w[r, _S + k] = w[r, _Y + k]
+            for stage in range(4):
+                for i in range(first, last):
+                    _rk4_stage(w, queue[i], stage, sub, lay, limit2, thr, md, h)
+            for i in range(first, last):
+                r = queue[i]
+                w[r, _Y] = w[r, _Y] + sixth * w[r, _K]
+                w[r, _Y + 1] = w[r, _Y + 1] + sixth * w[r, _K + 1]
+                w[r, _Y + 2] = w[r, _Y + 2] + sixth * w[r, _K + 2]
 
 
 @njit(cache=True, inline="always")
