@@ -16,7 +16,9 @@ from calt_env.physics.contact import CONTACT_MODELS
 from calt_env.physics.dynamics import DynamicsParams
 from calt_env.physics.manipulator import ArmGeometry
 
-_NO_START = np.full(3, np.nan)  # reset_rows: the payload starts at the agents' mean
+# reset_rows: the payload starts at the agents' mean (a configured start is finite:
+# TransportConfig rejects any other)
+_NO_START = np.full(3, np.nan)
 _NO_NOISE = np.zeros((0, 3))  # reset_rows: no start noise
 
 

@@ -45,9 +45,18 @@ def _saturate(value):
 _EXPONENT = 0x7FF0000000000000
 
 
+def all_finite(arr) -> bool:
+    """True when every entry of the array is finite: _all_finite_float64 for a C-contiguous
+    float64 array (what the step's checks pass), numpy for any other."""
+    if arr.dtype == np.float64 and arr.flags.c_contiguous:
+        return bool(_all_finite_float64(arr))
+    return bool(np.isfinite(arr).all())
+
+
 @njit(cache=True)
-def all_finite(arr):
-    """True when every entry of the C-contiguous float64 array is finite. By the largest
+def _all_finite_float64(arr):
+    """True when every entry of the C-contiguous float64 array is finite (its bits read as
+    int64: for another dtype the answer would be wrong, hence all_finite). By the largest
     exponent field, without a branch per entry, so the loop vectorizes: about 2x the rate
     of numpy's isfinite-and-all over 196,608 entries here (an early exit per entry made
     the loop 1.4x slower than numpy), and 2-3 us less at a handful."""

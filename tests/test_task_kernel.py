@@ -194,3 +194,18 @@ def test_all_finite_agrees_with_numpy_on_every_kind_of_float(size):
             arr = np.random.default_rng(size).uniform(-1e3, 1e3, (size, 1, 1))
             arr.ravel()[position] = value
             assert all_finite(arr) == bool(np.isfinite(arr).all()), (value, position)
+
+
+def test_all_finite_on_other_dtypes_and_layouts():
+    """Other dtypes and layouts take numpy's path: a float32 infinity (exponent bits
+    0x7F8..., finite if read as int64) and a non-finite entry of a strided view count."""
+    from calt_env.task_kernel import all_finite
+
+    single = np.ones((4, 3), np.float32)
+    assert all_finite(single)
+    single[2, 1] = np.inf
+    assert not all_finite(single)
+    strided = np.ones((6, 4))[:, ::2]
+    assert all_finite(strided)
+    strided[3, 1] = np.nan
+    assert not all_finite(strided)

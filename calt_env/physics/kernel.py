@@ -65,8 +65,9 @@ PARALLEL_MIN_AGENTS = 2048
 
 
 def use_threads(n_envs: int, n_agents: int) -> bool:
-    """Whether a kernel call over n_envs environments of n_agents agents launches threads."""
-    return n_envs * n_agents >= PARALLEL_MIN_AGENTS
+    """Whether a kernel call over n_envs environments of n_agents agents launches threads
+    (never for one range of CHUNK environments: the loops run over ranges)."""
+    return n_envs * n_agents >= PARALLEL_MIN_AGENTS and n_envs > CHUNK
 
 
 # ------------------------------------------------------------------------------------------
@@ -403,7 +404,7 @@ def scratch_columns(n_substeps):
 
 
 def new_work(n_envs: int, n_agents: int, n_substeps: int) -> np.ndarray:
-    """The scratch array `work` (B, N, work_columns) of physics, its trigonometry cache empty."""
+    """The array `work` (B, N, work_columns) of physics, its trigonometry cache empty."""
     return np.full((n_envs, n_agents, work_columns(n_substeps)), np.nan)
 
 
@@ -848,8 +849,8 @@ def _rk4_stage(w, r, stage, sub, lay, limit2, thr, md, h):
 
 # Agents per group of _rk4_lanes: enough chains to overlap (4 already gave 1.7x in a
 # microbenchmark), few enough that the group's scratch rows stay in L1 through its stages
-# (a group of every RK4 agent of a range, up to 256 rows of 0.4 kB, made propagator="rk4"
-# 0.91x the one-agent-at-a-time loop).
+# (a group of every RK4 agent of a range, 256 rows of 0.4 kB at N = 4 and 2 sub-steps, made
+# propagator="rk4" 0.91x the one-agent-at-a-time loop).
 LANES = 8
 
 
@@ -1489,7 +1490,7 @@ def _observe_env(
 #              / 1 stiffening, force_level: command is a force and vee is integrated,
 #              project_velocity: after each sub-step vee <- J_s J_s^+ vee, gravity,
 #              singular_threshold, max_damping, h s, n_substeps, work (B, N,
-#              work_columns(n_substeps)): scratch rows, structure: closed_form_family of
+#              work_columns(n_substeps)): the trigonometry cache, structure: closed_form_family of
 #              the coordinates at the velocity level (NO_CLOSED_FORM in force mode), which
 #              selects the two-positions-one-angle path of _angle_range whatever the
 #              propagator, family: the closed_form_family the exact propagator uses,
