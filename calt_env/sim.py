@@ -44,8 +44,9 @@ class TransportSim:
         self.h = config.dt / self.n_substeps
         self.arm = ArmGeometry.from_config(config.joint_axes, config.link_vectors)
         self._q0 = np.asarray(config.initial_q, dtype=float)  # (N, 8)
+        self._start = _NO_START  # x_c(0) (3,) m for reset_rows
         if config.payload_initial_position is not None:
-            self._start = np.asarray(config.payload_initial_position, dtype=float)  # (3,) m
+            self._start = np.asarray(config.payload_initial_position, dtype=float)
         self._zero_command = np.zeros((B, N, 3))  # what reset observes under
         self.q = np.zeros((B, N, 8))
         self.payload_position = np.zeros((B, 3))
@@ -120,7 +121,6 @@ class TransportSim:
             q[..., 0:3] += rng.normal(0.0, cfg.initial_position_noise, size=(n, N, 3))
         if cfg.initial_angle_noise > 0.0:
             q[..., 3:8] += rng.normal(0.0, cfg.initial_angle_noise, size=(n, N, 5))
-        start = _NO_START if cfg.payload_initial_position is None else self._start
         start_noise = _NO_NOISE
         if cfg.initial_deformation_noise > 0.0:
             start_noise = rng.normal(0.0, cfg.initial_deformation_noise, size=(n, 3))
@@ -128,7 +128,7 @@ class TransportSim:
         kernel.reset_rows(
             idx,
             q,
-            start,
+            self._start,
             start_noise,
             self.state_arrays(),
             self.physics_arguments(),

@@ -24,6 +24,6 @@ def as_action_array(value: Any, shape: tuple[int, ...], name: str = "action") ->
         raise ValueError(f"{name}: not a numeric array: {value!r}") from exc
     if arr.shape != shape:
         raise ValueError(f"{name}: expected shape {shape}, got {arr.shape}")
-    if not all_finite(np.ascontiguousarray(arr)):  # one pass, no temporary array
+    if not all_finite(arr):
         raise ValueError(f"{name}: contains NaN or inf: {arr}")
     return arr

@@ -73,7 +73,7 @@ class DynamicsParams:
             float(self.max_damping),
             float(h),
             int(n_substeps),
-            new_work(B, N, n_substeps),
+            new_work(B, N),
             int(structure),
             int(family),
             np.zeros((self.payload_mass.shape[0], 4), dtype=np.int64),

@@ -391,21 +391,15 @@ _ANCHOR = 28
 _CACHED = 15
 
 
-def work_columns(n_substeps: int) -> int:
-    """Columns of the array `work` of physics (the trigonometry cache; n_substeps sizes the
-    per-range scratch instead, scratch_columns)."""
-    return _CACHED
-
-
 @njit(cache=True)
 def scratch_columns(n_substeps):
     """Columns of _angle_range's scratch rows."""
     return _ANCHOR + 12 * n_substeps
 
 
-def new_work(n_envs: int, n_agents: int, n_substeps: int) -> np.ndarray:
-    """The array `work` (B, N, work_columns) of physics, its trigonometry cache empty."""
-    return np.full((n_envs, n_agents, work_columns(n_substeps)), np.nan)
+def new_work(n_envs: int, n_agents: int) -> np.ndarray:
+    """The array `work` (B, N, _CACHED) of physics, its trigonometry cache empty."""
+    return np.full((n_envs, n_agents, _CACHED), np.nan)
 
 
 # The exact step's end-effectors must land on x_i + u_i dt to this (m, relative to 1 + |x|):
@@ -694,27 +688,26 @@ def _pose_from(qv, t, geometry, j):
 
 @njit(cache=True, inline="always")
 def _cached_trig(own, n, qv):
-    """_trig(qv), from own[n]'s cache where it holds qv's angles bit for bit (the trigonometry
-    of the same numbers: the same result), else computed."""
-    o = own.shape[1] - _CACHED
+    """_trig(qv), from own[n]'s cache (own = work[b]: the angles in columns 0:5, their
+    trigonometry in 5:15) where it holds qv's angles bit for bit (the trigonometry of the
+    same numbers: the same result), else computed."""
     for i in range(5):
-        if own[n, o + i] != qv[3 + i]:
+        if own[n, i] != qv[3 + i]:
             return _trig(qv)
-    o += 5
     return (
-        own[n, o], own[n, o + 1], own[n, o + 2], own[n, o + 3], own[n, o + 4],
-        own[n, o + 5], own[n, o + 6], own[n, o + 7], own[n, o + 8], own[n, o + 9],
+        own[n, 5], own[n, 6], own[n, 7], own[n, 8], own[n, 9],
+        own[n, 10], own[n, 11], own[n, 12], own[n, 13], own[n, 14],
     )  # fmt: skip
 
 
 @njit(cache=True, inline="always")
 def _cache_trig(own, n, q, b, t):
-    """Store q[b, n]'s angles and their trigonometry t (= _trig of them) in own[n]'s cache."""
-    o = own.shape[1] - _CACHED
+    """Store q[b, n]'s angles and their trigonometry t (= _trig of them) in own[n]'s cache
+    (own = work[b], laid out as in _cached_trig)."""
     for i in range(5):
-        own[n, o + i] = q[b, n, 3 + i]
+        own[n, i] = q[b, n, 3 + i]
     for i in range(10):
-        own[n, o + 5 + i] = t[i]
+        own[n, 5 + i] = t[i]
 
 
 @njit(cache=True)
@@ -1120,6 +1113,14 @@ def _angle_range(start, stop, state, command, physics, derived, write):
 
 
 @njit(cache=True, inline="always")
+def _angle_advance(start, stop, state, command, physics):
+    """_angle_range without observing: `derived` is a stand-in of the right types (numba
+    compiles one signature), never touched with write=False."""
+    q, xc = state[0], state[1]
+    _angle_range(start, stop, state, command, physics, (q, q, q, q, q, xc), False)
+
+
+@njit(cache=True, inline="always")
 def _observe_agent(b, n, q, pose, u, lay, limit2, thr, md, derived):
     """What observe stores of agent n of environment b, at its new q with its pose (t, R,
     arm, x, c) under the command u, into derived (all but the contact: _contact_derived)."""
@@ -1490,7 +1491,7 @@ def _observe_env(
 #              / 1 stiffening, force_level: command is a force and vee is integrated,
 #              project_velocity: after each sub-step vee <- J_s J_s^+ vee, gravity,
 #              singular_threshold, max_damping, h s, n_substeps, work (B, N,
-#              work_columns(n_substeps)): the trigonometry cache, structure: closed_form_family of
+#              _CACHED): the trigonometry cache, structure: closed_form_family of
 #              the coordinates at the velocity level (NO_CLOSED_FORM in force mode), which
 #              selects the two-positions-one-angle path of _angle_range whatever the
 #              propagator, family: the closed_form_family the exact propagator uses,
@@ -1514,8 +1515,8 @@ def advance_env(b, state, command, physics):
     closed form does not: no spring left, or an overflow), or everything takes RK4 (RK4), as
     without `family`. path_counts[b] counts the step and its agent-steps on RK4."""
     q, xc, vc, vee = state
-    if physics[16] == TWO_POSITIONS_ONE_ANGLE:  # write=False: the stand-in is never touched
-        _angle_range(b, b + 1, state, command, physics, (q, q, q, q, q, xc), False)
+    if physics[16] == TWO_POSITIONS_ONE_ANGLE:
+        _angle_advance(b, b + 1, state, command, physics)
         return
     offsets, stiffness, payload_mass, agent_mass, axes, links, coords = physics[:7]
     contact_kind, force_level, project_velocity, gravity = physics[7:11]
@@ -1585,6 +1586,7 @@ def reset_rows(rows, q_new, start, start_noise, state, physics, derived, command
     offsets = physics[0]
     x = derived[0]
     N = q.shape[1]
+    stiffening = physics[7] == STIFFENING
     for i in range(rows.size):
         b = rows[i]
         for n in range(N):
@@ -1607,7 +1609,6 @@ def reset_rows(rows, q_new, start, start_noise, state, physics, derived, command
                 offsets[b, n, k] = x[b, n, k] - xc[b, k]
             if start_noise.shape[0] > 0:
                 xc[b, k] = xc[b, k] + start_noise[i, k]
-        stiffening = physics[7] == STIFFENING
         _contact_derived(b, xc, offsets, physics[1], stiffening, x, derived[3], derived[4])
 
 
@@ -1620,9 +1621,8 @@ CHUNK = 64
 @njit(cache=True)
 def advance_range(start, stop, state, command, physics):
     """advance_env for the environments start..stop - 1."""
-    if physics[16] == TWO_POSITIONS_ONE_ANGLE:  # write=False: the stand-in is never touched
-        q, xc = state[0], state[1]
-        _angle_range(start, stop, state, command, physics, (q, q, q, q, q, xc), False)
+    if physics[16] == TWO_POSITIONS_ONE_ANGLE:
+        _angle_advance(start, stop, state, command, physics)
         return
     for b in range(start, stop):
         advance_env(b, state, command, physics)
