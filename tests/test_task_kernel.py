@@ -12,6 +12,7 @@ import pytest
 
 from calt_env import scenarios, task
 from calt_env.batch import TransportBatch
+from calt_env.physics import kernel
 from tests.reference import task_observe, task_reward, task_termination
 
 CASES = {
@@ -54,9 +55,15 @@ def _oracle_step(config, batch: TransportBatch, action: np.ndarray):
     return obs, task_reward(config, sim, clipped, terminated), reason
 
 
-@pytest.mark.parametrize("B", [1, 6])  # the serial and the threaded build
+# The serial build (1, 6 environments) and the threaded one: two ranges, the second partial,
+# with the threshold lowered so that they launch threads
+@pytest.mark.parametrize("B", [1, 6, "threaded"])
 @pytest.mark.parametrize("name", sorted(CASES))
-def test_fused_step_matches_the_numpy_task(name, B):
+def test_fused_step_matches_the_numpy_task(name, B, monkeypatch):
+    if B == "threaded":
+        B = kernel.CHUNK + 5
+        monkeypatch.setattr(kernel, "PARALLEL_MIN_AGENTS", 1)
+        assert kernel.use_threads(B, 1)
     config, fused, oracle = _pair(CASES[name], B)
     rng = np.random.default_rng(11)
     reasons = set()

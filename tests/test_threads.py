@@ -1,10 +1,16 @@
-"""numba's threading layer (calt_env/physics/threads.py): no env API changes the caller's
-thread settings, a process that stepped a batched env can fork, concurrent Python threads do
-not abort, and a seeded PPO run is reproducible in one process."""
+"""numba's threading layer (calt_env/physics/threads.py): tbb where installed, a user's
+choice kept, no env API changes the caller's thread settings, a process that stepped a
+batched env can fork, concurrent Python threads do not abort, and a seeded PPO run is
+reproducible in one process."""
 
 from __future__ import annotations
 
+import importlib.metadata
 import multiprocessing
+import os
+import subprocess
+import sys
+import textwrap
 import threading
 
 import numpy as np
@@ -50,11 +56,51 @@ def _every_api() -> None:
     gym_env.step(np.zeros(gym_env.action_space.shape, np.float32))
 
 
-def test_layer_is_workqueue():
+def _tbb_installed() -> bool:
+    try:
+        importlib.metadata.distribution("tbb")
+    except importlib.metadata.PackageNotFoundError:
+        return False
+    return sys.platform.startswith("linux")
+
+
+def test_layer_is_tbb_where_installed_else_workqueue():
     _every_api()
     import numba
 
-    assert numba.threading_layer() == threads.LAYER == "workqueue"
+    expected = threads.PREFERRED if _tbb_installed() else threads.FALLBACK
+    assert numba.threading_layer() == threads.LAYER == expected
+
+
+def test_a_users_layer_is_kept_and_workqueue_forks():
+    """NUMBA_THREADING_LAYER=workqueue (the fallback where tbb is missing): the layer is
+    the user's, a threaded batched step runs, and a fork-based Pool still works after it."""
+    script = textwrap.dedent(
+        """
+        import multiprocessing, numba, numpy as np
+        from calt_env import scenarios
+        from calt_env.batch import TransportBatch
+        from calt_env.physics import kernel, threads
+
+        def rollout(seed):
+            batch = TransportBatch(scenarios.make("ring", n_agents=4), n_envs=B)
+            batch.reset(seed)
+            return float(batch.step(np.full((B, 4, 3), 0.1)).reward.sum())
+
+        B = kernel.PARALLEL_MIN_AGENTS // 4 + kernel.CHUNK
+        assert kernel.use_threads(B, 4)
+        expected = [rollout(s) for s in (0, 1)]
+        with multiprocessing.get_context("fork").Pool(2) as pool:
+            assert pool.map_async(rollout, [0, 1]).get(timeout=120) == expected
+        print(threads.LAYER, numba.threading_layer())
+        """
+    )
+    env = dict(os.environ, NUMBA_THREADING_LAYER="workqueue")
+    done = subprocess.run(
+        [sys.executable, "-c", script], env=env, capture_output=True, text=True, timeout=600
+    )
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.split() == ["workqueue", "workqueue"]
 
 
 @pytest.mark.parametrize("n_threads", [1, 2])
@@ -77,7 +123,8 @@ def _batched_rollout(seed: int) -> float:
 def test_forked_pool_runs_batched_rollouts():
     """After a threaded kernel ran here, a fork-based Pool still runs batched rollouts (under
     numba's omp layer the child was killed, or the pool hung)."""
-    expected = [_batched_rollout(s) for s in (0, 1)]  # runs the threaded kernel here first
+    _every_api()  # launches the threaded kernel here first
+    expected = [_batched_rollout(s) for s in (0, 1)]
     context = multiprocessing.get_context("fork")
     with context.Pool(2) as pool:
         result = pool.map_async(_batched_rollout, [0, 1]).get(timeout=120)

@@ -56,12 +56,14 @@ _JACOBI_SWEEPS = 30  # a 3 x 3 one-sided Jacobi SVD converges in 3 to 5 sweeps
 LINEAR, STIFFENING = 0, 1  # contact_kind
 CONTACT_KINDS = {"linear": LINEAR, "stiffening": STIFFENING}  # by CONTACT_MODELS name
 
-# Threads over environments pay from this many agents per call on: launching numba's
-# workqueue pool costs 0.1-0.3 ms here (waking its workers), a serial agent-step of the task
-# 0.3-0.6 us. Measured on this project's 2-core machine, serial against threaded, ring,
-# random actions: serial was faster in 9 of 10 runs at 512 and 1024 agents, even at 2048
-# agents in 4 of 6, threaded faster from 4096 agents on (docs/architecture.md).
-PARALLEL_MIN_AGENTS = 2048
+# Threads over environments pay from this many agents per call on. Under workqueue a launch
+# costs 0.1-0.3 ms here (waking its workers; about 1 ms after a few ms idle), a serial
+# agent-step of the task 0.3-0.6 us: serial was faster in 9 of 10 runs at 512 and 1024
+# agents, even at 2048 agents in 4 of 6, threaded faster from 4096 agents on. Under tbb
+# (calt_env/physics/threads.py) the worker is awake and the caller works too: threaded over
+# serial, ring, random actions, medians of 3 paired runs, 1.50x at 128 x 4 and 1.94x at
+# 512 x 2 (docs/architecture.md).
+PARALLEL_MIN_AGENTS = 512 if threads.LAYER == "tbb" else 2048
 
 
 def use_threads(n_envs: int, n_agents: int) -> bool:

@@ -1,16 +1,28 @@
 """numba's threading layer for the batched kernels, and one threaded caller at a time.
 
-The layer is chosen deliberately: `workqueue`, numba's own thread pool.
+The layer is chosen deliberately: `tbb` where the `tbb` package is installed (a dependency on
+Linux x86-64), else `workqueue`, numba's own thread pool; never `omp`.
   * numba's `omp` layer binds to the libgomp that torch has loaded. A threaded kernel call
     then changes torch's thread count (a seeded PPO run stops being reproducible, and on a
     busy 2-core machine training slows 10x or more), and after it `fork()` kills the child
     ("fork() called from a process already using GNU OpenMP") or hangs a fork-based Pool.
-  * `tbb` would be fork- and thread-safe, but it is a large binary dependency, and numba
-    needs a matching version of it.
   * `workqueue` ships with numba, leaves torch, BLAS and OpenMP alone, and survives fork().
-    It is not thread-safe: two Python threads launching threaded kernels at once abort the
-    process. `call` therefore lets one caller at a time use the threads; a concurrent caller
-    runs the serial build of the same kernel instead (same result, no waiting).
+    But its workers sleep between launches, and a launch wakes them: on this project's
+    2-core KVM machine a worker that slept through a gap of 5 ms between two launches took
+    about 0.9 ms to start, so a threaded step of 1.6 ms of work ran no faster than the serial
+    one (python -m benchmarks.thread_wakeup prints it). Between two env steps there is
+    always such a gap (the policy, the caller's Python), so batches of 1024-4096
+    environments lost most of the second core.
+  * `tbb` runs a share of the loop on the calling thread and keeps its worker spinning for a
+    moment after a launch before it sleeps, so the next launch finds it awake; it is fork-
+    and thread-safe, and leaves torch and OpenMP alone. Its cost: the spin burns some CPU
+    on the other core after each threaded call (0.4 ms per call in that benchmark).
+    pip's tbb wheel puts libtbb.so.12 in the environment's lib/, which the loader does not
+    search, so it is loaded here by path before numba's first launch.
+`call` lets one caller at a time use the threads (workqueue aborts the process when two
+Python threads launch at once; tbb would not, but one rule for both keeps results
+independent of the layer): a concurrent caller runs the serial build of the same kernel
+instead (the same result, bit for bit, no waiting).
 
 A user who sets NUMBA_THREADING_LAYER (or numba.config.THREADING_LAYER before importing
 calt_env) keeps that choice. numba fixes the layer at the first threaded launch in a
@@ -19,16 +31,54 @@ process, so a process that ran other threaded numba code first keeps the layer i
 
 from __future__ import annotations
 
+import ctypes
+import importlib.metadata
 import os
+import sys
 import threading
 from collections.abc import Callable
 from typing import Any
 
 import numba
 
-LAYER = "workqueue"
-if "NUMBA_THREADING_LAYER" not in os.environ and numba.config.THREADING_LAYER == "default":
-    numba.config.THREADING_LAYER = LAYER
+PREFERRED, FALLBACK = "tbb", "workqueue"
+
+
+def _load_tbb() -> bool:
+    """Whether numba's tbb layer can load: libtbb.so.12 from the `tbb` distribution loaded
+    (globally, so numba's tbbpool extension links against it) and numba's checks passed."""
+    if not sys.platform.startswith("linux"):
+        return False
+    try:
+        files = importlib.metadata.files("tbb") or []
+    except importlib.metadata.PackageNotFoundError:
+        return False
+    libraries = [f for f in files if f.name == "libtbb.so.12"]
+    try:
+        for library in libraries:
+            ctypes.CDLL(str(library.locate()), mode=ctypes.RTLD_GLOBAL)
+        from numba.np.ufunc import parallel, tbbpool  # noqa: F401 (loads or raises)
+
+        parallel._check_tbb_version_compatible()
+    except (ImportError, OSError):
+        return False
+    return True
+
+
+# Loaded whenever the package is installed, so that a user's own choice of tbb loads too.
+_TBB_LOADS = _load_tbb()
+
+
+def _choose() -> str:
+    """The layer this process will use: the user's, or PREFERRED if it loads, else FALLBACK."""
+    if "NUMBA_THREADING_LAYER" in os.environ or numba.config.THREADING_LAYER != "default":
+        return str(numba.config.THREADING_LAYER)
+    layer = PREFERRED if _TBB_LOADS else FALLBACK
+    numba.config.THREADING_LAYER = layer
+    return layer
+
+
+LAYER = _choose()
 
 _LOCK = threading.Lock()
 
