@@ -511,3 +511,22 @@ def test_sb3_predictor_given_entries_instead_of_environments():
         predictor.predict(venv.reset())
     with pytest.raises(ValueError, match="n_envs"):
         SB3Predictor(ZeroPolicy(), venv.task_spec, n_envs=1.5)
+
+
+def test_terminal_observations_share_nothing():
+    """Each ended entry's terminal_observation is its own: writing into one changes neither
+    another entry's, nor the observations the step returned, nor the next step's."""
+    venv = calt_env.make_vec_env("ring", n_envs=3, n_agents=2, max_steps=2)
+    venv.reset()
+    venv.step(np.zeros((6, 3), np.float32))
+    obs, _, dones, infos = venv.step(np.zeros((6, 3), np.float32))
+    assert dones.all()
+    terminal = [info["terminal_observation"].copy() for info in infos]
+    returned = obs.copy()
+    infos[0]["terminal_observation"][:] = 99.0
+    for k in range(1, 6):
+        np.testing.assert_array_equal(infos[k]["terminal_observation"], terminal[k])
+    np.testing.assert_array_equal(obs, returned)
+    next_obs, _, _, next_infos = venv.step(np.zeros((6, 3), np.float32))
+    assert not (next_obs == 99.0).any()
+    np.testing.assert_array_equal(infos[1]["terminal_observation"], terminal[1])

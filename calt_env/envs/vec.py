@@ -104,20 +104,7 @@ class TransportVecEnv(VecEnv):
         self._lengths += 1
         infos: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
         if ended.any():
-            bootstrap = out.truncated & ~out.terminated
-            elapsed = round(time.time() - self._t_start, 6)
-            for b in np.flatnonzero(ended):  # per ended environment, its N entries
-                for k in range(b * N, (b + 1) * N):
-                    infos[k] = {
-                        "terminal_observation": obs[k].copy(),
-                        "TimeLimit.truncated": bool(bootstrap[b]),
-                        "termination_code": int(out.reason[b]),
-                        "episode": {
-                            "r": float(self._returns[k]),
-                            "l": int(self._lengths[k]),
-                            "t": elapsed,
-                        },
-                    }
+            self._fill_ended(infos, out, ended, obs)
             self._returns[dones], self._lengths[dones] = 0.0, 0
             obs = self._entries(self.batch.autoreset(out, ended))
         return obs, rewards, dones, infos
@@ -150,6 +137,28 @@ class TransportVecEnv(VecEnv):
         return [self._renderer.draw(self.batch.sim, env_index=0)]
 
     # --- helpers ------------------------------------------------------------------------
+    def _fill_ended(self, infos: list, out, ended: np.ndarray, obs: np.ndarray) -> None:
+        """The info dict of every entry of an ended environment: its terminal observation,
+        whether the episode was cut by the time limit, the termination code and Monitor's
+        episode statistics. The ended entries' observations are copied out in one gather;
+        each dict holds its own row of that copy (no two entries share a row, and nothing
+        the env writes later reaches it). Python scalars come from tolist()."""
+        N = self.n_agents
+        rows = np.flatnonzero(ended)
+        entries = (rows[:, None] * N + np.arange(N)).reshape(-1)
+        terminal = obs[entries]  # a copy: fancy indexing
+        bootstrap = np.repeat((out.truncated & ~out.terminated)[rows], N).tolist()
+        codes = np.repeat(out.reason[rows], N).tolist()
+        returns, lengths = self._returns[entries].tolist(), self._lengths[entries].tolist()
+        elapsed = round(time.time() - self._t_start, 6)
+        for i, k in enumerate(entries.tolist()):
+            infos[k] = {
+                "terminal_observation": terminal[i],
+                "TimeLimit.truncated": bootstrap[i],
+                "termination_code": codes[i],
+                "episode": {"r": returns[i], "l": lengths[i], "t": elapsed},
+            }
+
     def _entries(self, obs: np.ndarray) -> np.ndarray:
         """(B, N, obs_dim) -> (B * N, obs_dim), environment-major."""
         return obs.reshape(self.num_envs, -1)
