@@ -72,35 +72,56 @@ def test_layer_is_tbb_where_installed_else_workqueue():
     assert numba.threading_layer() == threads.LAYER == expected
 
 
-def test_a_users_layer_is_kept_and_workqueue_forks():
-    """NUMBA_THREADING_LAYER=workqueue (the fallback where tbb is missing): the layer is
-    the user's, a threaded batched step runs, and a fork-based Pool still works after it."""
-    script = textwrap.dedent(
-        """
-        import multiprocessing, numba, numpy as np
-        from calt_env import scenarios
-        from calt_env.batch import TransportBatch
-        from calt_env.physics import kernel, threads
+# A child process: steps batched envs large enough to launch threads, then forks a Pool whose
+# workers launch threads too, and prints its layer, numba's and the threshold.
+_FORKING_CHILD = textwrap.dedent(
+    """
+    import multiprocessing, sys
+    if sys.argv[1] == "no-tbb":  # as on a machine without a loadable tbb
+        sys.modules["numba.np.ufunc.tbbpool"] = None
+    import numba, numpy as np
+    from calt_env import scenarios
+    from calt_env.batch import TransportBatch
+    from calt_env.physics import kernel, threads
 
-        def rollout(seed):
-            batch = TransportBatch(scenarios.make("ring", n_agents=4), n_envs=B)
-            batch.reset(seed)
-            return float(batch.step(np.full((B, 4, 3), 0.1)).reward.sum())
+    def rollout(seed):
+        batch = TransportBatch(scenarios.make("ring", n_agents=4), n_envs=B)
+        batch.reset(seed)
+        return float(batch.step(np.full((B, 4, 3), 0.1)).reward.sum())
 
-        B = kernel.PARALLEL_MIN_AGENTS // 4 + kernel.CHUNK
-        assert kernel.use_threads(B, 4)
-        expected = [rollout(s) for s in (0, 1)]
-        with multiprocessing.get_context("fork").Pool(2) as pool:
-            assert pool.map_async(rollout, [0, 1]).get(timeout=120) == expected
-        print(threads.LAYER, numba.threading_layer())
-        """
-    )
-    env = dict(os.environ, NUMBA_THREADING_LAYER="workqueue")
+    B = kernel.PARALLEL_MIN_AGENTS // 4 + kernel.CHUNK
+    assert kernel.use_threads(B, 4)
+    expected = [rollout(s) for s in (0, 1)]
+    with multiprocessing.get_context("fork").Pool(2) as pool:
+        assert pool.map_async(rollout, [0, 1]).get(timeout=120) == expected
+    print(threads.LAYER, numba.threading_layer(), kernel.PARALLEL_MIN_AGENTS)
+    """
+)
+
+
+def _forking_child(case: str, **layer: str) -> list[str]:
+    """_FORKING_CHILD's output, run with the caller's environment and `layer` in it (any
+    NUMBA_THREADING_LAYER of the caller's dropped)."""
+    env = {k: v for k, v in os.environ.items() if k != "NUMBA_THREADING_LAYER"}
     done = subprocess.run(
-        [sys.executable, "-c", script], env=env, capture_output=True, text=True, timeout=600
-    )
+        [sys.executable, "-c", _FORKING_CHILD, case], env=dict(env, **layer),
+        capture_output=True, text=True, timeout=600,
+    )  # fmt: skip
     assert done.returncode == 0, done.stderr
-    assert done.stdout.split() == ["workqueue", "workqueue"]
+    return done.stdout.split()
+
+
+def test_a_users_layer_is_kept():
+    """NUMBA_THREADING_LAYER=workqueue: the layer is the user's (with its threshold), a
+    threaded batched step runs, and a fork-based Pool whose workers launch threads works."""
+    assert _forking_child("as-is", NUMBA_THREADING_LAYER="workqueue") == [
+        "workqueue", "workqueue", "2048",
+    ]  # fmt: skip
+
+
+def test_without_tbb_the_layer_is_workqueue():
+    """Where tbb does not load, the fallback: workqueue, its threshold, and fork works."""
+    assert _forking_child("no-tbb") == ["workqueue", "workqueue", "2048"]
 
 
 @pytest.mark.parametrize("n_threads", [1, 2])
@@ -115,14 +136,22 @@ def test_no_api_changes_thread_settings(n_threads):
         torch.set_num_threads(before_torch)
 
 
+# paper-5.1's 2 agents in enough environments to launch threads
+_THREADED_ENVS = kernel.PARALLEL_MIN_AGENTS // 2 + kernel.CHUNK
+
+
 def _batched_rollout(seed: int) -> float:
-    record = rollout(AdaptiveController(), "paper-5.1", seed=seed, n_envs=8, duration=0.2)
+    assert kernel.use_threads(_THREADED_ENVS, 2)
+    record = rollout(
+        AdaptiveController(), "paper-5.1", seed=seed, n_envs=_THREADED_ENVS, duration=0.2
+    )
     return float(record.payload_velocity[-1, :, 0].mean())
 
 
 def test_forked_pool_runs_batched_rollouts():
-    """After a threaded kernel ran here, a fork-based Pool still runs batched rollouts (under
-    numba's omp layer the child was killed, or the pool hung)."""
+    """After a threaded kernel ran here, a fork-based Pool still runs batched rollouts that
+    launch threads in the children (under numba's omp layer the child was killed, or the
+    pool hung)."""
     _every_api()  # launches the threaded kernel here first
     expected = [_batched_rollout(s) for s in (0, 1)]
     context = multiprocessing.get_context("fork")

@@ -18,11 +18,13 @@ Linux x86-64), else `workqueue`, numba's own thread pool; never `omp`.
     and thread-safe, and leaves torch and OpenMP alone. Its cost: the spin burns some CPU
     on the other core after each threaded call (0.4 ms per call in that benchmark).
     pip's tbb wheel puts libtbb.so.12 in the environment's lib/, which the loader does not
-    search, so it is loaded here by path before numba's first launch.
+    search, so it is loaded here by path before numba's first launch. fork() is safe from
+    the thread that launched the kernels (numba stops the tbb workers first); numba warns
+    on a fork from another thread, and the child's tbb state is then not to be trusted.
 `call` lets one caller at a time use the threads (workqueue aborts the process when two
-Python threads launch at once; tbb would not, but one rule for both keeps results
-independent of the layer): a concurrent caller runs the serial build of the same kernel
-instead (the same result, bit for bit, no waiting).
+Python threads launch at once; tbb would not, but one code path serves both layers): a
+concurrent caller runs the serial build of the same kernel instead (the same result, bit
+for bit, no waiting).
 
 A user who sets NUMBA_THREADING_LAYER (or numba.config.THREADING_LAYER before importing
 calt_env) keeps that choice. numba fixes the layer at the first threaded launch in a
@@ -36,6 +38,7 @@ import importlib.metadata
 import os
 import sys
 import threading
+import warnings
 from collections.abc import Callable
 from typing import Any
 
@@ -45,22 +48,24 @@ PREFERRED, FALLBACK = "tbb", "workqueue"
 
 
 def _load_tbb() -> bool:
-    """Whether numba's tbb layer can load: libtbb.so.12 from the `tbb` distribution loaded
-    (globally, so numba's tbbpool extension links against it) and numba's checks passed."""
+    """Whether numba's tbb layer can load: libtbb.so.12 of the `tbb` distribution loaded by
+    path (numba's tbbpool extension then finds it by its soname) and numba's own check of
+    its version passed. Anything going wrong here means no tbb, never a failed import."""
     if not sys.platform.startswith("linux"):
         return False
     try:
         files = importlib.metadata.files("tbb") or []
     except importlib.metadata.PackageNotFoundError:
         return False
-    libraries = [f for f in files if f.name == "libtbb.so.12"]
     try:
-        for library in libraries:
-            ctypes.CDLL(str(library.locate()), mode=ctypes.RTLD_GLOBAL)
-        from numba.np.ufunc import parallel, tbbpool  # noqa: F401 (loads or raises)
+        with warnings.catch_warnings():  # numba warns before it refuses an old tbb
+            warnings.simplefilter("ignore")
+            for library in (f for f in files if f.name == "libtbb.so.12"):
+                ctypes.CDLL(str(library.locate()))
+            from numba.np.ufunc import parallel, tbbpool  # noqa: F401 (loads or raises)
 
-        parallel._check_tbb_version_compatible()
-    except (ImportError, OSError):
+            parallel._check_tbb_version_compatible()
+    except Exception:  # noqa: BLE001 (an old tbb, a numba without this check, a bad file)
         return False
     return True
 
@@ -69,10 +74,25 @@ def _load_tbb() -> bool:
 _TBB_LOADS = _load_tbb()
 
 
+def _layer_for(choice: str) -> str:
+    """The layer numba will pick for the setting `choice` (numba.config.THREADING_LAYER)."""
+    choice = choice.lower()
+    if choice in ("tbb", "safe"):
+        return "tbb"
+    if choice in ("default", "threadsafe", "forksafe"):  # numba's orders on Linux
+        return "tbb" if _TBB_LOADS else ("workqueue" if choice == "forksafe" else "omp")
+    return choice
+
+
 def _choose() -> str:
-    """The layer this process will use: the user's, or PREFERRED if it loads, else FALLBACK."""
+    """The layer this process will use: the one numba's threads run on already (launched
+    before calt_env was imported), the user's, or PREFERRED if it loads, else FALLBACK."""
+    try:
+        return numba.threading_layer()
+    except ValueError:  # no threads launched yet
+        pass
     if "NUMBA_THREADING_LAYER" in os.environ or numba.config.THREADING_LAYER != "default":
-        return str(numba.config.THREADING_LAYER)
+        return _layer_for(str(numba.config.THREADING_LAYER))
     layer = PREFERRED if _TBB_LOADS else FALLBACK
     numba.config.THREADING_LAYER = layer
     return layer
