@@ -158,30 +158,27 @@ def _run(args: argparse.Namespace, command: str) -> None:
         "busy Python; speed-up of the threaded call over the serial one (2 cores: 2x at "
         "most).",
         "",
-        "| layer | " + " | ".join(f"gap {g:g} ms" for g in GAPS_MS) + " |",
-        "| --- |" + " --- |" * len(GAPS_MS),
     ]
-    for layer in measured:
-        cells = []
-        for gap in GAPS_MS:
-            serial = median(layer, "synthetic", str(gap), 0)
-            threaded = median(layer, "synthetic", str(gap), 1)
-            cells.append(f"{serial / threaded:.2f}x ({1e3 * threaded:.2f} ms)")
-        lines.append(f"| {layer} | " + " | ".join(cells) + " |")
+
+    def synthetic(layer: str, gap: float) -> str:
+        serial = median(layer, "synthetic", str(gap), 0)
+        threaded = median(layer, "synthetic", str(gap), 1)
+        return f"{serial / threaded:.2f}x ({1e3 * threaded:.2f} ms)"
+
+    def batch(layer: str, B: int) -> str:
+        one, two = median(layer, "batch", str(B), 0), median(layer, "batch", str(B), 1)
+        return f"{one / 1e6:.2f}M, {two / 1e6:.2f}M, {two / one:.2f}x"
+
+    lines += _table(measured, [f"gap {g:g} ms" for g in GAPS_MS], GAPS_MS, synthetic)
     lines += [
         "",
         f"TransportBatch (ring, velocity mode, N = {N_AGENTS}, random actions, autoreset), "
         "agent-steps/s on 1 and 2 numba threads:",
         "",
-        "| layer | " + " | ".join(f"B = {B}: 1 thread, 2 threads, gain" for B in BATCHES) + " |",
-        "| --- |" + " --- |" * len(BATCHES),
     ]
-    for layer in measured:
-        cells = []
-        for B in BATCHES:
-            one, two = median(layer, "batch", str(B), 0), median(layer, "batch", str(B), 1)
-            cells.append(f"{one / 1e6:.2f}M, {two / 1e6:.2f}M, {two / one:.2f}x")
-        lines.append(f"| {layer} | " + " | ".join(cells) + " |")
+    lines += _table(
+        measured, [f"B = {B}: 1 thread, 2 threads, gain" for B in BATCHES], BATCHES, batch
+    )
     if len(measured) == 2:
         B = BATCHES[-1]
         ratio = median("tbb", "batch", str(B), 1) / median("workqueue", "batch", str(B), 1)
@@ -190,6 +187,14 @@ def _run(args: argparse.Namespace, command: str) -> None:
         lines += ["", f"Not measured (no child ran it; see stderr): {', '.join(missing)}."]
     lines += ["", END]
     publish("\n".join(lines), args.write, START, END)
+
+
+def _table(layers: list[str], columns: list[str], keys, cell) -> list[str]:
+    """A markdown table: a row per layer, a column per key, cell(layer, key) in each."""
+    lines = ["| layer | " + " | ".join(columns) + " |", "| --- |" + " --- |" * len(columns)]
+    for layer in layers:
+        lines.append(f"| {layer} | " + " | ".join(cell(layer, key) for key in keys) + " |")
+    return lines
 
 
 if __name__ == "__main__":

@@ -71,3 +71,34 @@ def test_rllib_speed_compares_the_batched_runner_with_the_copies_of_the_same_wid
     assert "1 x 4: 1.10x the training rate and 1.50x the sampling rate" in text
     assert "1 x 16" not in text  # no batched row of that width
     assert "No row" in _batched_verdict(rows[:1])
+
+
+def test_thread_wakeup_reports_each_layer_and_the_ones_that_did_not_run(monkeypatch, capsys):
+    from benchmarks import thread_wakeup
+
+    def child(serial: float, threaded: float, one: float, two: float) -> dict:
+        return {
+            "synthetic": {str(g): (serial, threaded) for g in thread_wakeup.GAPS_MS},
+            "batch": {str(B): (one, two) for B in thread_wakeup.BATCHES},
+        }
+
+    figures = {
+        "workqueue": child(1.6e-3, 1.6e-3, 2e6, 2.2e6),
+        "tbb": child(1.6e-3, 0.8e-3, 2e6, 3.3e6),
+    }
+    monkeypatch.setattr(thread_wakeup, "_measure", lambda layer: dict(figures[layer], layer=layer))
+    assert thread_wakeup.main(["--rounds", "2"]) == 0
+    out = capsys.readouterr().out
+    assert "workqueue 2 of 2, tbb 2 of 2" in out
+    assert "| workqueue | 1.00x (1.60 ms) | 1.00x (1.60 ms) | 1.00x (1.60 ms) |" in out
+    assert "| tbb | 2.00x (0.80 ms) |" in out and "2.00M, 3.30M, 1.65x" in out
+    assert "tbb / workqueue on 2 threads at B = 4096: 1.50x." in out
+    monkeypatch.setattr(
+        thread_wakeup,
+        "_measure",
+        lambda layer: None if layer == "tbb" else dict(figures[layer], layer=layer),
+    )
+    thread_wakeup.main(["--rounds", "1"])
+    out = capsys.readouterr().out
+    assert "tbb 0 of 1" in out and "Not measured (no child ran it; see stderr): tbb." in out
+    assert "| tbb |" not in out
