@@ -48,14 +48,18 @@ from numba import njit, prange
 from calt_env.physics import threads
 
 # Every kernel here and in task_kernel.py is compiled with error_model="numpy": a float
-# division by zero gives inf or NaN, as in numpy, where numba's default ("python") raises
-# ZeroDivisionError. The divisions are guarded, and a state that is not finite ends its
-# episode with its own reason (NON_FINITE) rather than stopping a step halfway through its
-# environments. The default also put a branch to a raise after every division, and past
-# those branches numba's reference-count pruning gave up: the arrays handed to inlined
-# helpers were incref'd and decref'd on every call (NRT_incref / NRT_decref took 17 % of a
-# step's perf samples at 16384 x 4, 1.8 % with the numpy model). Paired on one thread,
-# bit-identical: 1.05-1.21x per step at 1024 x N (docs/architecture.md).
+# division by zero gives inf or NaN, as in numpy, and an integer // or % by zero 0, where
+# numba's default ("python") raises ZeroDivisionError. No divisor here is zero on a valid
+# input: the integer divisions are by N >= 1 or by constants, and the float ones are
+# guarded by a test beside them or by the config's validation (thresholds, damping and
+# masses finite and > 0). Were one ever zero, the task step would end that episode as
+# NON_FINITE rather than stop halfway through its environments (the bare simulation
+# carries the NaN in its state). The default also put a branch to a raise after every
+# division, and past those branches numba's reference-count pruning gave up: the arrays
+# handed to inlined helpers were incref'd and decref'd on every call (NRT_incref /
+# NRT_decref took 17 % of a step's perf samples at 16384 x 4, 1.8 % with the numpy model).
+# Paired on one thread, bit-identical: 1.05-1.21x per step at 1024 environments (512 at
+# N = 8) (docs/architecture.md).
 CONDITION_CAP = 1e16  # as manipulator.CONDITION_CAP
 _TWO_THIRDS_PI = 2.0 * np.pi / 3.0  # as in _gram_eigenvalues
 _JACOBI_TOL = 1e-15  # columns count as orthogonal when |w_p . w_q| <= tol |w_p| |w_q|
