@@ -70,6 +70,11 @@ def _range(name: str, value: Any, *, positive: bool = True) -> tuple[float, floa
     return float(arr[0]), float(arr[1])
 
 
+# singular_threshold and max_damping enter the damped gain squared (lambda^2, 1 / threshold^2):
+# below this their squares underflow towards 0 and the gain would divide by zero.
+MIN_DAMPING_SCALE = 1e-150
+
+
 @dataclass(frozen=True)
 class TransportConfig:
     """Every parameter of one cooperative-transport task (SI units throughout).
@@ -210,6 +215,8 @@ class TransportConfig:
             set_(self, "inverse_coordinates", coords)
         for name in ("singular_threshold", "max_damping", "dt"):
             set_(self, name, _positive(name, getattr(self, name)))
+        for name in ("singular_threshold", "max_damping"):  # squared in the damped gain
+            set_(self, name, number(name, getattr(self, name), minimum=MIN_DAMPING_SCALE))
         if self.substeps is not None:
             try:
                 set_(self, "substeps", integer("substeps", self.substeps, minimum=1))

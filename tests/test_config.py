@@ -258,3 +258,17 @@ def test_make_passes_config_through_with_overrides():
     out = scenarios.make(cfg, dt=0.02)
     assert out.dt == 0.02 and cfg.dt != 0.02
     _raises_naming("bogus", scenarios.make, cfg, bogus=1)
+
+
+@pytest.mark.parametrize("name", ["singular_threshold", "max_damping"])
+def test_damping_scales_must_not_underflow_when_squared(name):
+    """Squared in the damped gain: a value whose square underflows to 0 is refused, with the
+    field and its bound named; the bound itself is accepted."""
+    from calt_env.config import MIN_DAMPING_SCALE
+
+    with pytest.raises(ValueError, match=f"{name}: must be a finite number >= 1e-150"):
+        TransportConfig(**{name: 1e-160})
+    # force mode: no kinematic rate, so the sub-step count does not refuse a tiny damping
+    config = TransportConfig(action_mode="force", **{name: MIN_DAMPING_SCALE})
+    assert getattr(config, name) == MIN_DAMPING_SCALE
+    assert MIN_DAMPING_SCALE**2 > 0.0
