@@ -213,8 +213,7 @@ class TransportConfig:
                     f"(x, y, z, psi, theta, phi, eta1, eta2), got {self.inverse_coordinates!r}"
                 )
             set_(self, "inverse_coordinates", coords)
-        for name in ("singular_threshold", "max_damping", "dt"):
-            set_(self, name, _positive(name, getattr(self, name)))
+        set_(self, "dt", _positive("dt", self.dt))
         for name in ("singular_threshold", "max_damping"):  # squared in the damped gain
             set_(self, name, number(name, getattr(self, name), minimum=MIN_DAMPING_SCALE))
         if self.substeps is not None:

@@ -23,11 +23,11 @@ import math
 from pathlib import Path
 
 import numpy as np
-from numba import njit, prange
+from numba import prange
 
 from calt_env.physics import kernel, threads
 
-# error_model="numpy" on every kernel, as in physics/kernel.py (which says why).
+# Every kernel is compiled by kernel.jit: numba with the error model physics/kernel.py explains.
 
 # Observation bound, in SI units, for every field: far beyond any state an episode survives
 # (a force of 1e6 N, a speed of 1e6 m/s); observations saturate there, like a sensor's range.
@@ -35,7 +35,7 @@ OBS_LIMIT = 1e6
 DEFORMATION, COLLISION, ROLL, NON_FINITE, MAX_STEPS = 1, 2, 3, 4, 5  # of task.REASONS
 
 
-@njit(cache=True, error_model="numpy")
+@kernel.jit(cache=True)
 def _saturate(value):
     """An observation entry: 0 where not finite, else clipped to [-OBS_LIMIT, OBS_LIMIT]."""
     if not math.isfinite(value):
@@ -55,7 +55,7 @@ def all_finite(arr) -> bool:
     return bool(np.isfinite(arr).all())
 
 
-@njit(cache=True, error_model="numpy")
+@kernel.jit(cache=True)
 def _all_finite_float64(arr):
     """True when every entry of the C-contiguous float64 array is finite (its bits read as
     int64: for another dtype the answer would be wrong, hence all_finite). By the largest
@@ -69,7 +69,7 @@ def _all_finite_float64(arr):
     return largest != _EXPONENT
 
 
-@njit(cache=True, error_model="numpy")
+@kernel.jit(cache=True)
 def _finite_rows(arr, b):
     """True where every entry of arr[b] (N, k) is finite, for arr (B, N, k). Indexed, not
     sliced: a view of arr[b] costs a reference count per call (about 100 ns per array)."""
@@ -80,7 +80,7 @@ def _finite_rows(arr, b):
     return True
 
 
-@njit(cache=True, error_model="numpy")
+@kernel.jit(cache=True)
 def _finite_row(arr, b):
     """True where every entry of arr[b] (k,) is finite, for arr (B, k)."""
     for k in range(arr.shape[1]):  # noqa: SIM110 (a generator expression would not compile)
@@ -89,7 +89,7 @@ def _finite_row(arr, b):
     return True
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@kernel.jit(cache=True, inline="always")
 def observe_env(b, row, sim, v_d, noise, task, obs):
     """Write the observations of environment b into obs[b] (N, obs_dim).
 
@@ -122,7 +122,7 @@ def observe_env(b, row, sim, v_d, noise, task, obs):
                 obs[b, n, o_int + k] = _saturate(integral[b, n, k])
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@kernel.jit(cache=True, inline="always")
 def _reason(b, state, derived, attached, limits):
     """Termination code of environment b (0 while the episode goes on). A non-finite state
     wins over a torn payload, that over a collision, that over a roll limit."""
@@ -158,7 +158,7 @@ def _reason(b, state, derived, attached, limits):
     return 0
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@kernel.jit(cache=True, inline="always")
 def _reward_env(b, vc, velocity, force, v_d, action, squeeze, weights, code, steps_left, reward):
     """reward[b] (N,): -min(c, max_step_cost), c = w_p |x_c' - v_d|^2 + w_a |x_i' - v_d|^2
     + w_s |f_i,xy - f_i^d|^2 + w_u |a_i|^2 (-max_step_cost where c is not finite). At a
@@ -202,7 +202,7 @@ _PHYSICS_SOURCE = _source_key(kernel)
 # Not cached on their own: they inline physics/kernel.py, which numba's cache of this file
 # would not see change. They are compiled, and cached, as part of the step kernel that calls
 # them, whose cache key holds the physics source (_PHYSICS_SOURCE).
-@njit(cache=False, error_model="numpy")
+@kernel.jit(cache=False)
 def _step_range(start, stop, action, scale, clipped, command, physics, state, derived, extra,
                 task, out):  # fmt: skip
     """The task step of the environments start..stop - 1 (the arguments as in `step`): one
@@ -215,7 +215,7 @@ def _step_range(start, stop, action, scale, clipped, command, physics, state, de
         _after_physics(b, clipped, state, derived, extra, task, out)
 
 
-@njit(cache=False, error_model="numpy", inline="always")
+@kernel.jit(cache=False, inline="always")
 def _command_env(b, action, scale, clipped, command, derived, extra):
     """Steps 1 and 2 of environment b: the clipped action, its command, the error integral."""
     integral, v_d_now, dt = extra[0], extra[2], extra[7]
@@ -228,7 +228,7 @@ def _command_env(b, action, scale, clipped, command, derived, extra):
             integral[b, n, k] += dt * (velocity[b, n, k] - v_d_now[b, k])
 
 
-@njit(cache=False, error_model="numpy", inline="always")
+@kernel.jit(cache=False, inline="always")
 def _after_physics(b, clipped, state, derived, extra, task, out):
     """Steps 4 and 5 of environment b: the clock, observation, termination and reward."""
     integral, attached, _, v_d_next, time, steps, noise, dt, max_steps = extra
@@ -251,7 +251,7 @@ def _make_step(parallel: bool):
     """The step kernel, compiled with or without threads over environments."""
     physics_source = _PHYSICS_SOURCE
 
-    @njit(cache=True, error_model="numpy", parallel=parallel)
+    @kernel.jit(cache=True, parallel=parallel)
     def step_envs(action, scale, clipped, command, physics, state, derived, extra, task, out):
         if parallel or physics_source == 0:  # closure cells: part of numba's cache key
             pass
@@ -295,7 +295,7 @@ def step(action, scale, clipped, command, physics, state, derived, extra, task, 
         _step_serial(*args)
 
 
-@njit(cache=True, error_model="numpy")
+@kernel.jit(cache=True)
 def observe(rows, sim, v_d, noise, task, obs):
     """The observations of environments rows (n,) int64 into obs[rows], noise (n, N, 3)."""
     for i in range(rows.size):

@@ -60,6 +60,14 @@ from calt_env.physics import threads
 # NRT_decref took 17 % of a step's perf samples at 16384 x 4, 1.8 % with the numpy model).
 # Paired on one thread, bit-identical: 1.05-1.21x per step at 1024 environments (512 at
 # N = 8) (docs/architecture.md).
+
+
+def jit(**options):
+    """numba's njit with the error model above: the decorator of every kernel here and in
+    task_kernel.py (options: cache, inline, parallel)."""
+    return njit(error_model="numpy", **options)
+
+
 CONDITION_CAP = 1e16  # as manipulator.CONDITION_CAP
 _TWO_THIRDS_PI = 2.0 * np.pi / 3.0  # as in _gram_eigenvalues
 _JACOBI_TOL = 1e-15  # columns count as orthogonal when |w_p . w_q| <= tol |w_p| |w_q|
@@ -88,7 +96,7 @@ def use_threads(n_envs: int, n_agents: int) -> bool:
 # ------------------------------------------------------------------------------------------
 # Kinematics of one agent, `manipulator.kinematics`
 # ------------------------------------------------------------------------------------------
-@njit(cache=True, error_model="numpy")
+@jit(cache=True)
 def _arm(a1, a2, p12, p2T, c1, s1, c2, s2):
     """The body-frame arm at eta = (eta1, eta2), given cos/sin of both. a1, a2, p12, p2T are
     3-tuples. Returns (x_b (41), J_v[:, 0], J_v[:, 1], R01 p12), 12 floats."""
@@ -147,7 +155,7 @@ def _arm(a1, a2, p12, p2T, c1, s1, c2, s2):
     )
 
 
-@njit(cache=True, error_model="numpy")
+@jit(cache=True)
 def _rotation(cps, sps, cth, sth, cph, sph):
     """R(Phi) = Rz(psi) Ry(theta) Rx(phi), row-major 9-tuple, as `manipulator.rotation`."""
     return (
@@ -163,7 +171,7 @@ def _rotation(cps, sps, cth, sth, cph, sph):
     )
 
 
-@njit(cache=True, error_model="numpy")
+@jit(cache=True)
 def _column(j, R, r, arm, cps, sps, cth, sth):
     """Column j of J_t (48) as a 3-tuple: I, -hat(r) T(Phi), R J_v."""
     if j < 3:
@@ -186,7 +194,7 @@ def _column(j, R, r, arm, cps, sps, cth, sth):
     )
 
 
-@njit(cache=True, error_model="numpy")
+@jit(cache=True)
 def _outer(p, R, arm, cps, sps, cth, sth, c0, c1, c2):
     """End-effector position x = p + R x_b (42) and J_s = J_t[:, (c0, c1, c2)].
 
@@ -206,7 +214,7 @@ def _outer(p, R, arm, cps, sps, cth, sth, c0, c1, c2):
 # ------------------------------------------------------------------------------------------
 # The partial inverse of one J_s (row-major 9-tuple), `manipulator.partial_inverse`
 # ------------------------------------------------------------------------------------------
-@njit(cache=True, error_model="numpy")
+@jit(cache=True)
 def _gram(J):
     """The 6 distinct entries of A = J^T J (A00, A11, A22, A01, A02, A12)."""
     return (
@@ -219,7 +227,7 @@ def _gram(J):
     )
 
 
-@njit(cache=True, error_model="numpy")
+@jit(cache=True)
 def _gram_low_top(J):
     """(lowest, highest) eigenvalue of J^T J, clipped at 0, as `_gram_eigenvalues`."""
     A00, A11, A22, A01, A02, A12 = _gram(J)
@@ -246,7 +254,7 @@ def _gram_low_top(J):
     return low, top
 
 
-@njit(cache=True, error_model="numpy")
+@jit(cache=True)
 def _is_near(J, limit2):
     """lambda_min(J^T J) < limit2, by Sylvester's criterion on J^T J - limit2 I. False for
     NaN, as the closed-form test of `partial_inverse`."""
@@ -260,7 +268,7 @@ def _is_near(J, limit2):
     return det <= 0.0
 
 
-@njit(cache=True, error_model="numpy")
+@jit(cache=True)
 def _solve3(J, v0, v1, v2):
     """J^-1 v by the adjugate (Cramer's rule), as `manipulator._solve3`."""
     c00, c01, c02 = J[0], J[3], J[6]  # column 0
@@ -283,7 +291,7 @@ def _solve3(J, v0, v1, v2):
     )
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@jit(cache=True, inline="always")
 def _jacobi_angle(zeta):
     """(cos, sin, tan) of the Jacobi rotation that zeroes the off-diagonal g of a symmetric
     2 x 2 [[alpha, g], [g, beta]], zeta = (beta - alpha) / (2 g): the smaller root of
@@ -296,7 +304,7 @@ def _jacobi_angle(zeta):
     return c, c * t, t
 
 
-@njit(cache=True, error_model="numpy")
+@jit(cache=True)
 def _jacobi_rotation(a, b, va, vb):
     """The Jacobi rotation making columns a, b (3-tuples) orthogonal, applied to them and to
     the matching columns va, vb of V. Returns (rotated?, a, b, va, vb)."""
@@ -317,7 +325,7 @@ def _jacobi_rotation(a, b, va, vb):
     )
 
 
-@njit(cache=True, error_model="numpy")
+@jit(cache=True)
 def _damped(J, v0, v1, v2, thr, max_damping):
     """Damped least-squares rates (`manipulator._damped_rates`) by a one-sided Jacobi SVD.
 
@@ -327,7 +335,7 @@ def _damped(J, v0, v1, v2, thr, max_damping):
     return rates, s_min, s_max
 
 
-@njit(cache=True, error_model="numpy")
+@jit(cache=True)
 def _damped_from(J, v0, v1, v2, thr, max_damping, V):
     """_damped with the Jacobi iteration started from the orthogonal V = (e0, e1, e2)
     (columns): from the previous RK4 stage's V it needs a sweep or two instead of three to
@@ -354,7 +362,7 @@ def _damped_from(J, v0, v1, v2, thr, max_damping, V):
     return rates, min(s0, s1, s2), max(s0, s1, s2), (e0, e1, e2)
 
 
-@njit(cache=True, error_model="numpy")
+@jit(cache=True)
 def _gain(w, v0, v1, v2, thr, md2):
     """(w . v / (sigma^2 + lambda^2), sigma) for a column w = sigma u of J V."""
     sigma = math.sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2])
@@ -363,7 +371,7 @@ def _gain(w, v0, v1, v2, thr, md2):
     return (w[0] * v0 + w[1] * v1 + w[2] * v2) / (sigma * sigma + lam2), sigma
 
 
-@njit(cache=True, error_model="numpy")
+@jit(cache=True)
 def _apply(J, r):
     """J r for a row-major 9-tuple J."""
     return (
@@ -406,7 +414,7 @@ _ANCHOR = 28
 _CACHED = 15
 
 
-@njit(cache=True, error_model="numpy")
+@jit(cache=True)
 def scratch_columns(n_substeps):
     """Columns of _angle_range's scratch rows."""
     return _ANCHOR + 12 * n_substeps
@@ -434,7 +442,7 @@ def closed_form_family(coordinates) -> int:
     return NO_CLOSED_FORM
 
 
-@njit(cache=True, error_model="numpy")
+@jit(cache=True)
 def _trig(qv):
     """(cos, sin) of psi, theta, phi, eta1, eta2 of the configuration qv (8-tuple)."""
     return (
@@ -444,7 +452,7 @@ def _trig(qv):
     )  # fmt: skip
 
 
-@njit(cache=True, error_model="numpy")
+@jit(cache=True)
 def _angle_axis(j, R, a1, a2, t):
     """The unit world axis about which angle j (3..7 of q) rotates the end-effector, the
     others held: world z (psi), Rz(psi) y (theta), Rz Ry x (phi), R a1 (eta1), R R01 a2
@@ -468,7 +476,7 @@ def _angle_axis(j, R, a1, a2, t):
     return _apply(R, g)
 
 
-@njit(cache=True, error_model="numpy")
+@jit(cache=True)
 def _exact_agent(b, n, q, command, axes, links, coords, limit2, dt, line):
     """The closed-form step of agent n of environment b over dt for coordinates of three
     positions (POSITIONS; two positions and an angle take _exact_angle): J_s is a constant
@@ -498,7 +506,7 @@ def _exact_agent(b, n, q, command, axes, links, coords, limit2, dt, line):
     return math.isfinite(x[0]) and math.isfinite(x[1]) and math.isfinite(x[2])
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@jit(cache=True, inline="always")
 def _exact_payload(b, xc, vc, command, line, r0, offsets, stiffness, payload_mass, gravity, dt):
     """The payload of environment b over dt in closed form, in place, when every anchor
     moves on its line x_i(t) = x_i + u_i t (line[r0 + n, 0:3] = x_i m, command[b, n] = u_i
@@ -564,7 +572,7 @@ def _exact_payload(b, xc, vc, command, line, r0, offsets, stiffness, payload_mas
 #     (1 - s^2)(|c|^2 - s^2) <= rho^2 (Sylvester's test of J_s^T J_s - s^2 I).
 # Rates, columns and coordinates here are in the order (position pa, position pb, angle j).
 # docs/physics.md derives these.
-@njit(cache=True, error_model="numpy")
+@jit(cache=True)
 def _layout(coords):
     """(pa, pb, kk, j) of coordinates with two positions and one angle: the two position
     indices (in the order of coords), the position index not chosen and the angle's index
@@ -581,13 +589,13 @@ def _layout(coords):
     return pa, pb, 3 - pa - pb, j
 
 
-@njit(cache=True, error_model="numpy")
+@jit(cache=True)
 def _pick(v, i):
     """v[i] of a 3-tuple for a runtime index, by selects."""
     return v[0] if i == 0 else v[1] if i == 1 else v[2]
 
 
-@njit(cache=True, error_model="numpy")
+@jit(cache=True)
 def _angle_near(ca, cb, ck, limit2):
     """sigma_min(J_s)^2 < limit2 for J_s = [e_pa, e_pb, c] (Sylvester's test); False for NaN,
     as `_is_near`."""
@@ -598,7 +606,7 @@ def _angle_near(ca, cb, ck, limit2):
     return e * (rho2 + ck * ck - limit2) <= rho2
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@jit(cache=True, inline="always")
 def _angle_rates(ca, cb, ck, va, vb, vk, near, thr, md):
     """(r_a, r_b, r_j) = J_s^+ v for J_s = [e_pa, e_pb, c] and v = (v_pa, v_pb, v_k): J_s^-1 v,
     or where `near` the damped least-squares rates of `_damped`, from the closed-form SVD
@@ -628,7 +636,7 @@ def _angle_rates(ca, cb, ck, va, vb, vk, near, thr, md):
     return e_a * g0 + u_a * w, e_b * g0 + u_b * w, cs * g2 - sn * g1
 
 
-@njit(cache=True, error_model="numpy")
+@jit(cache=True)
 def _damped_gain(eigenvalue, inv_thr2, md2):
     """1 / (sigma^2 + lambda^2) for the eigenvalue sigma^2 of J_s^T J_s, lambda^2 = md2 (1 -
     (sigma / threshold)^2) below the threshold, 0 above (`_gain`)."""
@@ -636,7 +644,7 @@ def _damped_gain(eigenvalue, inv_thr2, md2):
     return 1.0 / (s2 + md2 * (1.0 - min(s2 * inv_thr2, 1.0)))
 
 
-@njit(cache=True, error_model="numpy")
+@jit(cache=True)
 def _angle_condition(ca, cb, ck):
     """sigma_max / sigma_min of J_s = [e_pa, e_pb, c]: mu_max / |c_k|, capped at
     CONDITION_CAP, and CONDITION_CAP where c_k = 0 or is not a number (as `partial_inverse`)."""
@@ -647,7 +655,7 @@ def _angle_condition(ca, cb, ck):
     return CONDITION_CAP if cond > CONDITION_CAP else cond  # NaN stays NaN
 
 
-@njit(cache=True, error_model="numpy")
+@jit(cache=True)
 def _angle_point(p, t, R, arm, j):
     """(x, c): the end-effector (42) and J_t's column of angle j at position p, given the
     configuration's trigonometry t (_trig), rotation R and body-frame arm (_arm)."""
@@ -661,7 +669,7 @@ def _angle_point(p, t, R, arm, j):
     return x, _column(j, R, r, arm, t[0], t[1], t[2], t[3])
 
 
-@njit(cache=True, error_model="numpy")
+@jit(cache=True)
 def _turned(t, j, angle):
     """The trigonometry t (_trig) with angle j (3..7) set to `angle`."""
     ce, se = math.cos(angle), math.sin(angle)
@@ -674,7 +682,7 @@ def _turned(t, j, angle):
     )  # fmt: skip
 
 
-@njit(cache=True, error_model="numpy")
+@jit(cache=True)
 def _posed(t, j, R, arm, geometry):
     """(R, arm) after angle j moved to the trigonometry t: the body turned (j < 6) or the arm
     (j >= 6); the other is kept."""
@@ -684,14 +692,14 @@ def _posed(t, j, R, arm, geometry):
     return R, _arm(a1, a2, p12, p2T, t[6], t[7], t[8], t[9])
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@jit(cache=True, inline="always")
 def _angle_pose(qv, geometry, j):
     """(t, R, arm, x, c) of configuration qv (8-tuple): what `_angle_point` needs, and its
     result."""
     return _pose_from(qv, _trig(qv), geometry, j)
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@jit(cache=True, inline="always")
 def _pose_from(qv, t, geometry, j):
     """_angle_pose given the configuration's trigonometry t = _trig(qv)."""
     a1, a2, p12, p2T = geometry
@@ -701,7 +709,7 @@ def _pose_from(qv, t, geometry, j):
     return t, R, arm, x, c
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@jit(cache=True, inline="always")
 def _cached_trig(own, n, qv):
     """_trig(qv), from own[n]'s cache (own = work[b]: the angles in columns 0:5, their
     trigonometry in 5:15) where it holds qv's angles bit for bit (the trigonometry of the
@@ -715,7 +723,7 @@ def _cached_trig(own, n, qv):
     )  # fmt: skip
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@jit(cache=True, inline="always")
 def _cache_trig(own, n, q, b, t):
     """Store q[b, n]'s angles and their trigonometry t (= _trig of them) in own[n]'s cache
     (own = work[b], laid out as in _cached_trig)."""
@@ -725,7 +733,7 @@ def _cache_trig(own, n, q, b, t):
         own[n, 5 + i] = t[i]
 
 
-@njit(cache=True, error_model="numpy")
+@jit(cache=True)
 def _with(p, pa, pb, ya, yb):
     """The position 3-tuple p with entries pa, pb set to ya, yb."""
     return (
@@ -735,7 +743,7 @@ def _with(p, pa, pb, ya, yb):
     )
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@jit(cache=True, inline="always")
 def _exact_angle(qv, start, u, geometry, lay, limit2, dt):
     """The closed-form step over dt of an agent at configuration qv (8-tuple) under the
     end-effector velocity u (m/s), if it holds: with J_s invertible along the step the
@@ -793,7 +801,7 @@ def _exact_angle(qv, start, u, geometry, lay, limit2, dt):
     return ok, new, end
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@jit(cache=True, inline="always")
 def _rk4_begin(own, n, qv, pose, u, geometry, lay):
     """Ready an agent for _rk4_lanes: the start of its RK4 from configuration qv (8-tuple)
     with its pose (t, R, arm, x, c) of `_angle_pose`, under the command u (m/s), into its
@@ -809,7 +817,7 @@ def _rk4_begin(own, n, qv, pose, u, geometry, lay):
     own[n, _Y], own[n, _Y + 1], own[n, _Y + 2] = qv[pa], qv[pb], qv[j]
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@jit(cache=True, inline="always")
 def _rk4_stage(w, r, stage, sub, lay, limit2, thr, md, h):
     """RK4 stage `stage` of sub-step `sub` of the agent of scratch row w[r] (indexed, not
     sliced: a view costs a reference count): q' = J_s^+ u at the stage state s, the velocity
@@ -862,7 +870,7 @@ def _rk4_stage(w, r, stage, sub, lay, limit2, thr, md, h):
 LANES = 8
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@jit(cache=True, inline="always")
 def _rk4_lanes(w, queue, count, lay, limit2, thr, md, h, n_substeps):
     """n_substeps classical RK4 steps of the chosen coordinates of the `count` agents that
     _rk4_begin readied in the scratch rows w[queue[:count]], in groups of LANES agents taken
@@ -890,7 +898,7 @@ def _rk4_lanes(w, queue, count, lay, limit2, thr, md, h, n_substeps):
                 w[r, _Y + 2] = w[r, _Y + 2] + sixth * w[r, _K + 2]
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@jit(cache=True, inline="always")
 def _angle_observed(p, R, arm, c, u, lay, limit2, thr, md):
     """(elbow, realized velocity J_s J_s^+ u, condition number) of an agent at position p
     with rotation R, arm and angle column c: what observe stores besides x and the contact."""
@@ -911,7 +919,7 @@ def _angle_observed(p, R, arm, c, u, lay, limit2, thr, md):
     return elbow, v, _angle_condition(ca, cb, ck)
 
 
-@njit(cache=True, error_model="numpy")
+@jit(cache=True)
 def _agent_geometry(n, axes, links):
     """(a1, a2, p12, p2T) of agent n, as 3-tuples."""
     return (
@@ -922,7 +930,7 @@ def _agent_geometry(n, axes, links):
     )
 
 
-@njit(cache=True, error_model="numpy")
+@jit(cache=True)
 def _configuration(q, b, n):
     """q[b, n] as an 8-tuple."""
     return (
@@ -931,7 +939,7 @@ def _configuration(q, b, n):
     )  # fmt: skip
 
 
-@njit(cache=True, error_model="numpy")
+@jit(cache=True)
 def _write_observed(b, n, x, elbow, velocity, condition, derived):
     """derived[0:3][b, n] = x, elbow, velocity; derived[5][b, n] = condition."""
     out_x, out_elbow, out_velocity, out_condition = derived[0], derived[1], derived[2], derived[5]
@@ -942,7 +950,7 @@ def _write_observed(b, n, x, elbow, velocity, condition, derived):
     out_condition[b, n] = condition
 
 
-@njit(cache=True, error_model="numpy")
+@jit(cache=True)
 def _contact_derived(b, xc, offsets, stiffness, stiffening, out_x, out_deformation, out_force):
     """Deformation z = x - (x_c + r_i) and contact force f = grad P(z) (3)-(4) of environment
     b's agents into out_deformation, out_force (B, N, 3), from the end-effector positions
@@ -958,7 +966,7 @@ def _contact_derived(b, xc, offsets, stiffness, stiffening, out_x, out_deformati
         out_force[b, n, 0], out_force[b, n, 1], out_force[b, n, 2] = kf * z0, kf * z1, kf * z2
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@jit(cache=True, inline="always")
 def _count_path(path_counts, b, n_agents, on_line, exact):
     """Count environment b's step in path_counts: EXACT, else MIXED (some agents on their
     lines) or RK4, and its agent-steps on RK4 (all but the on_line agents)."""
@@ -969,7 +977,7 @@ def _count_path(path_counts, b, n_agents, on_line, exact):
         path_counts[b, RK4_AGENTS] += n_agents - on_line
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@jit(cache=True, inline="always")
 def _payload_stage(stage, w, step, sixth, f0, f1, f2, mass, gravity, y, ys, acc):
     """One classical RK4 stage of the payload (7), x_c' = v_c, v_c' = f / M_c - g e3, with
     the contact force f (N) at the stage state ys; y, ys = (x_c, v_c) as 6-tuples. Returns
@@ -996,7 +1004,7 @@ def _payload_stage(stage, w, step, sixth, f0, f1, f2, mass, gravity, y, ys, acc)
     return y, ys, acc
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@jit(cache=True, inline="always")
 def _payload_rk4(b, xc, vc, command, own, r0, offsets, stiffness, mass, gravity, h,
                  n_substeps, stiffening):  # fmt: skip
     """n_substeps RK4 steps of the payload (7) of environment b, in place, its anchors given:
@@ -1037,7 +1045,7 @@ def _payload_rk4(b, xc, vc, command, own, r0, offsets, stiffness, mass, gravity,
     vc[b, 0], vc[b, 1], vc[b, 2] = y[3], y[4], y[5]
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@jit(cache=True, inline="always")
 def _angle_range(start, stop, state, command, physics, derived, write):
     """advance_env for TWO_POSITIONS_ONE_ANGLE at the velocity level, for the environments
     start..stop - 1, and where `write` observe_env too, from the poses the step computed:
@@ -1127,7 +1135,7 @@ def _angle_range(start, stop, state, command, physics, derived, write):
             )
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@jit(cache=True, inline="always")
 def _angle_advance(start, stop, state, command, physics):
     """_angle_range without observing: `derived` is a stand-in of the right types (numba
     compiles one signature), never touched with write=False."""
@@ -1135,7 +1143,7 @@ def _angle_advance(start, stop, state, command, physics):
     _angle_range(start, stop, state, command, physics, (q, q, q, q, q, xc), False)
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@jit(cache=True, inline="always")
 def _observe_agent(b, n, q, pose, u, lay, limit2, thr, md, derived):
     """What observe stores of agent n of environment b, at its new q with its pose (t, R,
     arm, x, c) under the command u, into derived (all but the contact: _contact_derived)."""
@@ -1144,7 +1152,7 @@ def _observe_agent(b, n, q, pose, u, lay, limit2, thr, md, derived):
     _write_observed(b, n, pose[3], elbow, velocity, cond, derived)
 
 
-@njit(cache=True, error_model="numpy")
+@jit(cache=True)
 def _angle_observe_env(
     b, q, xc, command, offsets, stiffness, axes, links, coords, contact_kind, thr, md, derived
 ):
@@ -1173,7 +1181,7 @@ _VW = 66  # V of the agent's last damped inverse (3 columns), the next one's sta
 _NCOL = 75
 
 
-@njit(cache=True, error_model="numpy")
+@jit(cache=True)
 def _advance_env(
     b,
     q,
@@ -1435,7 +1443,7 @@ def _advance_env(
 # ------------------------------------------------------------------------------------------
 # observe
 # ------------------------------------------------------------------------------------------
-@njit(cache=True, error_model="numpy")
+@jit(cache=True)
 def _observe_env(
     b,
     q,
@@ -1519,7 +1527,7 @@ def _observe_env(
 #              out_deformation: z = x - (xc + offsets); out_force: the contact force on the
 #              payload, f = grad P(z); out_condition (B, N): condition number of J_s, capped
 #              at CONDITION_CAP), written by observe.
-@njit(cache=True, error_model="numpy")
+@jit(cache=True)
 def advance_env(b, state, command, physics):
     """One control step of h n_substeps seconds of environment b's coupled ODE, in place.
 
@@ -1562,7 +1570,7 @@ def advance_env(b, state, command, physics):
                 q[b, n, coords[m]] = line[n, LINE_NEW + m]
 
 
-@njit(cache=True, error_model="numpy")
+@jit(cache=True)
 def observe_env(b, state, command, physics, derived):
     """The derived quantities of environment b from its state, into `derived`."""
     q, xc, vee = state[0], state[1], state[3]
@@ -1588,7 +1596,7 @@ def observe_env(b, state, command, physics, derived):
     )  # fmt: skip
 
 
-@njit(cache=True, error_model="numpy")
+@jit(cache=True)
 def reset_rows(rows, q_new, start, start_noise, state, physics, derived, command):
     """New episodes in environments rows (n,) int64, in place: q[rows] = q_new (n, N, 8), at
     rest; the load undeformed, r_i = x_i(0) - x_c(0) (PAPER.md Sec. 1), x_c(0) = start (3,)
@@ -1633,7 +1641,7 @@ def reset_rows(rows, q_new, start, start_noise, state, physics, derived, command
 CHUNK = 64
 
 
-@njit(cache=True, error_model="numpy")
+@jit(cache=True)
 def advance_range(start, stop, state, command, physics):
     """advance_env for the environments start..stop - 1."""
     if physics[16] == TWO_POSITIONS_ONE_ANGLE:
@@ -1643,7 +1651,7 @@ def advance_range(start, stop, state, command, physics):
         advance_env(b, state, command, physics)
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@jit(cache=True, inline="always")
 def step_range_inline(start, stop, state, command, physics, derived):
     """advance_env then observe_env for the environments start..stop - 1: the simulation's
     step (for TWO_POSITIONS_ONE_ANGLE in one pass, observing from the kinematics the step
@@ -1657,7 +1665,7 @@ def step_range_inline(start, stop, state, command, physics, derived):
         observe_env(b, state, command, physics, derived)
 
 
-@njit(cache=True, error_model="numpy")
+@jit(cache=True)
 def step_range(start, stop, state, command, physics, derived):
     """step_range_inline as a function of its own."""
     step_range_inline(start, stop, state, command, physics, derived)
@@ -1667,7 +1675,7 @@ def _make_loops(parallel: bool):
     """The three loops over environments, compiled with or without numba's threads: over
     ranges of CHUNK environments (observe over single ones: it has no RK4 to batch)."""
 
-    @njit(cache=True, error_model="numpy", parallel=parallel)
+    @jit(cache=True, parallel=parallel)
     def advance_envs(state, command, physics):
         if parallel:  # a closure cell, so numba's cache tells the two builds apart
             pass
@@ -1675,14 +1683,14 @@ def _make_loops(parallel: bool):
         for c in prange((B + CHUNK - 1) // CHUNK):
             advance_range(c * CHUNK, min(B, (c + 1) * CHUNK), state, command, physics)
 
-    @njit(cache=True, error_model="numpy", parallel=parallel)
+    @jit(cache=True, parallel=parallel)
     def observe_envs(state, command, physics, derived):
         if parallel:
             pass
         for b in prange(command.shape[0]):
             observe_env(b, state, command, physics, derived)
 
-    @njit(cache=True, error_model="numpy", parallel=parallel)
+    @jit(cache=True, parallel=parallel)
     def step_envs(state, command, physics, derived):
         if parallel:
             pass
