@@ -69,24 +69,29 @@ def _all_finite_float64(arr):
     return largest != _EXPONENT
 
 
-@kernel.jit(cache=True)
-def _finite_rows(arr, b):
-    """True where every entry of arr[b] (N, k) is finite, for arr (B, N, k). Indexed, not
-    sliced: a view of arr[b] costs a reference count per call (about 100 ns per array)."""
+@kernel.jit(cache=True, inline="always")
+def _rows_residue(arr, b):
+    """0.0 where every entry of arr[b] (N, k) is finite, else NaN, for arr (B, N, k): the sum
+    of x - x over the entries, which is 0 for a finite x and NaN for an inf or a NaN (numba
+    does not compile with fast-math, so x - x is not folded to 0). Inlined, with no exit but
+    the last: see _reason. Indexed, not sliced: a view of arr[b] costs a reference count
+    per call."""
+    residue = 0.0
     for i in range(arr.shape[1]):
         for k in range(arr.shape[2]):
-            if not math.isfinite(arr[b, i, k]):
-                return False
-    return True
+            x = arr[b, i, k]
+            residue += x - x
+    return residue
 
 
-@kernel.jit(cache=True)
-def _finite_row(arr, b):
-    """True where every entry of arr[b] (k,) is finite, for arr (B, k)."""
-    for k in range(arr.shape[1]):  # noqa: SIM110 (a generator expression would not compile)
-        if not math.isfinite(arr[b, k]):
-            return False
-    return True
+@kernel.jit(cache=True, inline="always")
+def _row_residue(arr, b):
+    """_rows_residue for arr (B, k): 0.0 where every entry of arr[b] is finite, else NaN."""
+    residue = 0.0
+    for k in range(arr.shape[1]):
+        x = arr[b, k]
+        residue += x - x
+    return residue
 
 
 @kernel.jit(cache=True, inline="always")
@@ -125,24 +130,33 @@ def observe_env(b, row, sim, v_d, noise, task, obs):
 @kernel.jit(cache=True, inline="always")
 def _reason(b, state, derived, attached, limits):
     """Termination code of environment b (0 while the episode goes on). A non-finite state
-    wins over a torn payload, that over a collision, that over a roll limit."""
+    wins over a torn payload, that over a collision, that over a roll limit.
+
+    Every check runs and the code is chosen at the one exit. numba binds the arrays of an
+    inlined function with reference counts (atomic increments and decrements) and prunes
+    them only where the function has a single exit and calls no function of its own with an
+    array: the early returns and the non-inlined finiteness checks this had before kept
+    them in the step's loop, once per environment-step and array (docs/architecture.md,
+    "Reference counts")."""
     q, xc, vc, vee = state[0], state[1], state[2], state[3]
     deformation, force = derived[3], derived[4]
     max_deformation, max_roll, min_separation = limits[0], limits[1], limits[2]
-    if not (
-        _finite_rows(q, b)
-        and _finite_row(xc, b)
-        and _finite_row(vc, b)
-        and _finite_rows(vee, b)
-        and _finite_rows(force, b)
-    ):
-        return NON_FINITE
+    residue = (
+        _rows_residue(q, b)
+        + _row_residue(xc, b)
+        + _row_residue(vc, b)
+        + _rows_residue(vee, b)
+        + _rows_residue(force, b)
+    )
     N = q.shape[1]
     limit2 = max_deformation * max_deformation
+    torn = False
+    rolled = False
     for n in range(N):
         z0, z1, z2 = deformation[b, n, 0], deformation[b, n, 1], deformation[b, n, 2]
-        if attached[b, n] and z0 * z0 + z1 * z1 + z2 * z2 > limit2:
-            return DEFORMATION
+        torn |= attached[b, n] != 0 and z0 * z0 + z1 * z1 + z2 * z2 > limit2
+        rolled |= abs(q[b, n, 5]) > max_roll
+    collided = False
     if min_separation > 0.0:
         sep2 = min_separation * min_separation
         for i in range(N):
@@ -150,12 +164,11 @@ def _reason(b, state, derived, attached, limits):
                 d0 = q[b, i, 0] - q[b, j, 0]
                 d1 = q[b, i, 1] - q[b, j, 1]
                 d2 = q[b, i, 2] - q[b, j, 2]
-                if d0 * d0 + d1 * d1 + d2 * d2 < sep2:
-                    return COLLISION
-    for n in range(N):
-        if abs(q[b, n, 5]) > max_roll:
-            return ROLL
-    return 0
+                collided |= d0 * d0 + d1 * d1 + d2 * d2 < sep2
+    code = ROLL if rolled else 0
+    code = COLLISION if collided else code
+    code = DEFORMATION if torn else code
+    return NON_FINITE if residue != 0.0 else code  # NaN: some entry is not finite
 
 
 @kernel.jit(cache=True, inline="always")
