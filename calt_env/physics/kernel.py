@@ -527,32 +527,32 @@ def _exact_payload(b, xc, vc, command, line, r0, offsets, stiffness, payload_mas
         ku0 += k * command[b, n, 0]
         ku1 += k * command[b, n, 1]
         ku2 += k * command[b, n, 2]
-    if not K > 0.0:
-        return False
-    mass = payload_mass[b]
-    omega = math.sqrt(K / mass)
-    e0, e1, e2 = -kz0 / K, -kz1 / K, -kz2 / K + mass * gravity / K  # e(0) = x_c - P
-    Q0, Q1, Q2 = ku0 / K, ku1 / K, ku2 / K
-    f0, f1, f2 = vc[b, 0] - Q0, vc[b, 1] - Q1, vc[b, 2] - Q2  # e'(0)
-    wt = omega * dt
-    sw, cw = math.sin(wt), math.cos(wt)
-    half = math.sin(0.5 * wt)
-    cm1 = -2.0 * half * half  # cos(wt) - 1
-    sinc = sw / omega
-    nx0 = x_c0 + Q0 * dt + e0 * cm1 + f0 * sinc
-    nx1 = x_c1 + Q1 * dt + e1 * cm1 + f1 * sinc
-    nx2 = x_c2 + Q2 * dt + e2 * cm1 + f2 * sinc
-    nv0 = Q0 - e0 * omega * sw + f0 * cw
-    nv1 = Q1 - e1 * omega * sw + f1 * cw
-    nv2 = Q2 - e2 * omega * sw + f2 * cw
-    if not (
-        math.isfinite(nx0) and math.isfinite(nx1) and math.isfinite(nx2)
-        and math.isfinite(nv0) and math.isfinite(nv1) and math.isfinite(nv2)
-    ):  # fmt: skip
-        return False
-    xc[b, 0], xc[b, 1], xc[b, 2] = nx0, nx1, nx2
-    vc[b, 0], vc[b, 1], vc[b, 2] = nv0, nv1, nv2
-    return True
+    ok = False  # one exit (see _cached_trig)
+    if K > 0.0:
+        mass = payload_mass[b]
+        omega = math.sqrt(K / mass)
+        e0, e1, e2 = -kz0 / K, -kz1 / K, -kz2 / K + mass * gravity / K  # e(0) = x_c - P
+        Q0, Q1, Q2 = ku0 / K, ku1 / K, ku2 / K
+        f0, f1, f2 = vc[b, 0] - Q0, vc[b, 1] - Q1, vc[b, 2] - Q2  # e'(0)
+        wt = omega * dt
+        sw, cw = math.sin(wt), math.cos(wt)
+        half = math.sin(0.5 * wt)
+        cm1 = -2.0 * half * half  # cos(wt) - 1
+        sinc = sw / omega
+        nx0 = x_c0 + Q0 * dt + e0 * cm1 + f0 * sinc
+        nx1 = x_c1 + Q1 * dt + e1 * cm1 + f1 * sinc
+        nx2 = x_c2 + Q2 * dt + e2 * cm1 + f2 * sinc
+        nv0 = Q0 - e0 * omega * sw + f0 * cw
+        nv1 = Q1 - e1 * omega * sw + f1 * cw
+        nv2 = Q2 - e2 * omega * sw + f2 * cw
+        ok = (
+            math.isfinite(nx0) and math.isfinite(nx1) and math.isfinite(nx2)
+            and math.isfinite(nv0) and math.isfinite(nv1) and math.isfinite(nv2)
+        )  # fmt: skip
+        if ok:
+            xc[b, 0], xc[b, 1], xc[b, 2] = nx0, nx1, nx2
+            vc[b, 0], vc[b, 1], vc[b, 2] = nv0, nv1, nv2
+    return ok
 
 
 # ------------------------------------------------------------------------------------------
@@ -710,27 +710,34 @@ def _pose_from(qv, t, geometry, j):
 
 
 @jit(cache=True, inline="always")
-def _cached_trig(own, n, qv):
-    """_trig(qv), from own[n]'s cache (own = work[b]: the angles in columns 0:5, their
-    trigonometry in 5:15) where it holds qv's angles bit for bit (the trigonometry of the
-    same numbers: the same result), else computed."""
+def _cached_trig(work, b, n, qv):
+    """_trig(qv), from work[b, n]'s cache (the angles in columns 0:5, their trigonometry in
+    5:15) where it holds qv's angles bit for bit (the trigonometry of the same numbers: the
+    same result), else computed. One exit, and work indexed rather than a view of work[b]
+    passed: numba prunes the reference counts of the arrays an inlined function binds only
+    where it has a single exit (an early return, or a view, left an atomic increment and
+    decrement per call in the step's loops)."""
+    hit = True
     for i in range(5):
-        if own[n, i] != qv[3 + i]:
-            return _trig(qv)
-    return (
-        own[n, 5], own[n, 6], own[n, 7], own[n, 8], own[n, 9],
-        own[n, 10], own[n, 11], own[n, 12], own[n, 13], own[n, 14],
-    )  # fmt: skip
+        hit &= work[b, n, i] == qv[3 + i]
+    if hit:
+        t = (
+            work[b, n, 5], work[b, n, 6], work[b, n, 7], work[b, n, 8], work[b, n, 9],
+            work[b, n, 10], work[b, n, 11], work[b, n, 12], work[b, n, 13], work[b, n, 14],
+        )  # fmt: skip
+    else:
+        t = _trig(qv)
+    return t
 
 
 @jit(cache=True, inline="always")
-def _cache_trig(own, n, q, b, t):
-    """Store q[b, n]'s angles and their trigonometry t (= _trig of them) in own[n]'s cache
-    (own = work[b], laid out as in _cached_trig)."""
+def _cache_trig(work, b, n, q, t):
+    """Store q[b, n]'s angles and their trigonometry t (= _trig of them) in work[b, n]'s
+    cache (laid out as in _cached_trig)."""
     for i in range(5):
-        own[n, i] = q[b, n, 3 + i]
+        work[b, n, i] = q[b, n, 3 + i]
     for i in range(10):
-        own[n, 5 + i] = t[i]
+        work[b, n, 5 + i] = t[i]
 
 
 @jit(cache=True)
@@ -776,10 +783,14 @@ def _exact_angle(qv, start, u, geometry, lay, limit2, dt):
         return False, new, end
     root = math.sqrt(disc)
     sgn = 1.0 if beta > 0.0 else -1.0
-    delta = math.atan2(beta * rhs - sgn * alpha * root, alpha * rhs + sgn * beta * root)
-    sd = math.sin(delta)
-    half = math.sin(0.5 * delta)
-    omc = 2.0 * half * half  # 1 - cos(delta)
+    # (cos, sin)(delta) = (X, Y) / (alpha^2 + beta^2): X^2 + Y^2 = (alpha^2 + beta^2)^2,
+    # as root^2 = alpha^2 + beta^2 - rhs^2. So the sine and 1 - cos need no libm call, only
+    # the angle itself does (beta = c_k != 0 here: sigma_min > 0 passed _angle_near).
+    X, Y = alpha * rhs + sgn * beta * root, beta * rhs - sgn * alpha * root
+    delta = math.atan2(Y, X)
+    inv = 1.0 / (alpha * alpha + beta * beta)
+    sd, cd = Y * inv, X * inv
+    omc = sd * sd / (1.0 + cd) if cd > 0.0 else 1.0 - cd  # 1 - cos(delta), no cancellation
     ya = qv[pa] + (_pick(d, pa) - (ca * sd + _pick(dn, pa) * omc))
     yb = qv[pb] + (_pick(d, pb) - (cb * sd + _pick(dn, pb) * omc))
     yj = qv[j] + delta
@@ -919,7 +930,7 @@ def _angle_observed(p, R, arm, c, u, lay, limit2, thr, md):
     return elbow, v, _angle_condition(ca, cb, ck)
 
 
-@jit(cache=True)
+@jit(cache=True, inline="always")
 def _agent_geometry(n, axes, links):
     """(a1, a2, p12, p2T) of agent n, as 3-tuples."""
     return (
@@ -930,7 +941,7 @@ def _agent_geometry(n, axes, links):
     )
 
 
-@jit(cache=True)
+@jit(cache=True, inline="always")
 def _configuration(q, b, n):
     """q[b, n] as an 8-tuple."""
     return (
@@ -939,7 +950,7 @@ def _configuration(q, b, n):
     )  # fmt: skip
 
 
-@jit(cache=True)
+@jit(cache=True, inline="always")
 def _write_observed(b, n, x, elbow, velocity, condition, derived):
     """derived[0:3][b, n] = x, elbow, velocity; derived[5][b, n] = condition."""
     out_x, out_elbow, out_velocity, out_condition = derived[0], derived[1], derived[2], derived[5]
@@ -950,7 +961,7 @@ def _write_observed(b, n, x, elbow, velocity, condition, derived):
     out_condition[b, n] = condition
 
 
-@jit(cache=True)
+@jit(cache=True, inline="always")
 def _contact_derived(b, xc, offsets, stiffness, stiffening, out_x, out_deformation, out_force):
     """Deformation z = x - (x_c + r_i) and contact force f = grad P(z) (3)-(4) of environment
     b's agents into out_deformation, out_force (B, N, 3), from the end-effector positions
@@ -1075,13 +1086,12 @@ def _angle_range(start, stop, state, command, physics, derived, write):
     queue = np.empty(rows, np.int64)  # the rows of the agents on RK4
     count = 0
     for b in range(start, stop):
-        cache = work[b]
         for n in range(N):
             r = (b - start) * N + n
             geometry = _agent_geometry(n, axes, links)
             qv = _configuration(q, b, n)
             u = (command[b, n, 0], command[b, n, 1], command[b, n, 2])
-            t = _cached_trig(cache, n, qv)
+            t = _cached_trig(work, b, n, qv)
             begin = _pose_from(qv, t, geometry, j)
             ok = False
             if family != NO_CLOSED_FORM:
@@ -1089,14 +1099,14 @@ def _angle_range(start, stop, state, command, physics, derived, write):
             if not ok:  # to RK4, with its start's trigonometry cached for the end below
                 scratch[r, LINE_ON] = 0.0
                 _rk4_begin(scratch, r, qv, begin, u, geometry, lay)
-                _cache_trig(cache, n, q, b, t)
+                _cache_trig(work, b, n, q, t)
                 queue[count] = r
                 count += 1
                 continue
             x = begin[3]
             scratch[r, 0], scratch[r, 1], scratch[r, 2], scratch[r, LINE_ON] = x[0], x[1], x[2], 1.0
             q[b, n, pa], q[b, n, pb], q[b, n, j] = new[0], new[1], new[2]
-            _cache_trig(cache, n, q, b, end[0])
+            _cache_trig(work, b, n, q, end[0])
             if write:
                 _observe_agent(b, n, q, end, u, lay, limit2, thr, md, derived)
     _rk4_lanes(scratch, queue, count, lay, limit2, thr, md, h, n_substeps)
@@ -1104,12 +1114,12 @@ def _angle_range(start, stop, state, command, physics, derived, write):
         r = queue[i]
         b, n = start + r // N, r % N
         qv = _configuration(q, b, n)
-        t = _cached_trig(work[b], n, qv)  # the start's: cached above
+        t = _cached_trig(work, b, n, qv)  # the start's: cached above
         y0, y1, y2 = scratch[r, _Y], scratch[r, _Y + 1], scratch[r, _Y + 2]
         q[b, n, pa], q[b, n, pb], q[b, n, j] = y0, y1, y2
         te = _turned(t, j, y2)
         end = _pose_from(_configuration(q, b, n), te, _agent_geometry(n, axes, links), j)
-        _cache_trig(work[b], n, q, b, te)
+        _cache_trig(work, b, n, q, te)
         if write:
             u = (command[b, n, 0], command[b, n, 1], command[b, n, 2])
             _observe_agent(b, n, q, end, u, lay, limit2, thr, md, derived)
