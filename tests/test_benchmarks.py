@@ -102,3 +102,32 @@ def test_thread_wakeup_reports_each_layer_and_the_ones_that_did_not_run(monkeypa
     out = capsys.readouterr().out
     assert "tbb 0 of 1" in out and "Not measured (no child ran it; see stderr): tbb." in out
     assert "| tbb |" not in out
+
+
+def test_paired_rewrites_the_package_to_its_own_name():
+    from benchmarks.paired import rewrite_package
+
+    source = (
+        "import calt_env\nfrom calt_env import task_kernel\nfrom calt_env.physics import kernel\n"
+        'x = calt_env.scenarios\nID = "calt_env/CooperativeTransport-v0"\nmy_calt_env = 1\n'
+    )
+    assert rewrite_package(source) == (
+        "import calt_env_rev\nfrom calt_env_rev import task_kernel\n"
+        "from calt_env_rev.physics import kernel\nx = calt_env_rev.scenarios\n"
+        'ID = "calt_env_rev/CooperativeTransport-v0"\nmy_calt_env = 1\n'
+    )
+
+
+def test_paired_finds_a_package_identical_to_itself_and_refuses_bad_input(tmp_path, capsys):
+    import pytest
+
+    import calt_env
+    from benchmarks import paired
+
+    result = paired.compare(calt_env, calt_env, paired.Case("ring", (("n_agents", 2),), 8), 8)
+    assert result["identical"] and result["q"] == 0.0 and result["x_c"] == 0.0
+    assert result["n_agents"] == 2 and result["new"] > 0.0 and result["old"] > 0.0
+    with pytest.raises(ValueError, match="REV: git archive 'no-such-revision' failed"):
+        paired.checkout("no-such-revision", tmp_path)
+    assert paired.main(["HEAD", "--cases", "ring4-random,nonsense"]) == 2  # before any work
+    assert "--cases: unknown ['nonsense']" in capsys.readouterr().err
