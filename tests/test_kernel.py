@@ -384,3 +384,41 @@ def test_partial_reset_matches_numpy_statement(name, overrides):
     assert not sim.ee_velocity[mask].any()  # at rest: nothing commanded, nothing integrated
     for k, before in keep.items():
         np.testing.assert_array_equal(getattr(sim, k)[~mask], before[~mask])
+
+
+@pytest.mark.parametrize(
+    "threshold, damping", [(0.1, 0.1), (0.1, 0.05), (0.3, 0.5), (1.5, 0.2)], ids=str
+)
+def test_closed_form_damped_rates_match_the_svd(threshold, damping):
+    """_angle_rates' damped branch (the eigenvalues of J_s^T J_s in closed form, f(A) by
+    Sylvester's formula) against numpy's SVD (`_damped_rates`), for angle columns from far
+    off to exactly on the singularity, with both small eigenvalues below, across and above
+    the threshold (threshold 1.5: the eigenvalue 1 is damped too), and columns without a
+    position component (the diagonal case)."""
+    import numba
+
+    from calt_env.physics.manipulator import _damped_rates
+
+    @numba.njit
+    def damped(c, v):
+        return kernel._angle_rates(c[0], c[1], c[2], v[0], v[1], v[2], True, threshold, damping)
+
+    rng = np.random.default_rng(7)
+    n = 4000
+    c = rng.normal(size=(n, 3)) * 10.0 ** rng.uniform(-1.5, 0.5, size=(n, 1))
+    c[:, 2] = rng.normal(size=n) * threshold * 10.0 ** rng.uniform(-6, 1.5, size=n)
+    c[: n // 10, rng.integers(2)] = 0.0
+    c[n // 10 : n // 5, :2] = 0.0  # J_s^T J_s diagonal
+    c[n // 5 : n // 5 + 20, 2] = 0.0  # exactly singular
+    v = rng.normal(size=(n, 3))
+    J = np.zeros((n, 3, 3))
+    J[:, 0, 0] = J[:, 1, 1] = 1.0
+    J[:, :, 2] = c
+    want = _damped_rates(J, v, threshold, damping)
+    got = np.array([damped(c[i], v[i]) for i in range(n)])
+    sigma = np.linalg.svd(J, compute_uv=False)  # lam1, lam2 = sigma_min^2, sigma_max^2
+    across = (sigma[:, -1] < threshold) & (sigma[:, 0] > threshold)
+    one_side = sigma[:, -1] >= threshold if threshold < 1.0 else sigma[:, 0] <= threshold
+    assert across.mean() > 0.05 and one_side.mean() > 0.05
+    scale = np.abs(want).max(axis=1, keepdims=True)
+    assert np.all(np.abs(got - want) <= 1e-10 * scale), np.abs(got - want).max()

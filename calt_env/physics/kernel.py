@@ -10,12 +10,12 @@ where it matters, so results agree with it to round-off (~1e-15 relative per eva
 
 Differences in method, none of which changes a result beyond round-off:
   * Coordinates of two positions and one angle at the velocity level (the paper's (x, y,
-    roll)) take their own path, `_angle_range`: J_s = [e_pa, e_pb, c] has a closed-form SVD
-    and condition number, each agent moves alone (in closed form, or on its own RK4 with
-    the end-effector turned about the angle's axis per stage, the RK4 agents of a range of
-    environments stage by stage together) and the payload takes RK4 against the agents'
-    stage anchors (docs/physics.md). What follows describes the general
-    path, which serves the rest.
+    roll)) take their own path, `_angle_range`: J_s = [e_pa, e_pb, c] has closed-form
+    eigenvalues of J_s^T J_s, damped rates and condition number, each agent moves alone (in
+    closed form, or on its own RK4 with the end-effector turned about the angle's axis per
+    stage, the RK4 agents of a range of environments stage by stage together) and the
+    payload takes RK4 against the agents' stage anchors (docs/physics.md). What follows
+    describes the general path, which serves the rest.
   * J_t is never formed: only the 3 columns of J_s = J_t[:, coordinates] are computed. The
     rates are nonzero only in those coordinates, so the other 5 entries of q stay constant
     over a control step: their trigonometry, the body-frame arm (if neither joint angle is
@@ -72,6 +72,7 @@ CONDITION_CAP = 1e16  # as manipulator.CONDITION_CAP
 _TWO_THIRDS_PI = 2.0 * np.pi / 3.0  # as in _gram_eigenvalues
 _JACOBI_TOL = 1e-15  # columns count as orthogonal when |w_p . w_q| <= tol |w_p| |w_q|
 _EPS2 = np.finfo(np.float64).eps ** 2  # a column shorter than eps |other| counts as zero
+_TINY = 1e-200  # |(ca, cb)|^2 below it: the coupling (~1e-100) to the positions is dropped
 _JACOBI_SWEEPS = 30  # a 3 x 3 one-sided Jacobi SVD converges in 3 to 5 sweeps
 
 LINEAR, STIFFENING = 0, 1  # contact_kind
@@ -609,31 +610,57 @@ def _angle_near(ca, cb, ck, limit2):
 @jit(cache=True, inline="always")
 def _angle_rates(ca, cb, ck, va, vb, vk, near, thr, md):
     """(r_a, r_b, r_j) = J_s^+ v for J_s = [e_pa, e_pb, c] and v = (v_pa, v_pb, v_k): J_s^-1 v,
-    or where `near` the damped least-squares rates of `_damped`, from the closed-form SVD
-    (3 square roots and 7 divisions, against a Jacobi iteration's dozens)."""
+    or where `near` the damped least-squares rates of `_damped`, f(A) J_s^T v for
+    A = J_s^T J_s and the damped gain f of `_damped_gain`, in closed form (1 square root
+    and 5 divisions, against a Jacobi iteration's dozens).
+
+    A = [[1, 0, ca], [0, 1, cb], [ca, cb, gamma]], gamma = |c|^2, has the eigenvalue 1 on
+    e = (cb, -ca, 0) and, on the plane orthogonal to e, the eigenvalues lam1 <= lam2 of
+    trace 1 + gamma and product det A = ck^2 (taken as ck^2 / lam2: no cancellation near the
+    singularity, where lam1 -> 0). On that plane f(A) = f(lam1) + f[lam1, lam2] (A - lam1)
+    (Sylvester), with the divided difference f[lam1, lam2] in a form free of cancellation
+    for each side of the threshold the two eigenvalues lie on (`_gain_slope`)."""
     if not near:
         r_j = vk / ck
         return va - ca * r_j, vb - cb * r_j, r_j
-    g_j = ca * va + cb * vb + ck * vk  # J_s^T v = (va, vb, g_j)
+    p = ca * va + cb * vb
+    g_j = p + ck * vk  # J_s^T v = (va, vb, g_j)
     rho2 = ca * ca + cb * cb
     gamma = rho2 + ck * ck
-    if rho2 > 0.0:
-        inv_rho = 1.0 / math.sqrt(rho2)
-        rho = rho2 * inv_rho
-        e_a, e_b, u_a, u_b = cb * inv_rho, -ca * inv_rho, ca * inv_rho, cb * inv_rho
-        # the Jacobi rotation of [[1, rho], [rho, gamma]]
-        cs, sn, t = _jacobi_angle((gamma - 1.0) * (0.5 * inv_rho))
-        lam1, lam2 = 1.0 - t * rho, gamma + t * rho
-    else:  # c has no component on the positions: J_s^T J_s is diagonal
-        e_a, e_b, u_a, u_b = 1.0, 0.0, 0.0, 1.0
-        cs, sn, lam1, lam2 = 1.0, 0.0, 1.0, gamma
-    p_u = u_a * va + u_b * vb
-    md2, inv_thr2 = md * md, 1.0 / (thr * thr)
-    g0 = (e_a * va + e_b * vb) * _damped_gain(1.0, inv_thr2, md2)  # on e (eigenvalue 1)
-    g1 = (cs * p_u - sn * g_j) * _damped_gain(lam1, inv_thr2, md2)  # on cs u - sn e_angle
-    g2 = (sn * p_u + cs * g_j) * _damped_gain(lam2, inv_thr2, md2)  # on sn u + cs e_angle
-    w = cs * g1 + sn * g2
-    return e_a * g0 + u_a * w, e_b * g0 + u_b * w, cs * g2 - sn * g1
+    md2, thr2 = md * md, thr * thr
+    inv_thr2 = 1.0 / thr2
+    f_e = _damped_gain(1.0, inv_thr2, md2)
+    if not rho2 > _TINY:  # c (almost) off the positions: A = diag(1, 1, gamma)
+        return f_e * va, f_e * vb, _damped_gain(gamma, inv_thr2, md2) * g_j
+    disc = math.sqrt((gamma - 1.0) ** 2 + 4.0 * rho2)  # lam2 - lam1, >= 2 |(ca, cb)|
+    lam2 = 0.5 * ((1.0 + gamma) + disc)
+    lam1 = ck * ck / lam2
+    f1, f2 = _damped_gain(lam1, inv_thr2, md2), _damped_gain(lam2, inv_thr2, md2)
+    slope = _gain_slope(lam1, lam2, disc, f1, f2, thr2, md2)
+    q = (cb * va - ca * vb) / rho2  # J_s^T v = q e + h, h on the plane of lam1, lam2
+    h_a, h_b = va - q * cb, vb + q * ca
+    # f(A) h = f1 h + slope (A h - lam1 h); ca h_a + cb h_b = p, as e is orthogonal to (ca, cb)
+    return (
+        f_e * q * cb + f1 * h_a + slope * ((1.0 - lam1) * h_a + ca * g_j),
+        -f_e * q * ca + f1 * h_b + slope * ((1.0 - lam1) * h_b + cb * g_j),
+        f1 * g_j + slope * (p + (gamma - lam1) * g_j),
+    )
+
+
+@jit(cache=True)
+def _gain_slope(lam1, lam2, disc, f1, f2, thr2, md2):
+    """The divided difference (f2 - f1) / (lam2 - lam1) of the damped gain f of
+    `_damped_gain` (f1 = f(lam1), f2 = f(lam2), lam2 - lam1 = disc > 0), without the
+    cancellation of that quotient: f(s) = 1 / (k s + md2) below the threshold T = thr^2
+    (k = 1 - md2 / T), 1 / s above (thr2 = T), so -k f1 f2 with both below, -f1 f2 with both above,
+    and across T, where f is continuous, the two pieces' slopes weighted by the lengths
+    T - lam1 and lam2 - T."""
+    k = 1.0 - md2 / thr2
+    if lam2 <= thr2:
+        return -k * f1 * f2
+    if lam1 >= thr2:
+        return -f1 * f2
+    return -((lam2 - thr2) * f2 + k * (thr2 - lam1) * f1) / (thr2 * disc)
 
 
 @jit(cache=True)
