@@ -566,8 +566,8 @@ def _exact_payload(b, xc, vc, command, line, r0, offsets, stiffness, payload_mas
 #     take up the rest;
 #   * J_s^T J_s has the eigenvalue 1 (on c_pb e_a - c_pa e_b), and in the plane of the
 #     positions' u = (c_pa, c_pb) / rho and the angle the block [[1, rho], [rho, |c|^2]]
-#     (rho^2 = c_pa^2 + c_pb^2), diagonalized by one Jacobi rotation: the SVD of J_s without
-#     iterating, for the damped inverse;
+#     (rho^2 = c_pa^2 + c_pb^2), with eigenvalues of sum 1 + |c|^2 and product c_k^2: the
+#     damped inverse f(J_s^T J_s) J_s^T v by Sylvester's formula, without an SVD;
 #   * det J_s = +-c_k, so the condition number is mu_max / |c_k|, mu_max the largest
 #     eigenvalue of the block, and sigma_min < s exactly where s >= 1 or
 #     (1 - s^2)(|c|^2 - s^2) <= rho^2 (Sylvester's test of J_s^T J_s - s^2 I).
@@ -867,9 +867,8 @@ def _rk4_stage(w, r, stage, sub, lay, limit2, thr, md, h):
     RK4 stages meet it, adds the stage's rates into k, and sets the next stage state."""
     pa, pb, kk, _ = lay
     s0, s1, s2 = w[r, _S], w[r, _S + 1], w[r, _S + 2]
-    delta = s2 - w[r, _Q0 + 2]
-    sd, cd = math.sin(delta), math.cos(delta)
-    omc = sd * sd / (1.0 + cd) if cd > 0.0 else 1.0 - cd  # 1 - cos(delta)
+    sd, omc = _sin_versine(s2 - w[r, _Q0 + 2])
+    cd = 1.0 - omc
     x0 = (w[r, _X0], w[r, _X0 + 1], w[r, _X0 + 2])
     c0 = (w[r, _C0], w[r, _C0 + 1], w[r, _C0 + 2])
     d0 = (w[r, _D0], w[r, _D0 + 1], w[r, _D0 + 2])
@@ -899,6 +898,26 @@ def _rk4_stage(w, r, stage, sub, lay, limit2, thr, md, h):
         w[r, _S] = w[r, _Y] + step * rate[0]
         w[r, _S + 1] = w[r, _Y + 1] + step * rate[1]
         w[r, _S + 2] = w[r, _Y + 2] + step * rate[2]
+
+
+@jit(cache=True, inline="always")
+def _sin_versine(delta):
+    """(sin(delta), 1 - cos(delta)) for the angle's turn delta (rad) within a step: Taylor
+    polynomials for |delta| <= 1/4 (through delta^11 and delta^12, the first terms left out
+    below 2e-17 relative), which cost a dozen multiply-adds where libm's sine and cosine
+    cost two calls; libm beyond, 1 - cos as sin^2 / (1 + cos) while cos > 0 (no
+    cancellation)."""
+    if abs(delta) <= 0.25:
+        z = delta * delta
+        sd = delta + delta * z * (
+            -1.0 / 6.0 + z * (1.0 / 120.0 + z * (-1.0 / 5040.0 + z * (
+                1.0 / 362880.0 + z * (-1.0 / 39916800.0)))))  # fmt: skip
+        omc = z * (0.5 + z * (-1.0 / 24.0 + z * (1.0 / 720.0 + z * (-1.0 / 40320.0 + z * (
+            1.0 / 3628800.0 + z * (-1.0 / 479001600.0))))))  # fmt: skip
+    else:
+        sd, cd = math.sin(delta), math.cos(delta)
+        omc = sd * sd / (1.0 + cd) if cd > 0.0 else 1.0 - cd
+    return sd, omc
 
 
 # Agents per group of _rk4_lanes: enough chains to overlap (4 already gave 1.7x in a
