@@ -778,6 +778,31 @@ def _with(p, pa, pb, ya, yb):
 
 
 @jit(cache=True, inline="always")
+def _turn_angle(sd, cd, Y, X):
+    """(delta, 1 - cos(delta)) of the turn with sine sd and cosine cd, (X, Y) a positive
+    multiple of (cd, sd). With tau = tan(delta / 2) = sd / (1 + cd): 1 - cos = sd tau (no
+    cancellation), and where |tau| <= 1/8 (|delta| <= 0.249) delta = 2 atan(tau) by its
+    series through tau^17 (the first term left out below 3e-18 relative), which costs
+    nine multiply-adds where atan2 costs a libm call; atan2(Y, X) beyond, and 1 - cd where
+    cd <= 0."""
+    delta, omc = 0.0, 1.0 - cd
+    if cd > 0.0:
+        tau = sd / (1.0 + cd)
+        omc = sd * tau
+        if abs(tau) <= 0.125:
+            z = tau * tau
+            series = 1.0 / 17.0  # atan(tau) = tau (1 - z / 3 + z^2 / 5 - ...), z = tau^2
+            for k in range(7, -1, -1):  # unrolled by LLVM: Horner from z^7 down
+                series = (-1.0 if k % 2 else 1.0) / (2 * k + 1) + z * series
+            delta = 2.0 * (tau * series)
+        else:
+            delta = math.atan2(Y, X)
+    else:
+        delta = math.atan2(Y, X)
+    return delta, omc
+
+
+@jit(cache=True, inline="always")
 def _exact_angle(qv, start, u, geometry, lay, limit2, dt):
     """The closed-form step over dt of an agent at configuration qv (8-tuple) under the
     end-effector velocity u (m/s), if it holds: with J_s invertible along the step the
@@ -814,10 +839,9 @@ def _exact_angle(qv, start, u, geometry, lay, limit2, dt):
     # as root^2 = alpha^2 + beta^2 - rhs^2. So the sine and 1 - cos need no libm call, only
     # the angle itself does (beta = c_k != 0 here: sigma_min > 0 passed _angle_near).
     X, Y = alpha * rhs + sgn * beta * root, beta * rhs - sgn * alpha * root
-    delta = math.atan2(Y, X)
     inv = 1.0 / (alpha * alpha + beta * beta)
     sd, cd = Y * inv, X * inv
-    omc = sd * sd / (1.0 + cd) if cd > 0.0 else 1.0 - cd  # 1 - cos(delta), no cancellation
+    delta, omc = _turn_angle(sd, cd, Y, X)
     ya = qv[pa] + (_pick(d, pa) - (ca * sd + _pick(dn, pa) * omc))
     yb = qv[pb] + (_pick(d, pb) - (cb * sd + _pick(dn, pb) * omc))
     yj = qv[j] + delta
