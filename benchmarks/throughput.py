@@ -6,8 +6,9 @@ Measures, in this one process:
   1. a single PettingZoo ParallelEnv step() for N = 2, 4, 8 ("ring"), both action modes;
   2. agent-steps/s of TransportBatch.step and of calt_env.make_vec_env for
      B in (1, 64, 1024, 4096, 16384) and N in (2, 4, 8) ("ring", velocity mode);
-  3. the same shapes on VMAS's "transport" scenario on CPU, and one env of MPE2's
-     simple_spread (optional: skipped with a message when vmas / mpe2 are not installed);
+  3. the same shapes on VMAS's "transport" scenario on CPU, timed in turn with ours window
+     by window, and one env of MPE2's simple_spread (optional: skipped with a message when
+     vmas / mpe2 are not installed);
   4. PPO training fps on make_vec_env against SuperSuit's path;
   5. the per-agent-step time of TransportBatch.step on one thread with each physics path
      (propagator "exact", which hands an agent to RK4 sub-steps where its closed form does
@@ -43,17 +44,29 @@ def rate(fn, work: float, budget: float) -> float:
     """work / second of fn(): the best of WINDOWS windows of about budget / WINDOWS s each,
     after one warm-up call. On a shared 2-core machine a neighbour's burst slows single
     windows by up to 2x; the best window is the figure that repeats from run to run."""
-    fn()
-    best = 0.0
+    return rates({"fn": (fn, work)}, budget)["fn"]
+
+
+def rates(steppers: dict[str, tuple], budget: float) -> dict[str, float]:
+    """{name: work / second of fn()} for steppers {name: (fn, work)}: after one warm-up call
+    of each, WINDOWS rounds in which every fn in turn gets one window of about budget /
+    WINDOWS s; each one's best window is reported. Interleaved, the envs compared in a row
+    of the table share the machine's slow and fast phases (a neighbour's burst, a slower
+    minute, which here swing single figures by up to 2x), instead of one env taking a slow
+    minute that the next one misses."""
+    for fn, _ in steppers.values():
+        fn()
+    best = dict.fromkeys(steppers, 0.0)
     for _ in range(WINDOWS):
-        calls, start = 0, time.perf_counter()
-        while True:
-            fn()
-            calls += 1
-            elapsed = time.perf_counter() - start
-            if elapsed >= budget / WINDOWS:
-                break
-        best = max(best, work * calls / elapsed)
+        for name, (fn, work) in steppers.items():
+            calls, start = 0, time.perf_counter()
+            while True:
+                fn()
+                calls += 1
+                elapsed = time.perf_counter() - start
+                if elapsed >= budget / WINDOWS:
+                    break
+            best[name] = max(best[name], work * calls / elapsed)
     return best
 
 
@@ -106,14 +119,22 @@ def batch_rate(
     antithetic: bool = False,
 ) -> tuple[float, dict[str, float]]:
     """(agent-steps/s of TransportBatch.step, ended environments reset by autoreset(); the
-    paths its steps took, warm-up included: the fractions of environment-steps all in closed
-    form ("exact"), some agents on RK4 ("mixed"), all on RK4 ("rk4"), and of agent-steps on
-    RK4 sub-steps ("rk4_agents")). Actions uniform in [-scale, scale]; antithetic: the
-    pool's second half is the first half negated, so that a cycle of the pool moves every
-    end-effector back where it started (a pool's mean would otherwise drift the arms
-    towards their singularity, the further the more steps the budget allows)."""
+    paths its steps took, warm-up included: see batch_paths). Actions uniform in [-scale,
+    scale]; antithetic: the pool's second half is the first half negated, so that a cycle
+    of the pool moves every end-effector back where it started (a pool's mean would
+    otherwise drift the arms towards their singularity, the further the more steps the
+    budget allows)."""
+    step, work, batch = batch_stepper(B, N, propagator, scale, antithetic)
+    per_second = rate(step, work, budget)
+    return per_second, batch_paths(batch)
+
+
+def batch_stepper(
+    B: int, N: int, propagator: str = "exact", scale: float = 1.0, antithetic: bool = False
+):
+    """(step, B * N, the TransportBatch) for `rates`, as batch_rate times it, its path
+    counts zeroed."""
     from calt_env.batch import TransportBatch
-    from calt_env.physics import kernel
 
     config = calt_env.scenarios.make("ring", n_agents=N, max_steps=10**9, propagator=propagator)
     batch = TransportBatch(config, B)
@@ -130,10 +151,18 @@ def batch_rate(
         if ended.any():
             batch.autoreset(out, ended)
 
-    counts = batch.sim.path_counts
-    counts[:] = 0
-    per_second = rate(step, B * N, budget)
-    total = counts.sum(axis=0)
+    batch.sim.path_counts[:] = 0
+    return step, B * N, batch
+
+
+def batch_paths(batch) -> dict[str, float]:
+    """The paths a TransportBatch's steps took since its path counts were zeroed: the
+    fractions of environment-steps all in closed form ("exact"), some agents on RK4
+    ("mixed"), all on RK4 ("rk4"), and of agent-steps on RK4 sub-steps ("rk4_agents")."""
+    from calt_env.physics import kernel
+
+    N = batch.config.n_agents
+    total = batch.sim.path_counts.sum(axis=0)
     steps = max(int(total[[kernel.EXACT, kernel.RK4, kernel.MIXED]].sum()), 1)
     paths = {
         "exact": total[kernel.EXACT] / steps,
@@ -141,7 +170,7 @@ def batch_rate(
         "rk4": total[kernel.RK4] / steps,
         "rk4_agents": total[kernel.RK4_AGENTS] / (steps * N),
     }
-    return per_second, {k: float(v) for k, v in paths.items()}
+    return {k: float(v) for k, v in paths.items()}
 
 
 # Actions of this scale, in an antithetic pool, keep the ring's arms away from their
@@ -177,15 +206,17 @@ def path_times(N: int, budget: float, B: int = 1024) -> dict[str, float]:
     }
 
 
-def info_floor_rate(B: int, N: int, budget: float) -> float:
-    """agent-steps/s if a VecEnv step did nothing but build the B * N empty info dicts that
-    SB3's VecEnv.step_wait must return: a ceiling for any SB3 VecEnv of this many entries."""
+def info_floor_stepper(B: int, N: int):
+    """(fn, B * N) for `rates`: a VecEnv step that did nothing but build the B * N empty
+    info dicts that SB3's VecEnv.step_wait must return, a ceiling for any SB3 VecEnv of
+    this many entries."""
     n = B * N
-    return rate(lambda: [{} for _ in range(n)], n, budget)
+    return (lambda: [{} for _ in range(n)]), n
 
 
-def vec_env_rate(B: int, N: int, budget: float) -> float:
-    """agent-steps/s of make_vec_env's step (it auto-resets ended environments itself)."""
+def vec_env_stepper(B: int, N: int):
+    """(fn, B * N) for `rates`: make_vec_env's step (it auto-resets ended environments
+    itself)."""
     venv = calt_env.make_vec_env("ring", n_envs=B, seed=0, n_agents=N)
     venv.reset()
     rng = np.random.default_rng(0)
@@ -195,12 +226,13 @@ def vec_env_rate(B: int, N: int, budget: float) -> float:
         venv.step_async(actions())
         venv.step_wait()
 
-    return rate(step, B * N, budget)
+    return step, B * N
 
 
-def gym_vec_rate(B: int, N: int, budget: float) -> float:
-    """agent-steps/s of the Gymnasium vector env, gymnasium.make_vec with the registered
-    vector entry point (one joint action per environment; autoreset SAME_STEP)."""
+def gym_vec_stepper(B: int, N: int):
+    """(fn, B * N) for `rates`: the Gymnasium vector env, gymnasium.make_vec with the
+    registered vector entry point (one joint action per environment; autoreset
+    SAME_STEP)."""
     import gymnasium
 
     venv = gymnasium.make_vec(
@@ -216,12 +248,13 @@ def gym_vec_rate(B: int, N: int, budget: float) -> float:
     rng = np.random.default_rng(0)
     shape = venv.action_space.shape
     actions = _cycle([rng.uniform(-1.0, 1.0, shape).astype(np.float32) for _ in range(POOL)])
-    return rate(lambda: venv.step(actions()), B * N, budget)
+    return (lambda: venv.step(actions())), B * N
 
 
-def vmas_rate(B: int, N: int, budget: float) -> float | None:
-    """agent-steps/s of VMAS transport on CPU (its step does not reset; its episodes end
-    only when the package reaches the goal)."""
+def vmas_stepper(B: int, N: int):
+    """(fn, B * N) for `rates`: VMAS transport on CPU (its step does not reset; its
+    episodes end only when the package reaches the goal); None where vmas is not
+    installed."""
     try:
         import torch
         import vmas
@@ -233,7 +266,7 @@ def vmas_rate(B: int, N: int, budget: float) -> float | None:
     env.reset()
     torch.manual_seed(0)
     actions = _cycle([[env.get_random_action(agent) for agent in env.agents] for _ in range(POOL)])
-    return rate(lambda: env.step(actions()), B * N, budget)
+    return (lambda: env.step(actions())), B * N
 
 
 def mpe2_rate(budget: float) -> float | None:
@@ -373,7 +406,9 @@ def _run(args: argparse.Namespace, command: str) -> None:
         "",
         "TransportBatch: the fused task step (physics, observation, reward, termination) with"
         " autoreset(). Info floor: building the B x N empty info dicts an SB3 VecEnv returns,"
-        f" and nothing else. Every env steps under a pool of {POOL} uniformly random actions.",
+        f" and nothing else. Every env steps under a pool of {POOL} uniformly random actions."
+        f" A row's envs are timed interleaved, {WINDOWS} rounds of one window each, the best"
+        " window reported: they share the machine's slow and fast phases.",
         "",
         "| B | N | TransportBatch | gymnasium.make_vec | make_vec_env | VMAS transport"
         " | batch / VMAS | make_vec / VMAS | make_vec_env / VMAS | info floor / VMAS"
@@ -387,13 +422,23 @@ def _run(args: argparse.Namespace, command: str) -> None:
     agent_fallback: list[float] = []
     for N in AGENTS:
         for B in BATCHES:
-            ours, paths = batch_rate(B, N, budget)
+            step, work, batch = batch_stepper(B, N)
+            steppers = {
+                "ours": (step, work),
+                "gym_vec": gym_vec_stepper(B, N),
+                "vec": vec_env_stepper(B, N),
+                "floor": info_floor_stepper(B, N),
+            }
+            vmas = vmas_stepper(B, N)
+            if vmas is not None:
+                steppers["peer"] = vmas
+            measured = rates(steppers, budget)
+            ours, gym_vec, vec = measured["ours"], measured["gym_vec"], measured["vec"]
+            floor, peer = measured["floor"], measured.get("peer")
+            paths = batch_paths(batch)
             fallback.append(1.0 - paths["exact"])
             agent_fallback.append(paths["rk4_agents"])
-            gym_vec = gym_vec_rate(B, N, budget)
-            vec = vec_env_rate(B, N, budget)
-            floor = info_floor_rate(B, N, budget)
-            peer = vmas_rate(B, N, budget)
+            del steppers, batch, vmas  # free this cell's envs before the next one's
             curves[N].append((B, vec))
             if (B, N) == (4096, 4):
                 vec_4096_4, floor_4096_4, vmas_4096_4 = vec, floor, peer

@@ -1,6 +1,16 @@
 """The throughput benchmark's own logic: its timing helper and its verdicts on the targets."""
 
-from benchmarks.throughput import _grid_targets, _targets, batch_rate, path_times, rate
+import time
+
+from benchmarks.throughput import (
+    WINDOWS,
+    _grid_targets,
+    _targets,
+    batch_rate,
+    path_times,
+    rate,
+    rates,
+)
 
 
 def test_rate_reports_work_per_second_of_the_fastest_window():
@@ -131,3 +141,24 @@ def test_paired_finds_a_package_identical_to_itself_and_refuses_bad_input(tmp_pa
         paired.checkout("no-such-revision", tmp_path)
     assert paired.main(["HEAD", "--cases", "ring4-random,nonsense"]) == 2  # before any work
     assert "--cases: unknown ['nonsense']" in capsys.readouterr().err
+
+
+def test_rates_interleave_the_windows_of_every_stepper():
+    """rates() gives each stepper one window per round, in turn (so that compared envs share
+    the machine's phases), and reports each one's own work per second."""
+    order: list[str] = []
+
+    def stepper(name: str, seconds: float):
+        def fn():
+            order.append(name)
+            time.sleep(seconds)
+
+        return fn
+
+    got = rates(
+        {"fast": (stepper("fast", 0.0005), 2.0), "slow": (stepper("slow", 0.002), 1.0)}, 0.06
+    )
+    assert got["fast"] > 3 * got["slow"]  # 2 units per 0.5 ms against 1 per 2 ms: ~8x
+    assert 100 < got["slow"] < 600
+    runs = [name for i, name in enumerate(order) if i == 0 or order[i - 1] != name]
+    assert runs == ["fast", "slow"] * (1 + WINDOWS)  # warm-ups, then a window of each per round
