@@ -250,13 +250,11 @@ def test_switch_at_the_singularity_is_seamless():
     assert worst <= TOL, worst
 
 
-def test_caches_change_no_result():
-    """A step starts from the trigonometry of the angles the last step ended at, and the
-    payload's closed form from the oscillator (omega, sin and cos of omega dt) of the last
-    step's K, M and dt (the caches in physics' work array): stepping on gives, bit for bit,
-    what a fresh kernel gives from a copy of the state; a configuration or payload mass
-    changed by hand is not served from the cache; and both caches are read (garbage planted
-    in them, for the keys the state has, changes the step)."""
+def test_trigonometry_cache_changes_no_result():
+    """A step starts from the trigonometry of the angles the last step ended at (the cache in
+    physics' work array): stepping on gives, bit for bit, what a fresh kernel gives from a
+    copy of the state; a configuration changed by hand is not served from the cache; and the
+    cache is read (garbage planted in it, for the angles the state has, changes the step)."""
     sim = TransportSim(scenarios.make("ring", n_agents=3), n_envs=32)
     sim.reset(np.random.default_rng(11))
     p = sim.params
@@ -284,25 +282,6 @@ def test_caches_change_no_result():
         np.testing.assert_array_equal(a, b)
     later = step(warm, after)
     work = warm[15]
-    assert np.array_equal(work[..., 0:5], later[0][..., 3:8])  # the cache holds q's angles
-    osc = kernel._CACHED  # agent 0's row: K, M, dt, omega, sin, cos, cos - 1
-    assert np.array_equal(work[:, 0, osc + 1], warm[2])  # the payload masses
-    assert np.all(work[:, 0, osc + 2] == sim.h * sim.n_substeps)
-    np.testing.assert_allclose(
-        work[:, 0, osc + 3], np.sqrt(warm[1].sum(axis=1) / warm[2]), rtol=1e-15
-    )
-    heavier = fresh()
-    heavier = heavier[:2] + (heavier[2] * 1.5,) + heavier[3:15]  # another payload mass: the
-    warm_heavier = heavier + (np.array(work),) + warm[16:]  # oscillator is not the cached one
-    heavier = heavier + fresh()[15:]
-    for a, b in zip(step(warm_heavier, later), step(heavier, later)):
-        np.testing.assert_array_equal(a, b)
-    reference = step(fresh(), later)
-    planted = np.array(work)
-    planted[..., 5:15] = 0.5  # garbage trigonometry for the angles the state has
-    assert not np.array_equal(step(warm[:15] + (planted,) + warm[16:], later)[0], reference[0])
-    planted = np.array(work)
-    planted[:, 0, osc + 4] += 0.01  # a wrong sin(omega dt) for the key the state has
-    got = step(warm[:15] + (planted,) + warm[16:], later)
-    np.testing.assert_array_equal(got[0], reference[0])  # the agents do not use it
-    assert not np.array_equal(got[1], reference[1])  # the payload does
+    assert np.array_equal(work[..., -15:-10], later[0][..., 3:8])  # the cache holds q's angles
+    work[..., -10:] = 0.5  # garbage trigonometry for those angles
+    assert not np.array_equal(step(warm, later)[0], step(fresh(), later)[0])

@@ -408,14 +408,11 @@ _LANE = 4
 # k4 (3 each, in the order pa, pb, angle).
 _X0, _C0, _D0, _U, _Q0, _Y, _S, _K = 4, 7, 10, 13, 16, 19, 22, 25
 _ANCHOR = 28
-# `work` (B, N, _WORK) of physics keeps, from one step to the next, the five angles q[3:8]
+# `work` (B, N, _CACHED) of physics keeps, from one step to the next, the five angles q[3:8]
 # an agent's last step ended at and their trigonometry (_trig), so that the next step starts
 # without a sine or cosine of the four angles it does not move. NaN angles (a new array)
-# match no configuration. Agent 0's row also keeps, from column _CACHED, its environment's
-# payload oscillator (_oscillator): key (K, M, dt), then omega and the trigonometry of
-# omega dt, which change only where a stiffness or the mass does.
+# match no configuration.
 _CACHED = 15
-_WORK = _CACHED + 7
 
 
 @jit(cache=True)
@@ -425,8 +422,8 @@ def scratch_columns(n_substeps):
 
 
 def new_work(n_envs: int, n_agents: int) -> np.ndarray:
-    """The array `work` (B, N, _WORK) of physics, its caches empty."""
-    return np.full((n_envs, n_agents, _WORK), np.nan)
+    """The array `work` (B, N, _CACHED) of physics, its trigonometry cache empty."""
+    return np.full((n_envs, n_agents, _CACHED), np.nan)
 
 
 # The exact step's end-effectors must land on x_i + u_i dt to this (m, relative to 1 + |x|):
@@ -511,32 +508,7 @@ def _exact_agent(b, n, q, command, axes, links, coords, limit2, dt, line):
 
 
 @jit(cache=True, inline="always")
-def _oscillator(work, b, K, mass, dt):
-    """(omega, sin(omega dt), cos(omega dt), cos(omega dt) - 1) of the payload of mass M =
-    mass (kg) on springs of total stiffness K (N/m), omega = sqrt(K / M) (rad/s): from
-    work[b, 0]'s cache where it holds (K, M, dt) bit for bit (the same numbers: the same
-    result), else computed and stored (one square root and three sines saved per
-    environment-step while no stiffness and the mass do not change). One exit."""
-    o = _CACHED
-    if work[b, 0, o] == K and work[b, 0, o + 1] == mass and work[b, 0, o + 2] == dt:
-        omega, sw = work[b, 0, o + 3], work[b, 0, o + 4]
-        cw, cm1 = work[b, 0, o + 5], work[b, 0, o + 6]
-    else:
-        omega = math.sqrt(K / mass)
-        wt = omega * dt
-        sw, cw = math.sin(wt), math.cos(wt)
-        half = math.sin(0.5 * wt)
-        cm1 = -2.0 * half * half  # cos(wt) - 1, no cancellation
-        work[b, 0, o], work[b, 0, o + 1], work[b, 0, o + 2] = K, mass, dt
-        work[b, 0, o + 3], work[b, 0, o + 4], work[b, 0, o + 5] = omega, sw, cw
-        work[b, 0, o + 6] = cm1
-    return omega, sw, cw, cm1
-
-
-@jit(cache=True, inline="always")
-def _exact_payload(
-    b, xc, vc, command, line, r0, offsets, stiffness, payload_mass, gravity, dt, work
-):
+def _exact_payload(b, xc, vc, command, line, r0, offsets, stiffness, payload_mass, gravity, dt):
     """The payload of environment b over dt in closed form, in place, when every anchor
     moves on its line x_i(t) = x_i + u_i t (line[r0 + n, 0:3] = x_i m, command[b, n] = u_i
     m/s).
@@ -544,7 +516,7 @@ def _exact_payload(
     On linear springs (7): M x_c'' = -K (x_c - P - Q t), K = sum k_i, P = (sum k_i (x_i -
     r_i) - M g e3) / K, Q = sum k_i u_i / K: e = x_c - P - Q t obeys e'' = -omega^2 e.
     Returns False, with nothing written, for a payload without springs (K = 0) or a
-    non-finite result. omega and its trigonometry come from work's cache (_oscillator)."""
+    non-finite result."""
     x_c0, x_c1, x_c2 = xc[b, 0], xc[b, 1], xc[b, 2]
     K, kz0, kz1, kz2, ku0, ku1, ku2 = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
     for n in range(offsets.shape[1]):
@@ -559,10 +531,14 @@ def _exact_payload(
     ok = False  # one exit (see _cached_trig)
     if K > 0.0:
         mass = payload_mass[b]
-        omega, sw, cw, cm1 = _oscillator(work, b, K, mass, dt)
+        omega = math.sqrt(K / mass)
         e0, e1, e2 = -kz0 / K, -kz1 / K, -kz2 / K + mass * gravity / K  # e(0) = x_c - P
         Q0, Q1, Q2 = ku0 / K, ku1 / K, ku2 / K
         f0, f1, f2 = vc[b, 0] - Q0, vc[b, 1] - Q1, vc[b, 2] - Q2  # e'(0)
+        wt = omega * dt
+        sw, cw = math.sin(wt), math.cos(wt)
+        half = math.sin(0.5 * wt)
+        cm1 = -2.0 * half * half  # cos(wt) - 1
         sinc = sw / omega
         nx0 = x_c0 + Q0 * dt + e0 * cm1 + f0 * sinc
         nx1 = x_c1 + Q1 * dt + e1 * cm1 + f1 * sinc
@@ -1225,9 +1201,8 @@ def _angle_range(start, stop, state, command, physics, derived, write):
             if scratch[r0 + n, LINE_ON] > 0.0:
                 on_line += 1
         exact = on_line == N and _exact_payload(
-            b, xc, vc, command, scratch, r0, offsets, stiffness, payload_mass, gravity, dt,
-            work,
-        )  # fmt: skip
+            b, xc, vc, command, scratch, r0, offsets, stiffness, payload_mass, gravity, dt
+        )
         _count_path(path_counts, b, N, on_line, exact)
         if not exact:
             _payload_rk4(
@@ -1619,7 +1594,7 @@ def _observe_env(
 #              / 1 stiffening, force_level: command is a force and vee is integrated,
 #              project_velocity: after each sub-step vee <- J_s J_s^+ vee, gravity,
 #              singular_threshold, max_damping, h s, n_substeps, work (B, N,
-#              _WORK): the trigonometry and oscillator caches, structure: closed_form_family of
+#              _CACHED): the trigonometry cache, structure: closed_form_family of
 #              the coordinates at the velocity level (NO_CLOSED_FORM in force mode), which
 #              selects the two-positions-one-angle path of _angle_range whatever the
 #              propagator, family: the closed_form_family the exact propagator uses,
@@ -1648,7 +1623,7 @@ def advance_env(b, state, command, physics):
         return
     offsets, stiffness, payload_mass, agent_mass, axes, links, coords = physics[:7]
     contact_kind, force_level, project_velocity, gravity = physics[7:11]
-    thr, md, h, n_substeps, work, _, family, path_counts = physics[11:]
+    thr, md, h, n_substeps, _, _, family, path_counts = physics[11:]
     N = q.shape[1]
     line = np.zeros((N, 7))  # columns: see LINE_ON, LINE_NEW
     on_line = 0
@@ -1660,7 +1635,7 @@ def advance_env(b, state, command, physics):
                 line[n, LINE_ON] = 1.0
                 on_line += 1
     exact = on_line == N and _exact_payload(
-        b, xc, vc, command, line, 0, offsets, stiffness, payload_mass, gravity, dt, work
+        b, xc, vc, command, line, 0, offsets, stiffness, payload_mass, gravity, dt
     )
     _count_path(path_counts, b, N, on_line, exact)
     if not exact:
