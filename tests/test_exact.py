@@ -282,6 +282,6 @@ def test_trigonometry_cache_changes_no_result():
         np.testing.assert_array_equal(a, b)
     later = step(warm, after)
     work = warm[15]
-    assert np.array_equal(work[..., -15:-10], later[0][..., 3:8])  # the cache holds q's angles
-    work[..., -10:] = 0.5  # garbage trigonometry for those angles
+    assert np.array_equal(work[..., 0:5], later[0][..., 3:8])  # the cache holds q's angles
+    work[..., 5:15] = 0.5  # garbage trigonometry for those angles
     assert not np.array_equal(step(warm, later)[0], step(fresh(), later)[0])
