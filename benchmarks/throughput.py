@@ -35,6 +35,7 @@ from calt_env.extras import require
 START, END = "<!-- throughput:start -->", "<!-- throughput:end -->"
 BATCHES = (1, 64, 1024, 4096, 16384)
 AGENTS = (2, 4, 8)
+MODES = ("velocity", "force")
 
 
 WINDOWS = 3  # timing windows per measurement; the fastest is reported, for every env alike
@@ -90,8 +91,8 @@ def _cycle(pool: list):
     return next_item
 
 
-def parallel_env_rate(n_agents: int, mode: str, budget: float) -> float:
-    """env-steps/s of one ParallelEnv; a new episode starts when one ends."""
+def parallel_env_stepper(n_agents: int, mode: str):
+    """(fn, 1) for `rates`: one ParallelEnv step; a new episode starts when one ends."""
     env = calt_env.parallel_env("ring", n_agents=n_agents, action_mode=mode, max_steps=10**9)
     env.reset(seed=0)
     rng = np.random.default_rng(0)
@@ -107,7 +108,7 @@ def parallel_env_rate(n_agents: int, mode: str, budget: float) -> float:
             env.reset()
         env.step(actions())
 
-    return rate(step, 1.0, budget)
+    return step, 1.0
 
 
 def batch_rate(
@@ -269,8 +270,9 @@ def vmas_stepper(B: int, N: int):
     return (lambda: env.step(actions())), B * N
 
 
-def mpe2_rate(budget: float) -> float | None:
-    """env-steps/s of one MPE2 simple_spread env; a new episode starts when one ends."""
+def mpe2_stepper():
+    """(fn, 1) for `rates`: one step of one MPE2 simple_spread env, a new episode started
+    when one ends; None where mpe2 is not installed."""
     import importlib
 
     for version in ("v4", "v3"):  # mpe2 1.2 ships v4, earlier releases v3
@@ -294,7 +296,7 @@ def mpe2_rate(budget: float) -> float | None:
             env.reset()
         env.step(actions())
 
-    return rate(step, 1.0, budget)
+    return step, 1.0
 
 
 def ppo_rates(timesteps: int) -> tuple[float, float | None, float]:
@@ -378,7 +380,12 @@ def _run(args: argparse.Namespace, command: str) -> None:
     parallel_n2: list[float] = []
     vec_4096_4 = floor_4096_4 = vmas_4096_4 = None
     share = None
-    mpe = mpe2_rate(budget)
+    steppers = {(N, mode): parallel_env_stepper(N, mode) for N in AGENTS for mode in MODES}
+    peer = mpe2_stepper()
+    if peer is not None:
+        steppers["mpe2"] = peer
+    measured = rates(steppers, budget)  # interleaved, as the batched rows below
+    mpe = measured.get("mpe2")
     lines += [
         "### One ParallelEnv step (ring scenario)",
         "",
@@ -386,15 +393,16 @@ def _run(args: argparse.Namespace, command: str) -> None:
         "| --- | --- | --- | --- |",
     ]
     for N in AGENTS:
-        for mode in ("velocity", "force"):
-            r = parallel_env_rate(N, mode, budget)
+        for mode in MODES:
+            r = measured[(N, mode)]
             if N == 2:
                 parallel_n2.append(r)
             ratio = f"{r / mpe:.2f}x" if mpe else "mpe2 not installed"
             lines.append(f"| {N} | {mode} | {r:,.0f} | {ratio} |")
     lines += [
         "",
-        f"MPE2 simple_spread, one env: {mpe:,.0f} env-steps/s."
+        f"MPE2 simple_spread, one env: {mpe:,.0f} env-steps/s, timed interleaved with the"
+        " six ParallelEnv figures (a window of each per round)."
         if mpe
         else "MPE2 not installed (`pip install mpe2`): no peer figure.",
         "",
