@@ -381,9 +381,9 @@ def _run(args: argparse.Namespace, command: str) -> None:
     vec_4096_4 = floor_4096_4 = vmas_4096_4 = None
     share = None
     steppers = {(N, mode): parallel_env_stepper(N, mode) for N in AGENTS for mode in MODES}
-    peer = mpe2_stepper()
-    if peer is not None:
-        steppers["mpe2"] = peer
+    mpe2 = mpe2_stepper()
+    if mpe2 is not None:
+        steppers["mpe2"] = mpe2
     measured = rates(steppers, budget)  # interleaved, as the batched rows below
     mpe = measured.get("mpe2")
     lines += [
