@@ -44,6 +44,8 @@ import math
 
 import numpy as np
 from numba import njit, prange
+from numba.core import types
+from numba.extending import intrinsic
 
 from calt_env.physics import threads
 
@@ -66,6 +68,24 @@ def jit(**options):
     """numba's njit with the error model above: the decorator of every kernel here and in
     task_kernel.py (options: cache, inline, parallel)."""
     return njit(error_model="numpy", **options)
+
+
+@intrinsic
+def fma(typingctx, a, b, c):
+    """a * b + c rounded once (LLVM's llvm.fma: one fused multiply-add instruction on a CPU
+    that has it, a correctly rounded library call on one that does not), for float64 a, b, c.
+    Written out where it pays, never left to the compiler: numba's fastmath "contract" lets
+    LLVM fuse per compilation context, so two kernels inlining the same function stopped
+    agreeing bit for bit (docs/architecture.md); an explicit fma rounds the same everywhere."""
+    if not all(isinstance(x, types.Float) for x in (a, b, c)):
+        return None
+    signature = types.float64(types.float64, types.float64, types.float64)
+
+    def codegen(context, builder, sig, args):
+        x, y, z = (context.cast(builder, v, t, types.float64) for v, t in zip(args, sig.args))
+        return builder.fma(x, y, z)
+
+    return signature, codegen
 
 
 CONDITION_CAP = 1e16  # as manipulator.CONDITION_CAP
@@ -783,8 +803,8 @@ def _turn_angle(sd, cd, Y, X):
     multiple of (cd, sd). With tau = tan(delta / 2) = sd / (1 + cd): 1 - cos = sd tau (no
     cancellation), and where |tau| <= 1/8 (|delta| <= 0.249) delta = 2 atan(tau) by its
     series through tau^17 (the first term left out below 3e-18 relative), which costs
-    nine multiply-adds where atan2 costs a libm call; atan2(Y, X) beyond, and 1 - cd where
-    cd <= 0."""
+    nine fused multiply-adds (`fma`) where atan2 costs a libm call; atan2(Y, X) beyond,
+    and 1 - cd where cd <= 0."""
     delta, omc = 0.0, 1.0 - cd
     if cd > 0.0:
         tau = sd / (1.0 + cd)
@@ -793,7 +813,7 @@ def _turn_angle(sd, cd, Y, X):
             z = tau * tau
             series = 1.0 / 17.0  # atan(tau) = tau (1 - z / 3 + z^2 / 5 - ...), z = tau^2
             for k in range(7, -1, -1):  # unrolled by LLVM: Horner from z^7 down
-                series = (-1.0 if k % 2 else 1.0) / (2 * k + 1) + z * series
+                series = fma(z, series, (-1.0 if k % 2 else 1.0) / (2 * k + 1))
             delta = 2.0 * (tau * series)
         else:
             delta = math.atan2(Y, X)
@@ -928,16 +948,17 @@ def _rk4_stage(w, r, stage, sub, lay, limit2, thr, md, h):
 def _sin_versine(delta):
     """(sin(delta), 1 - cos(delta)) for the angle's turn delta (rad) within a step: Taylor
     polynomials for |delta| <= 1/4 (through delta^11 and delta^12, the first terms left out
-    below 2e-17 relative), which cost a dozen multiply-adds where libm's sine and cosine
-    cost two calls; libm beyond, 1 - cos as sin^2 / (1 + cos) while cos > 0 (no
-    cancellation)."""
+    below 2e-17 relative), which cost a dozen fused multiply-adds (`fma`) where libm's
+    sine and cosine cost two calls; libm beyond, 1 - cos as sin^2 / (1 + cos) while
+    cos > 0 (no cancellation)."""
     if abs(delta) <= 0.25:
         z = delta * delta
-        sd = delta + delta * z * (
-            -1.0 / 6.0 + z * (1.0 / 120.0 + z * (-1.0 / 5040.0 + z * (
-                1.0 / 362880.0 + z * (-1.0 / 39916800.0)))))  # fmt: skip
-        omc = z * (0.5 + z * (-1.0 / 24.0 + z * (1.0 / 720.0 + z * (-1.0 / 40320.0 + z * (
-            1.0 / 3628800.0 + z * (-1.0 / 479001600.0))))))  # fmt: skip
+        s = fma(z, fma(z, fma(z, fma(z, -1.0 / 39916800.0, 1.0 / 362880.0), -1.0 / 5040.0),
+                       1.0 / 120.0), -1.0 / 6.0)  # fmt: skip
+        sd = fma(delta * z, s, delta)
+        c = fma(z, fma(z, fma(z, fma(z, -1.0 / 479001600.0, 1.0 / 3628800.0), -1.0 / 40320.0),
+                       1.0 / 720.0), -1.0 / 24.0)  # fmt: skip
+        omc = z * fma(z, c, 0.5)
     else:
         sd, cd = math.sin(delta), math.cos(delta)
         omc = sd * sd / (1.0 + cd) if cd > 0.0 else 1.0 - cd
