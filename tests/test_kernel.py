@@ -422,3 +422,55 @@ def test_closed_form_damped_rates_match_the_svd(threshold, damping):
     assert across.mean() > 0.05 and one_side.mean() > 0.05
     scale = np.abs(want).max(axis=1, keepdims=True)
     assert np.all(np.abs(got - want) <= 1e-10 * scale), np.abs(got - want).max()
+
+
+# ------------------------------------------------------------------------------------------
+# The elementary functions the kernels write out themselves
+# ------------------------------------------------------------------------------------------
+def test_fma_rounds_once():
+    """kernel.fma is a fused multiply-add: 0.1 * 10 rounds to exactly 1.0, so an unfused
+    multiply then add gives 0, where the single rounding keeps the product's error."""
+    from numba import njit
+
+    fused = njit(lambda a, b, c: kernel.fma(a, b, c))
+    assert 0.1 * 10.0 - 1.0 == 0.0
+    assert fused(0.1, 10.0, -1.0) == 2.0**-54  # 0.1 is 1/10 + 2^-54 / 10: the product's excess
+    assert fused(2.0, 3.0, 1.0) == 7.0
+
+
+def _ulps(value: np.ndarray, exact: np.ndarray) -> float:
+    """Largest |value - exact| in units of the last place of exact."""
+    return float(np.max(np.abs(value - exact) / np.spacing(np.abs(exact))))
+
+
+def test_polynomial_turns_are_within_their_ulps():
+    """The sine and versine of an RK4 stage's turn (polynomials for |delta| <= 1/4, libm
+    beyond) and the turn angle of the exact step with its 1 - cos (the atan series for
+    |delta| <= 0.249, atan2 beyond), on both sides of each switch, against mpmath at 40
+    digits: within 1 ulp (sine), 2 (versine, angle) and 3 (the angle's 1 - cos, which
+    inherits the angle's rounding)."""
+    from numba import njit
+
+    mpmath = pytest.importorskip("mpmath")
+    mpmath.mp.dps = 40
+
+    @njit
+    def turns(deltas):
+        out = np.empty((deltas.size, 4))
+        for i in range(deltas.size):
+            d = deltas[i]
+            out[i, 0], out[i, 1] = kernel._sin_versine(d)
+            sd, cd = np.sin(d), np.cos(d)
+            out[i, 2], out[i, 3] = kernel._turn_angle(sd, cd, 3.0 * sd, 3.0 * cd)
+        return out
+
+    deltas = np.concatenate([np.linspace(-0.6, 0.6, 4801), [1e-9, -3e-5, 0.2499, 0.2501]])
+    deltas = deltas[deltas != 0.0]
+    out = turns(deltas)
+    exact = [mpmath.mpf(float(d)) for d in deltas]
+    # the turn the exact step sees: the angle of the rounded (sin, cos) it is given
+    turned = [mpmath.atan2(mpmath.mpf(np.sin(d)), mpmath.mpf(np.cos(d))) for d in deltas]
+    assert _ulps(out[:, 0], np.array([float(mpmath.sin(d)) for d in exact])) <= 1.0
+    assert _ulps(out[:, 1], np.array([float(1 - mpmath.cos(d)) for d in exact])) <= 2.0
+    assert _ulps(out[:, 2], np.array([float(a) for a in turned])) <= 2.0
+    assert _ulps(out[:, 3], np.array([float(1 - mpmath.cos(a)) for a in turned])) <= 3.0
