@@ -18,6 +18,7 @@ import numpy as np
 from calt_env import task_kernel
 from calt_env.checks import integer
 from calt_env.config import TransportConfig
+from calt_env.physics import kernel
 from calt_env.sim import TransportSim
 from calt_env.task import MAX_STEPS, TransportTask
 
@@ -38,10 +39,11 @@ class BatchStep:
 _announced = False
 
 
-def kernel_ready() -> bool:
-    """Whether the step kernel is compiled in this process or in numba's on-disk cache (True
+def kernel_ready(coordinates=(0, 1, 5)) -> bool:
+    """Whether the step kernel for these coordinates is compiled in this process, or numba's
+    on-disk cache holds step kernels (of some layout: its index is one file for all; True
     when numba's internals cannot tell: then nothing is announced)."""
-    dispatcher = task_kernel._step_serial
+    dispatcher = task_kernel.kernels(kernel.layout_code(coordinates))[1]
     if dispatcher.signatures:
         return True
     try:
@@ -50,7 +52,7 @@ def kernel_ready() -> bool:
         return True
 
 
-def announce_first_compile(stream=None) -> bool:
+def announce_first_compile(stream=None, coordinates=(0, 1, 5)) -> bool:
     """Print one line to stderr (once per process) when the step kernel is not compiled yet,
     so that the first use's compile (tens of seconds) is not a silent wait. Returns whether
     it printed."""
@@ -58,7 +60,7 @@ def announce_first_compile(stream=None) -> bool:
     if _announced:
         return False
     _announced = True
-    if kernel_ready():
+    if kernel_ready(coordinates):
         return False
     print(
         "calt_env: compiling the simulation kernels on first use (about 30 s of CPU, once; "
@@ -73,8 +75,10 @@ class TransportBatch:
     """B environments of one task, with the Generator that seeds them."""
 
     def __init__(self, config: TransportConfig, n_envs: int = 1) -> None:
-        announce_first_compile()
+        announce_first_compile(coordinates=config.coordinates)
         self.config = config
+        # the step kernel compiled for these coordinates (physics/kernel.py, RUNTIME_LAYOUT)
+        self._layout_code = kernel.layout_code(config.coordinates)
         self.sim = TransportSim(config, n_envs=n_envs)
         self.task = TransportTask(config)
         self.spec = self.task.spec
@@ -162,6 +166,7 @@ class TransportBatch:
             extra,
             self.task.kernel_arguments,
             (obs, reward, reason),
+            self._layout_code,
         )
         sim.set_desired_velocity(v_d_next)
         truncated = reason == MAX_STEPS

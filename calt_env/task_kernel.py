@@ -217,13 +217,14 @@ _PHYSICS_SOURCE = _source_key(kernel)
 # them, whose cache key holds the physics source (_PHYSICS_SOURCE).
 @kernel.jit(cache=False)
 def _step_range(start, stop, action, scale, clipped, command, physics, state, derived, extra,
-                task, out):  # fmt: skip
-    """The task step of the environments start..stop - 1 (the arguments as in `step`): one
-    function, with the physics step of the range and everything it calls inlined (a call
-    passing these tuples costs more than some of the work)."""
+                task, out, layout):  # fmt: skip
+    """The task step of the environments start..stop - 1 (the arguments as in `step`;
+    layout: the literal layout code the step kernel was made for): one function, with the
+    physics step of the range and everything it calls inlined (a call passing these tuples
+    costs more than some of the work)."""
     for b in range(start, stop):
         _command_env(b, action, scale, clipped, command, derived, extra)
-    kernel.step_range_inline(start, stop, state, command, physics, derived)
+    kernel.step_range_inline(start, stop, state, command, physics, derived, layout)
     for b in range(start, stop):
         _after_physics(b, clipped, state, derived, extra, task, out)
 
@@ -260,29 +261,42 @@ def _after_physics(b, clipped, state, derived, extra, task, out):
     )  # fmt: skip
 
 
-def _make_step(parallel: bool):
-    """The step kernel, compiled with or without threads over environments."""
+def _make_step(parallel: bool, layout_code: int):
+    """The step kernel for coordinates of the layout code `layout_code` (kernel.layout_code),
+    compiled with or without threads over environments. The code is a closure cell: numba
+    types it as a literal, so the kernel is compiled for that layout, and keys its cache on
+    it."""
     physics_source = _PHYSICS_SOURCE
 
     @kernel.jit(cache=True, parallel=parallel)
     def step_envs(action, scale, clipped, command, physics, state, derived, extra, task, out):
         if parallel or physics_source == 0:  # closure cells: part of numba's cache key
             pass
+        layout = layout_code
         B = action.shape[0]
         for c in prange((B + kernel.CHUNK - 1) // kernel.CHUNK):
             _step_range(
                 c * kernel.CHUNK, min(B, (c + 1) * kernel.CHUNK), action, scale, clipped,
-                command, physics, state, derived, extra, task, out,
+                command, physics, state, derived, extra, task, out, layout,
             )  # fmt: skip
 
     return step_envs
 
 
-_step_parallel = _make_step(True)
-_step_serial = _make_step(False)
+_KERNELS: dict[int, tuple] = {}
 
 
-def step(action, scale, clipped, command, physics, state, derived, extra, task, out) -> None:
+def kernels(layout_code: int) -> tuple:
+    """(threaded, serial) step kernels for the layout code (kernel.layout_code), made on
+    first use of the code (compiled, or loaded from numba's cache, at their first call)."""
+    if layout_code not in _KERNELS:
+        _KERNELS[layout_code] = (_make_step(True, layout_code), _make_step(False, layout_code))
+    return _KERNELS[layout_code]
+
+
+def step(
+    action, scale, clipped, command, physics, state, derived, extra, task, out, layout_code
+) -> None:
     """One task step of every environment, in place. The caller has checked that the action
     is finite (all_finite), before anything else could change or draw.
 
@@ -299,13 +313,16 @@ def step(action, scale, clipped, command, physics, state, derived, extra, task, 
             payload, agent, squeeze, action, termination penalty, max_step_cost, limits (3,):
             max_deformation m, max_roll rad, min_separation m, has_noise);
     out = (obs (B, N, obs_dim) float32, reward (B, N), reason (B,) int64: MAX_STEPS when
-           the episode reached max_steps without terminating).
+           the episode reached max_steps without terminating);
+    layout_code = kernel.layout_code(the physics' coordinates): which kernel runs (one
+    compiled for another layout would move the wrong coordinates).
     """
+    threaded, serial = kernels(layout_code)
     args = (action, scale, clipped, command, physics, state, derived, extra, task, out)
     if kernel.use_threads(action.shape[0], action.shape[1]):
-        threads.call(_step_parallel, _step_serial, *args)
+        threads.call(threaded, serial, *args)
     else:
-        _step_serial(*args)
+        serial(*args)
 
 
 @kernel.jit(cache=True)

@@ -128,7 +128,7 @@ def test_writable_file_and_command_line(tmp_path):
 def test_first_compile_notice(monkeypatch):
     stream = io.StringIO()
     monkeypatch.setattr(batch_module, "_announced", False)
-    monkeypatch.setattr(batch_module, "kernel_ready", lambda: False)
+    monkeypatch.setattr(batch_module, "kernel_ready", lambda coordinates: False)
     assert batch_module.announce_first_compile(stream)
     assert "compiling" in stream.getvalue()
     assert not batch_module.announce_first_compile(stream)  # once per process

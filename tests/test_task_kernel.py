@@ -31,6 +31,9 @@ CASES = {
     "force-failure": dict(
         scenario="paper-5.1", action_mode="force", failure_agent=1, failure_time=0.05
     ),
+    # another compile-time layout than (0, 1, 5)'s: the angle first, positions z then x (the
+    # fused kernel is compiled for it, the oracle's TransportSim.step reads it at run time)
+    "ring-pitch-layout": dict(scenario="ring", n_agents=3, inverse_coordinates=(4, 2, 0)),
 }
 
 
@@ -216,3 +219,28 @@ def test_all_finite_on_other_dtypes_and_layouts():
     assert all_finite(strided)
     strided[3, 1] = np.nan
     assert not all_finite(strided)
+
+
+def test_layout_codes_decode_to_the_runtime_layout():
+    """kernel.layout_code packs every choice of two positions and one angle into the code
+    the step kernel is compiled for, and _layout_of decodes it to what _layout reads from
+    the coordinates at run time; other coordinates get RUNTIME_LAYOUT."""
+    from itertools import permutations
+
+    from numba import njit
+
+    @njit
+    def both(code, coords):
+        return kernel._layout_of(code, coords), kernel._layout(coords)
+
+    assert kernel.layout_code((0, 1, 5)) == 0 + 3 * 1 + 9 * 5
+    codes = set()
+    for coords in permutations(range(8), 3):
+        code = kernel.layout_code(coords)
+        if kernel.closed_form_family(coords) != kernel.TWO_POSITIONS_ONE_ANGLE:
+            assert code == kernel.RUNTIME_LAYOUT, coords
+            continue
+        decoded, runtime = both(code, np.array(coords, dtype=np.int64))
+        assert decoded == runtime, coords
+        codes.add(code)
+    assert len(codes) == 6 * 5  # ordered position pairs x angles

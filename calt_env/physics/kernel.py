@@ -610,6 +610,32 @@ def _layout(coords):
     return pa, pb, 3 - pa - pb, j
 
 
+# A layout known when the kernel is compiled: (pa, pb, kk, j) as pa + 3 pb + 9 j (layout_code),
+# passed down from a closure constant of the task kernel, which numba types as a literal, so
+# that each kernel is compiled for one layout and LLVM folds every _pick and _with of it away
+# (1.07-1.14x per step, paired, bit-identical). RUNTIME_LAYOUT: read from coords instead.
+RUNTIME_LAYOUT = -1
+
+
+def layout_code(coordinates) -> int:
+    """The compile-time layout of coordinates with two positions and one angle (see
+    RUNTIME_LAYOUT); RUNTIME_LAYOUT for any other coordinates, whose paths do not use it."""
+    if closed_form_family(coordinates) != TWO_POSITIONS_ONE_ANGLE:
+        return RUNTIME_LAYOUT
+    positions = [c for c in coordinates if c < 3]
+    angle = next(c for c in coordinates if c >= 3)
+    return positions[0] + 3 * positions[1] + 9 * angle
+
+
+@jit(cache=True, inline="always")
+def _layout_of(layout, coords):
+    """(pa, pb, kk, j) from the layout code, or from coords for RUNTIME_LAYOUT."""
+    if layout == RUNTIME_LAYOUT:
+        return _layout(coords)
+    pa, pb = layout % 3, (layout // 3) % 3
+    return pa, pb, 3 - pa - pb, layout // 9
+
+
 @jit(cache=True)
 def _pick(v, i):
     """v[i] of a 3-tuple for a runtime index, by selects."""
@@ -1148,7 +1174,7 @@ def _payload_rk4(b, xc, vc, command, own, r0, offsets, stiffness, mass, gravity,
 
 
 @jit(cache=True, inline="always")
-def _angle_range(start, stop, state, command, physics, derived, write):
+def _angle_range(start, stop, state, command, physics, derived, write, layout):
     """advance_env for TWO_POSITIONS_ONE_ANGLE at the velocity level, for the environments
     start..stop - 1, and where `write` observe_env too, from the poses the step computed:
     each agent in closed form where `family` admits it and it holds (_exact_angle), else on
@@ -1168,7 +1194,7 @@ def _angle_range(start, stop, state, command, physics, derived, write):
     )
     work, family, path_counts = physics[15], physics[17], physics[18]
     N = q.shape[1]
-    lay = _layout(coords)
+    lay = _layout_of(layout, coords)
     pa, pb, j = lay[0], lay[1], lay[3]
     limit2 = (1.1 * thr) ** 2
     dt = h * n_substeps
@@ -1241,7 +1267,7 @@ def _angle_advance(start, stop, state, command, physics):
     """_angle_range without observing: `derived` is a stand-in of the right types (numba
     compiles one signature), never touched with write=False."""
     q, xc = state[0], state[1]
-    _angle_range(start, stop, state, command, physics, (q, q, q, q, q, xc), False)
+    _angle_range(start, stop, state, command, physics, (q, q, q, q, q, xc), False, RUNTIME_LAYOUT)
 
 
 @jit(cache=True, inline="always")
@@ -1753,13 +1779,14 @@ def advance_range(start, stop, state, command, physics):
 
 
 @jit(cache=True, inline="always")
-def step_range_inline(start, stop, state, command, physics, derived):
+def step_range_inline(start, stop, state, command, physics, derived, layout):
     """advance_env then observe_env for the environments start..stop - 1: the simulation's
     step (for TWO_POSITIONS_ONE_ANGLE in one pass, observing from the kinematics the step
-    computed). Inlined into its caller, which must not be a prange body (numba's gufunc
-    builder rejects the tuples it would hoist): call step_range there."""
+    computed), for the layout code `layout` (layout_code, a literal where the caller's is,
+    or RUNTIME_LAYOUT). Inlined into its caller, which must not be a prange body (numba's
+    gufunc builder rejects the tuples it would hoist): call step_range there."""
     if physics[16] == TWO_POSITIONS_ONE_ANGLE:
-        _angle_range(start, stop, state, command, physics, derived, True)
+        _angle_range(start, stop, state, command, physics, derived, True, layout)
         return
     for b in range(start, stop):
         advance_env(b, state, command, physics)
@@ -1769,7 +1796,7 @@ def step_range_inline(start, stop, state, command, physics, derived):
 @jit(cache=True)
 def step_range(start, stop, state, command, physics, derived):
     """step_range_inline as a function of its own."""
-    step_range_inline(start, stop, state, command, physics, derived)
+    step_range_inline(start, stop, state, command, physics, derived, RUNTIME_LAYOUT)
 
 
 def _make_loops(parallel: bool):
