@@ -613,7 +613,7 @@ def _layout(coords):
 # A layout known when the kernel is compiled: (pa, pb, kk, j) as pa + 3 pb + 9 j (layout_code),
 # passed down from a closure constant of the task kernel, which numba types as a literal, so
 # that each kernel is compiled for one layout and LLVM folds every _pick and _with of it away
-# (1.07-1.14x per step, paired, bit-identical). RUNTIME_LAYOUT: read from coords instead.
+# (1.04-1.12x per step, paired, bit-identical). RUNTIME_LAYOUT: read from coords instead.
 RUNTIME_LAYOUT = -1
 
 
