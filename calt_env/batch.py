@@ -39,7 +39,7 @@ class BatchStep:
 _announced = False
 
 
-def kernel_ready(coordinates=(0, 1, 5)) -> bool:
+def kernel_ready(coordinates) -> bool:
     """Whether the step kernel for these coordinates is compiled in this process, or numba's
     on-disk cache holds step kernels (of some layout: its index is one file for all; True
     when numba's internals cannot tell: then nothing is announced)."""
@@ -52,10 +52,10 @@ def kernel_ready(coordinates=(0, 1, 5)) -> bool:
         return True
 
 
-def announce_first_compile(stream=None, coordinates=(0, 1, 5)) -> bool:
-    """Print one line to stderr (once per process) when the step kernel is not compiled yet,
-    so that the first use's compile (tens of seconds) is not a silent wait. Returns whether
-    it printed."""
+def announce_first_compile(coordinates, stream=None) -> bool:
+    """Print one line to stderr (once per process) when the step kernel for these
+    coordinates (TransportConfig.coordinates) is not compiled yet, so that the first use's
+    compile (tens of seconds) is not a silent wait. Returns whether it printed."""
     global _announced
     if _announced:
         return False
@@ -75,7 +75,7 @@ class TransportBatch:
     """B environments of one task, with the Generator that seeds them."""
 
     def __init__(self, config: TransportConfig, n_envs: int = 1) -> None:
-        announce_first_compile(coordinates=config.coordinates)
+        announce_first_compile(config.coordinates)
         self.config = config
         # the step kernel compiled for these coordinates (physics/kernel.py, RUNTIME_LAYOUT)
         self._layout_code = kernel.layout_code(config.coordinates)

@@ -81,9 +81,8 @@ def fma(typingctx, a, b, c):
         return None
     signature = types.float64(types.float64, types.float64, types.float64)
 
-    def codegen(context, builder, sig, args):
-        x, y, z = (context.cast(builder, v, t, types.float64) for v, t in zip(args, sig.args))
-        return builder.fma(x, y, z)
+    def codegen(context, builder, sig, args):  # numba has cast the arguments to float64
+        return builder.fma(*args)
 
     return signature, codegen
 
@@ -622,9 +621,8 @@ def layout_code(coordinates) -> int:
     RUNTIME_LAYOUT); RUNTIME_LAYOUT for any other coordinates, whose paths do not use it."""
     if closed_form_family(coordinates) != TWO_POSITIONS_ONE_ANGLE:
         return RUNTIME_LAYOUT
-    positions = [c for c in coordinates if c < 3]
-    angle = next(c for c in coordinates if c >= 3)
-    return positions[0] + 3 * positions[1] + 9 * angle
+    pa, pb, _, j = _layout(np.asarray(coordinates, dtype=np.int64))
+    return int(pa + 3 * pb + 9 * j)
 
 
 @jit(cache=True, inline="always")
