@@ -193,6 +193,23 @@ def test_advance_and_observe_match_numpy(coords, force, contact, arm):
         assert n_near > 0  # the damped branch was exercised
 
 
+def test_rk4_turns_beyond_the_series_match_numpy():
+    """The RK4 groups take libm's sine and versine for a stage's turn beyond
+    kernel.SERIES_TURN (a second loop after the vectorized polynomials): with long
+    sub-steps and fast commands some agents turn that far within a step and others do not,
+    and both move as the numpy oracle's RK4."""
+    rng = np.random.default_rng(11)
+    h, n_substeps = 0.05, 2
+    state, command, p = make_case(rng, 64, 4, (0, 1, 5), False, "linear", "ring", near=True)
+    command = command * 5.0
+    got = kernel_advance(state, command, p, h, n_substeps, False)
+    ref = numpy_advance(state, command, p, h, n_substeps, False)
+    for name, a, b in zip(("q", "xc", "vc"), got, ref):
+        assert_close(a, b, tol=1e-9, what=name)
+    turn = np.abs(ref[0][..., 5] - state[0][..., 5])
+    assert 0 < np.sum(turn > 2 * kernel.SERIES_TURN) and np.sum(turn < kernel.SERIES_TURN) > 0
+
+
 def test_velocity_projection_changes_vee():
     """The force-mode projection is exercised: near singular, J_s J_s^+ vee != vee."""
     rng = np.random.default_rng(5)
@@ -395,11 +412,9 @@ def test_closed_form_damped_rates_match_the_svd(threshold, damping):
     off to exactly on the singularity, with both small eigenvalues below, across and above
     the threshold (threshold 1.5: the eigenvalue 1 is damped too), and columns without a
     position component (the diagonal case)."""
-    import numba
-
     from calt_env.physics.manipulator import _damped_rates
 
-    @numba.njit
+    @kernel.jit()  # the kernels' error model: the cases not taken may divide by zero
     def damped(c, v):
         return kernel._angle_rates(c[0], c[1], c[2], v[0], v[1], v[2], True, threshold, damping)
 

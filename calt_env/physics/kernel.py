@@ -423,10 +423,10 @@ LINE_ON, LINE_NEW = 3, 4
 _LANE = 4
 # An RK4 agent's columns from _LANE: its end-effector x0 (m) and angle column c0 at the
 # start, d0 = n x c0 (n the angle's axis), the command (u_pa, u_pb, u_k) (m/s), the start
-# coordinates (a0, b0, theta0), and the RK4 sub-step's y, stage state s and k1 + 2 k2 + 2 k3 +
-# k4 (3 each, in the order pa, pb, angle).
-_X0, _C0, _D0, _U, _Q0, _Y, _S, _K = 4, 7, 10, 13, 16, 19, 22, 25
-_ANCHOR = 28
+# coordinates (a0, b0, theta0), and its coordinates y (3 each, the last three in the order
+# pa, pb, angle): y is the start until _rk4_lanes leaves the RK4's result there.
+_X0, _C0, _D0, _U, _Q0, _Y = 4, 7, 10, 13, 16, 19
+_ANCHOR = 22
 # `work` (B, N, _CACHED) of physics keeps, from one step to the next, the five angles q[3:8]
 # an agent's last step ended at and their trigonometry (_trig), so that the next step starts
 # without a sine or cosine of the four angles it does not move. NaN angles (a new array)
@@ -653,20 +653,36 @@ def _angle_near(ca, cb, ck, limit2):
 
 @jit(cache=True, inline="always")
 def _angle_rates(ca, cb, ck, va, vb, vk, near, thr, md):
-    """(r_a, r_b, r_j) = J_s^+ v for J_s = [e_pa, e_pb, c] and v = (v_pa, v_pb, v_k): J_s^-1 v,
-    or where `near` the damped least-squares rates of `_damped`, f(A) J_s^T v for
-    A = J_s^T J_s and the damped gain f of `_damped_gain`, in closed form (1 square root
-    and 5 divisions, against a Jacobi iteration's dozens).
+    """(r_a, r_b, r_j) = J_s^+ v for J_s = [e_pa, e_pb, c] and v = (v_pa, v_pb, v_k): J_s^-1 v
+    (`_inverse_rates`), or where `near` the damped least-squares rates (`_damped_rates`)."""
+    if not near:
+        return _inverse_rates(ca, cb, ck, va, vb, vk)
+    return _damped_rates(ca, cb, ck, va, vb, vk, thr, md)
+
+
+@jit(cache=True, inline="always")
+def _inverse_rates(ca, cb, ck, va, vb, vk):
+    """J_s^-1 v for J_s = [e_pa, e_pb, c]: c_k r_j = v_k, and the positions take up the
+    rest."""
+    r_j = vk / ck
+    return va - ca * r_j, vb - cb * r_j, r_j
+
+
+@jit(cache=True, inline="always")
+def _damped_rates(ca, cb, ck, va, vb, vk, thr, md):
+    """The damped least-squares rates of `_damped` for J_s = [e_pa, e_pb, c]: f(A) J_s^T v
+    for A = J_s^T J_s and the damped gain f of `_damped_gain`, in closed form (1 square root
+    and 6 divisions, against a Jacobi iteration's dozens).
 
     A = [[1, 0, ca], [0, 1, cb], [ca, cb, gamma]], gamma = |c|^2, has the eigenvalue 1 on
     e = (cb, -ca, 0) and, on the plane orthogonal to e, the eigenvalues lam1 <= lam2 of
     trace 1 + gamma and product det A = ck^2 (taken as ck^2 / lam2: no cancellation near the
     singularity, where lam1 -> 0). On that plane f(A) = f(lam1) + f[lam1, lam2] (A - lam1)
     (Sylvester), with the divided difference f[lam1, lam2] in a form free of cancellation
-    for each side of the threshold the two eigenvalues lie on (`_gain_slope`)."""
-    if not near:
-        r_j = vk / ck
-        return va - ca * r_j, vb - cb * r_j, r_j
+    for each side of the threshold the two eigenvalues lie on (`_gain_slope`).
+
+    Without a branch (each case is computed and the right one selected), so that a loop of
+    it over agents vectorizes (`_rk4_lanes`)."""
     p = ca * va + cb * vb
     g_j = p + ck * vk  # J_s^T v = (va, vb, g_j)
     rho2 = ca * ca + cb * cb
@@ -674,8 +690,6 @@ def _angle_rates(ca, cb, ck, va, vb, vk, near, thr, md):
     md2, thr2 = md * md, thr * thr
     inv_thr2 = 1.0 / thr2
     f_e = _damped_gain(1.0, inv_thr2, md2)
-    if not rho2 > _TINY:  # c (almost) off the positions: A = diag(1, 1, gamma)
-        return f_e * va, f_e * vb, _damped_gain(gamma, inv_thr2, md2) * g_j
     disc = math.sqrt((gamma - 1.0) ** 2 + 4.0 * rho2)  # lam2 - lam1, >= 2 |(ca, cb)|
     lam2 = 0.5 * ((1.0 + gamma) + disc)
     lam1 = ck * ck / lam2
@@ -684,30 +698,32 @@ def _angle_rates(ca, cb, ck, va, vb, vk, near, thr, md):
     q = (cb * va - ca * vb) / rho2  # J_s^T v = q e + h, h on the plane of lam1, lam2
     h_a, h_b = va - q * cb, vb + q * ca
     # f(A) h = f1 h + slope (A h - lam1 h); ca h_a + cb h_b = p, as e is orthogonal to (ca, cb)
+    r_a = f_e * q * cb + f1 * h_a + slope * ((1.0 - lam1) * h_a + ca * g_j)
+    r_b = -f_e * q * ca + f1 * h_b + slope * ((1.0 - lam1) * h_b + cb * g_j)
+    r_j = f1 * g_j + slope * (p + (gamma - lam1) * g_j)
+    apart = rho2 > _TINY  # else c (almost) off the positions: A = diag(1, 1, gamma)
     return (
-        f_e * q * cb + f1 * h_a + slope * ((1.0 - lam1) * h_a + ca * g_j),
-        -f_e * q * ca + f1 * h_b + slope * ((1.0 - lam1) * h_b + cb * g_j),
-        f1 * g_j + slope * (p + (gamma - lam1) * g_j),
+        r_a if apart else f_e * va,
+        r_b if apart else f_e * vb,
+        r_j if apart else _damped_gain(gamma, inv_thr2, md2) * g_j,
     )
 
 
-@jit(cache=True)
+@jit(cache=True, inline="always")
 def _gain_slope(lam1, lam2, disc, f1, f2, thr2, md2):
     """The divided difference (f2 - f1) / (lam2 - lam1) of the damped gain f of
     `_damped_gain` (f1 = f(lam1), f2 = f(lam2), lam2 - lam1 = disc > 0), without the
     cancellation of that quotient: f(s) = 1 / (k s + md2) below the threshold T = thr^2
     (k = 1 - md2 / T), 1 / s above (thr2 = T), so -k f1 f2 with both below, -f1 f2 with both above,
     and across T, where f is continuous, the two pieces' slopes weighted by the lengths
-    T - lam1 and lam2 - T."""
+    T - lam1 and lam2 - T. Selected, not branched (`_damped_rates`)."""
     k = 1.0 - md2 / thr2
-    if lam2 <= thr2:
-        return -k * f1 * f2
-    if lam1 >= thr2:
-        return -f1 * f2
-    return -((lam2 - thr2) * f2 + k * (thr2 - lam1) * f1) / (thr2 * disc)
+    across = -((lam2 - thr2) * f2 + k * (thr2 - lam1) * f1) / (thr2 * disc)
+    above = -f1 * f2 if lam1 >= thr2 else across
+    return -k * f1 * f2 if lam2 <= thr2 else above
 
 
-@jit(cache=True)
+@jit(cache=True, inline="always")
 def _damped_gain(eigenvalue, inv_thr2, md2):
     """1 / (sigma^2 + lambda^2) for the eigenvalue sigma^2 of J_s^T J_s, lambda^2 = md2 (1 -
     (sigma / threshold)^2) below the threshold, 0 above (`_gain`)."""
@@ -924,104 +940,162 @@ def _rk4_begin(own, n, qv, pose, u, geometry, lay):
 
 
 @jit(cache=True, inline="always")
-def _rk4_stage(w, r, stage, sub, lay, limit2, thr, md, h):
-    """RK4 stage `stage` of sub-step `sub` of the agent of scratch row w[r] (indexed, not
-    sliced: a view costs a reference count): q' = J_s^+ u at the stage state s, the velocity
-    level (no agent depends on the payload or on another). Moving the angle by delta turns
-    the end-effector about the angle's fixed axis n (Rodrigues): x = x0 + c0 sin(delta) +
-    (n x c0)(1 - cos(delta)) and c = c0 cos(delta) + (n x c0) sin(delta), the positions
-    adding their own shift, so a stage costs one sine and cosine and no kinematics. Writes
-    the stage's end-effector (m) from column _ANCHOR + 3 (4 sub + stage), where the payload's
-    RK4 stages meet it, adds the stage's rates into k, and sets the next stage state."""
-    pa, pb, kk, _ = lay
-    s0, s1, s2 = w[r, _S], w[r, _S + 1], w[r, _S + 2]
-    sd, omc = _sin_versine(s2 - w[r, _Q0 + 2])
-    cd = 1.0 - omc
-    x0 = (w[r, _X0], w[r, _X0 + 1], w[r, _X0 + 2])
-    c0 = (w[r, _C0], w[r, _C0 + 1], w[r, _C0 + 2])
-    d0 = (w[r, _D0], w[r, _D0 + 1], w[r, _D0 + 2])
-    turned = (
-        x0[0] + (c0[0] * sd + d0[0] * omc),
-        x0[1] + (c0[1] * sd + d0[1] * omc),
-        x0[2] + (c0[2] * sd + d0[2] * omc),
-    )
-    x = _with(
-        turned, pa, pb,
-        _pick(turned, pa) + (s0 - w[r, _Q0]), _pick(turned, pb) + (s1 - w[r, _Q0 + 1]),
-    )  # fmt: skip
-    o = _ANCHOR + 3 * (4 * sub + stage)
-    w[r, o], w[r, o + 1], w[r, o + 2] = x[0], x[1], x[2]
-    ca = _pick(c0, pa) * cd + _pick(d0, pa) * sd
-    cb = _pick(c0, pb) * cd + _pick(d0, pb) * sd
-    ck = _pick(c0, kk) * cd + _pick(d0, kk) * sd
-    near = _angle_near(ca, cb, ck, limit2)
-    rate = _angle_rates(ca, cb, ck, w[r, _U], w[r, _U + 1], w[r, _U + 2], near, thr, md)
-    k0, k1, k2 = 0.0, 0.0, 0.0
-    if stage > 0:
-        k0, k1, k2 = w[r, _K], w[r, _K + 1], w[r, _K + 2]
-    wt = 2.0 if stage == 1 or stage == 2 else 1.0
-    w[r, _K], w[r, _K + 1], w[r, _K + 2] = k0 + wt * rate[0], k1 + wt * rate[1], k2 + wt * rate[2]
-    if stage < 3:
-        step = 0.5 * h if stage < 2 else h
-        w[r, _S] = w[r, _Y] + step * rate[0]
-        w[r, _S + 1] = w[r, _Y + 1] + step * rate[1]
-        w[r, _S + 2] = w[r, _Y + 2] + step * rate[2]
+def _sin_versine(delta):
+    """(sin(delta), 1 - cos(delta)) for the angle's turn delta (rad) within a step: Taylor
+    polynomials for |delta| <= SERIES_TURN (`_sin_versine_series`), which cost a dozen fused
+    multiply-adds (`fma`) where libm's sine and cosine cost two calls; libm beyond
+    (`_sin_versine_libm`)."""
+    if abs(delta) <= SERIES_TURN:
+        return _sin_versine_series(delta)
+    return _sin_versine_libm(delta)
+
+
+SERIES_TURN = 0.25  # rad: where the polynomials of _sin_versine_series hold to round-off
 
 
 @jit(cache=True, inline="always")
-def _sin_versine(delta):
-    """(sin(delta), 1 - cos(delta)) for the angle's turn delta (rad) within a step: Taylor
-    polynomials for |delta| <= 1/4 (through delta^11 and delta^12, the first terms left out
-    below 2e-17 relative), which cost a dozen fused multiply-adds (`fma`) where libm's
-    sine and cosine cost two calls; libm beyond, 1 - cos as sin^2 / (1 + cos) while
-    cos > 0 (no cancellation)."""
-    if abs(delta) <= 0.25:
-        z = delta * delta
-        s = fma(z, fma(z, fma(z, fma(z, -1.0 / 39916800.0, 1.0 / 362880.0), -1.0 / 5040.0),
-                       1.0 / 120.0), -1.0 / 6.0)  # fmt: skip
-        sd = fma(delta * z, s, delta)
-        c = fma(z, fma(z, fma(z, fma(z, -1.0 / 479001600.0, 1.0 / 3628800.0), -1.0 / 40320.0),
-                       1.0 / 720.0), -1.0 / 24.0)  # fmt: skip
-        omc = z * fma(z, c, 0.5)
-    else:
-        sd, cd = math.sin(delta), math.cos(delta)
-        omc = sd * sd / (1.0 + cd) if cd > 0.0 else 1.0 - cd
-    return sd, omc
+def _sin_versine_series(delta):
+    """(sin(delta), 1 - cos(delta)) by their Taylor polynomials through delta^11 and
+    delta^12, for |delta| <= SERIES_TURN (the first terms left out are below 2e-17
+    relative there)."""
+    z = delta * delta
+    s = fma(z, fma(z, fma(z, fma(z, -1.0 / 39916800.0, 1.0 / 362880.0), -1.0 / 5040.0),
+                   1.0 / 120.0), -1.0 / 6.0)  # fmt: skip
+    c = fma(z, fma(z, fma(z, fma(z, -1.0 / 479001600.0, 1.0 / 3628800.0), -1.0 / 40320.0),
+                   1.0 / 720.0), -1.0 / 24.0)  # fmt: skip
+    return fma(delta * z, s, delta), z * fma(z, c, 0.5)
 
 
-# Agents per group of _rk4_lanes: enough chains to overlap (4 already gave 1.7x in a
-# microbenchmark), few enough that the group's scratch rows stay in L1 through its stages
-# (a group of every RK4 agent of a range, 256 rows of 0.4 kB at N = 4 and 2 sub-steps, made
-# propagator="rk4" 0.91x the one-agent-at-a-time loop).
-LANES = 8
+@jit(cache=True)
+def _sin_versine_libm(delta):
+    """(sin(delta), 1 - cos(delta)) by libm, 1 - cos as sin^2 / (1 + cos) while cos > 0 (no
+    cancellation)."""
+    sd, cd = math.sin(delta), math.cos(delta)
+    return sd, sd * sd / (1.0 + cd) if cd > 0.0 else 1.0 - cd
+
+
+# Agents per group of _rk4_lanes. The group's block (_BLOCK_ROWS x GROUP) stays in L1
+# through its stages (about 7 kB); a group of every RK4 agent of a range (up to 256 at
+# N = 4) would not.
+GROUP = 32
+# Rows of a group's block, one entry per agent and row (row-major, flat, so that every
+# row's offset is a constant: LLVM then sees that a stage's stores never overlap its
+# loads, and vectorizes without run-time checks): the stage state s, the sub-step's y and
+# k1 + 2 k2 + 2 k3 + k4, the start coordinates (a0, b0, theta0), end-effector x0 (m), angle
+# column c0 and d0 = n x c0, the command (u_pa, u_pb, u_k) (m/s), the stage's end-effector
+# (m), all in the order (pa, pb, k) of the layout; the sine and versine of the stage's turn.
+_BS, _BY, _BK, _BQ0, _BX0, _BC0, _BD0, _BU, _BX, _BSD, _BOMC = (
+    0, 3, 6, 9, 12, 15, 18, 21, 24, 27, 28
+)
+_BLOCK_ROWS = 29
 
 
 @jit(cache=True, inline="always")
 def _rk4_lanes(w, queue, count, lay, limit2, thr, md, h, n_substeps):
     """n_substeps classical RK4 steps of the chosen coordinates of the `count` agents that
-    _rk4_begin readied in the scratch rows w[queue[:count]], in groups of LANES agents taken
-    stage by stage together. The agents are independent, so the processor overlaps one
-    agent's stage (a chain of a sine, square roots and divisions) with the next one's, where
-    one agent alone would wait on each: 1.7x the rate of finishing one agent before the
-    next, measured here. The same operations in the same order as one agent alone: the same
-    result, bit for bit. Leaves the new coordinates (a, b, theta) in the agents' _Y
-    columns."""
+    _rk4_begin readied in the scratch rows w[queue[:count]], in groups of GROUP agents.
+    A group's state is copied into a block with an entry per agent in each row, and every
+    stage runs as loops over the group's agents without a branch (`_lane_turns`,
+    `_lane_stage`), which LLVM vectorizes: four agents per AVX2 instruction. The same
+    operations in the same order as one agent alone: the same result, bit for bit. Leaves
+    the new coordinates (a, b, theta) in the agents' _Y columns and their stage
+    end-effectors (world axes) from _ANCHOR."""
+    pa, pb, kk, _ = lay
     sixth = h / 6.0
-    for first in range(0, count, LANES):
-        last = min(first + LANES, count)
+    block = np.empty(_BLOCK_ROWS * GROUP)
+    for first in range(0, count, GROUP):
+        m = min(GROUP, count - first)
+        for i in range(m):
+            r = queue[first + i]
+            for k in range(3):
+                block[(_BY + k) * GROUP + i] = w[r, _Y + k]
+                block[(_BQ0 + k) * GROUP + i] = w[r, _Q0 + k]
+                block[(_BU + k) * GROUP + i] = w[r, _U + k]
+            for row, col in ((_BX0, _X0), (_BC0, _C0), (_BD0, _D0)):  # to the order pa, pb, k
+                block[row * GROUP + i] = w[r, col + pa]
+                block[(row + 1) * GROUP + i] = w[r, col + pb]
+                block[(row + 2) * GROUP + i] = w[r, col + kk]
         for sub in range(n_substeps):
-            for i in range(first, last):
-                r = queue[i]
-                for k in range(3):  # the sub-step's first stage state: y
-                    w[r, _S + k] = w[r, _Y + k]
+            for k in range(3):  # the sub-step's first stage state: y; k1 + ... from 0
+                for i in range(m):
+                    block[(_BS + k) * GROUP + i] = block[(_BY + k) * GROUP + i]
+                    block[(_BK + k) * GROUP + i] = 0.0
             for stage in range(4):
-                for i in range(first, last):
-                    _rk4_stage(w, queue[i], stage, sub, lay, limit2, thr, md, h)
-            for i in range(first, last):
-                r = queue[i]
-                w[r, _Y] = w[r, _Y] + sixth * w[r, _K]
-                w[r, _Y + 1] = w[r, _Y + 1] + sixth * w[r, _K + 1]
-                w[r, _Y + 2] = w[r, _Y + 2] + sixth * w[r, _K + 2]
+                _lane_turns(block, m)
+                _lane_stage(block, m, stage, limit2, thr, md, h)
+                o = _ANCHOR + 3 * (4 * sub + stage)
+                for i in range(m):
+                    r = queue[first + i]
+                    w[r, o + pa] = block[_BX * GROUP + i]
+                    w[r, o + pb] = block[(_BX + 1) * GROUP + i]
+                    w[r, o + kk] = block[(_BX + 2) * GROUP + i]
+            for k in range(3):
+                for i in range(m):
+                    y = (_BY + k) * GROUP + i
+                    block[y] = block[y] + sixth * block[(_BK + k) * GROUP + i]
+        for i in range(m):
+            r = queue[first + i]
+            for k in range(3):
+                w[r, _Y + k] = block[(_BY + k) * GROUP + i]
+
+
+@jit(cache=True, inline="always")
+def _lane_turns(block, m):
+    """The sine and versine of each of the m agents' turn delta = theta_s - theta0 at its
+    stage state (_sin_versine): the polynomials for all in a loop that vectorizes, then
+    libm for the few beyond SERIES_TURN."""
+    for i in range(m):
+        delta = block[(_BS + 2) * GROUP + i] - block[(_BQ0 + 2) * GROUP + i]
+        block[_BSD * GROUP + i], block[_BOMC * GROUP + i] = _sin_versine_series(delta)
+    for i in range(m):
+        delta = block[(_BS + 2) * GROUP + i] - block[(_BQ0 + 2) * GROUP + i]
+        if not abs(delta) <= SERIES_TURN:
+            block[_BSD * GROUP + i], block[_BOMC * GROUP + i] = _sin_versine_libm(delta)
+
+
+@jit(cache=True, inline="always")
+def _lane_stage(block, m, stage, limit2, thr, md, h):
+    """RK4 stage `stage` of the m agents of a block, their turns' sine and versine given
+    (_lane_turns): q' = J_s^+ u at the stage state s, the velocity level (no agent depends on
+    the payload or on another). Moving the angle by delta turns the end-effector about the
+    angle's fixed axis n (Rodrigues): x = x0 + c0 sin(delta) + (n x c0)(1 - cos(delta)) and
+    c = c0 cos(delta) + (n x c0) sin(delta), the positions adding their own shift, so a stage
+    costs no kinematics. Writes the stage's end-effector (m), where the payload's RK4 stage
+    meets it, adds the stage's rates into k, and sets the next stage state (unused after the
+    last stage). Both the inverse and the damped rates are computed and the one
+    `_angle_near` asks for is kept: no branch, so the loop vectorizes."""
+    wt = 2.0 if stage == 1 or stage == 2 else 1.0
+    step = 0.5 * h if stage < 2 else h
+    for i in range(m):
+        sd, omc = block[_BSD * GROUP + i], block[_BOMC * GROUP + i]
+        cd = 1.0 - omc
+        x0 = (block[_BX0 * GROUP + i], block[(_BX0 + 1) * GROUP + i],
+              block[(_BX0 + 2) * GROUP + i])  # fmt: skip
+        c0 = (block[_BC0 * GROUP + i], block[(_BC0 + 1) * GROUP + i],
+              block[(_BC0 + 2) * GROUP + i])  # fmt: skip
+        d0 = (block[_BD0 * GROUP + i], block[(_BD0 + 1) * GROUP + i],
+              block[(_BD0 + 2) * GROUP + i])  # fmt: skip
+        s0, s1 = block[_BS * GROUP + i], block[(_BS + 1) * GROUP + i]
+        block[_BX * GROUP + i] = (x0[0] + (c0[0] * sd + d0[0] * omc)) + (
+            s0 - block[_BQ0 * GROUP + i]
+        )
+        block[(_BX + 1) * GROUP + i] = (x0[1] + (c0[1] * sd + d0[1] * omc)) + (
+            s1 - block[(_BQ0 + 1) * GROUP + i]
+        )
+        block[(_BX + 2) * GROUP + i] = x0[2] + (c0[2] * sd + d0[2] * omc)
+        ca, cb, ck = c0[0] * cd + d0[0] * sd, c0[1] * cd + d0[1] * sd, c0[2] * cd + d0[2] * sd
+        va, vb = block[_BU * GROUP + i], block[(_BU + 1) * GROUP + i]
+        vk = block[(_BU + 2) * GROUP + i]
+        near = _angle_near(ca, cb, ck, limit2)
+        ia, ib, ij = _inverse_rates(ca, cb, ck, va, vb, vk)
+        da, db, dj = _damped_rates(ca, cb, ck, va, vb, vk, thr, md)
+        ra, rb, rj = (da, db, dj) if near else (ia, ib, ij)
+        block[_BK * GROUP + i] = block[_BK * GROUP + i] + wt * ra
+        block[(_BK + 1) * GROUP + i] = block[(_BK + 1) * GROUP + i] + wt * rb
+        block[(_BK + 2) * GROUP + i] = block[(_BK + 2) * GROUP + i] + wt * rj
+        block[_BS * GROUP + i] = block[_BY * GROUP + i] + step * ra
+        block[(_BS + 1) * GROUP + i] = block[(_BY + 1) * GROUP + i] + step * rb
+        block[(_BS + 2) * GROUP + i] = block[(_BY + 2) * GROUP + i] + step * rj
 
 
 @jit(cache=True, inline="always")
