@@ -207,7 +207,7 @@ def test_rk4_turns_beyond_the_series_match_numpy():
     for name, a, b in zip(("q", "xc", "vc"), got, ref):
         assert_close(a, b, tol=1e-9, what=name)
     turn = np.abs(ref[0][..., 5] - state[0][..., 5])
-    assert 0 < np.sum(turn > 2 * kernel.SERIES_TURN) and np.sum(turn < kernel.SERIES_TURN) > 0
+    assert np.any(turn > 2 * kernel.SERIES_TURN) and np.any(turn < kernel.SERIES_TURN)
 
 
 def test_velocity_projection_changes_vee():

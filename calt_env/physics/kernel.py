@@ -939,6 +939,9 @@ def _rk4_begin(own, n, qv, pose, u, geometry, lay):
     own[n, _Y], own[n, _Y + 1], own[n, _Y + 2] = qv[pa], qv[pb], qv[j]
 
 
+SERIES_TURN = 0.25  # rad: where the polynomials of _sin_versine_series hold to round-off
+
+
 @jit(cache=True, inline="always")
 def _sin_versine(delta):
     """(sin(delta), 1 - cos(delta)) for the angle's turn delta (rad) within a step: Taylor
@@ -948,9 +951,6 @@ def _sin_versine(delta):
     if abs(delta) <= SERIES_TURN:
         return _sin_versine_series(delta)
     return _sin_versine_libm(delta)
-
-
-SERIES_TURN = 0.25  # rad: where the polynomials of _sin_versine_series hold to round-off
 
 
 @jit(cache=True, inline="always")
@@ -984,9 +984,8 @@ GROUP = 32
 # k1 + 2 k2 + 2 k3 + k4, the start coordinates (a0, b0, theta0), end-effector x0 (m), angle
 # column c0 and d0 = n x c0, the command (u_pa, u_pb, u_k) (m/s), the stage's end-effector
 # (m), all in the order (pa, pb, k) of the layout; the sine and versine of the stage's turn.
-_BS, _BY, _BK, _BQ0, _BX0, _BC0, _BD0, _BU, _BX, _BSD, _BOMC = (
-    0, 3, 6, 9, 12, 15, 18, 21, 24, 27, 28
-)
+_BS, _BY, _BK, _BQ0, _BX0, _BC0, _BD0, _BU, _BX = 0, 3, 6, 9, 12, 15, 18, 21, 24
+_BSD, _BOMC = 27, 28
 _BLOCK_ROWS = 29
 
 
@@ -1042,15 +1041,15 @@ def _rk4_lanes(w, queue, count, lay, limit2, thr, md, h, n_substeps):
 @jit(cache=True, inline="always")
 def _lane_turns(block, m):
     """The sine and versine of each of the m agents' turn delta = theta_s - theta0 at its
-    stage state (_sin_versine): the polynomials for all in a loop that vectorizes, then
-    libm for the few beyond SERIES_TURN."""
+    stage state, as `_sin_versine` takes them: the polynomials for all in a loop that
+    vectorizes, then `_sin_versine` again (libm) for the few beyond SERIES_TURN."""
     for i in range(m):
         delta = block[(_BS + 2) * GROUP + i] - block[(_BQ0 + 2) * GROUP + i]
         block[_BSD * GROUP + i], block[_BOMC * GROUP + i] = _sin_versine_series(delta)
     for i in range(m):
         delta = block[(_BS + 2) * GROUP + i] - block[(_BQ0 + 2) * GROUP + i]
         if not abs(delta) <= SERIES_TURN:
-            block[_BSD * GROUP + i], block[_BOMC * GROUP + i] = _sin_versine_libm(delta)
+            block[_BSD * GROUP + i], block[_BOMC * GROUP + i] = _sin_versine(delta)
 
 
 @jit(cache=True, inline="always")
