@@ -51,10 +51,13 @@ from calt_env.physics import threads
 
 # Every kernel here and in task_kernel.py is compiled with error_model="numpy": a float
 # division by zero gives inf or NaN, as in numpy, and an integer // or % by zero 0, where
-# numba's default ("python") raises ZeroDivisionError. No divisor here is zero on a valid
-# input: the integer divisions are by N >= 1 or by constants, and the float ones are
-# guarded by a test beside them or by the config's validation (thresholds, damping and
-# masses finite and > 0). Were one ever zero, the task step would end that episode as
+# numba's default ("python") raises ZeroDivisionError. No divisor whose quotient is used is
+# zero on a valid input: the integer divisions are by N >= 1 or by constants, and the float
+# ones are guarded by a test beside them or by the config's validation (thresholds, damping
+# and masses finite and > 0). The branch-free code of the RK4 groups (_lane_stage) also
+# computes the cases it then drops, which may divide by zero: there the numpy model is
+# needed for the result, not only for speed. Were a used divisor ever zero, the task step
+# would end that episode as
 # NON_FINITE rather than stop halfway through its environments (the bare simulation
 # carries the NaN in its state). The default also put a branch to a raise after every
 # division, and past those branches numba's reference-count pruning gave up: the arrays
@@ -415,11 +418,12 @@ EXACT, RK4, MIXED, RK4_AGENTS = 0, 1, 2, 3
 LINE_ON, LINE_NEW = 3, 4
 # The two-positions-one-angle path keeps a scratch row per agent of the environments it
 # steps together (_angle_range; scratch_columns): the start (0:3) and LINE_ON as in `line`;
-# from _LANE the state of an agent's RK4 while it waits for the others of the range
-# (_rk4_lanes); then from _ANCHOR the end-effector at each RK4 stage of an agent off its line
-# (3 per stage). Allocated per range, not kept in `work`: a wider `work` is streamed through
-# the caches whole at every step, which costs more at large B than the allocation (measured:
-# 24 lane columns in `work` took 11 % more per agent-step at B = 16384 than at 1024).
+# from _LANE an agent's RK4 start and, once _rk4_lanes has run, its result (the RK4 itself
+# runs in _rk4_lanes' block); then from _ANCHOR the end-effector at each RK4 stage of an
+# agent off its line (3 per stage). Allocated per range, not kept in `work`: a wider `work`
+# is streamed through the caches whole at every step, which costs more at large B than the
+# allocation (measured: 24 lane columns in `work` took 11 % more per agent-step at
+# B = 16384 than at 1024).
 _LANE = 4
 # An RK4 agent's columns from _LANE: its end-effector x0 (m) and angle column c0 at the
 # start, d0 = n x c0 (n the angle's axis), the command (u_pa, u_pb, u_k) (m/s), the start
@@ -712,7 +716,8 @@ def _damped_rates(ca, cb, ck, va, vb, vk, thr, md):
 @jit(cache=True, inline="always")
 def _gain_slope(lam1, lam2, disc, f1, f2, thr2, md2):
     """The divided difference (f2 - f1) / (lam2 - lam1) of the damped gain f of
-    `_damped_gain` (f1 = f(lam1), f2 = f(lam2), lam2 - lam1 = disc > 0), without the
+    `_damped_gain` (f1 = f(lam1), f2 = f(lam2), lam2 - lam1 = disc, > 0 where the result
+    is used), without the
     cancellation of that quotient: f(s) = 1 / (k s + md2) below the threshold T = thr^2
     (k = 1 - md2 / T), 1 / s above (thr2 = T), so -k f1 f2 with both below, -f1 f2 with both above,
     and across T, where f is continuous, the two pieces' slopes weighted by the lengths
