@@ -32,14 +32,22 @@ def time_batched(episodes: int, duration: float) -> float:
 
 
 def time_sequential(episodes: int, duration: float) -> float:
+    """Seconds for `episodes` ParallelEnv episodes one after another, after one untimed
+    episode: the first step loads (or, after a change to the kernels, compiles) the step
+    kernel, and a sample of 10 scaled to 1,000 episodes would multiply that 100-fold."""
     env = calt_env.parallel_env("paper-5.1", max_cycles=int(round(duration / 0.01)))
     driver = DictPolicy(AdaptiveController(), env.task_spec)
+
+    def run(seeds: range) -> None:
+        for seed in seeds:
+            obs, _ = env.reset(seed=seed)
+            driver.reset(seed=seed)
+            while env.agents:
+                obs, *_ = env.step(driver(obs))
+
+    run(range(episodes, episodes + 1))  # the warm-up, on a seed the timed ones do not use
     start = time.perf_counter()
-    for seed in range(episodes):
-        obs, _ = env.reset(seed=seed)
-        driver.reset(seed=seed)
-        while env.agents:
-            obs, *_ = env.step(driver(obs))
+    run(range(episodes))
     return time.perf_counter() - start
 
 
