@@ -426,9 +426,10 @@ LINE_ON, LINE_NEW = 3, 4
 # B = 16384 than at 1024).
 _LANE = 4
 # An RK4 agent's columns from _LANE: its end-effector x0 (m) and angle column c0 at the
-# start, d0 = n x c0 (n the angle's axis), the command (u_pa, u_pb, u_k) (m/s), the start
-# coordinates (a0, b0, theta0), and its coordinates y (3 each, the last three in the order
-# pa, pb, angle): y is the start until _rk4_lanes leaves the RK4's result there.
+# start, d0 = n x c0 (n the angle's axis), the command u (m/s), all four in the order
+# (pa, pb, k) of the layout, then the start coordinates (a0, b0, theta0) and its
+# coordinates y (pa, pb, angle), 3 each: y is the start until _rk4_lanes leaves the RK4's
+# result there.
 _X0, _C0, _D0, _U, _Q0, _Y = 4, 7, 10, 13, 16, 19
 _ANCHOR = 22
 # `work` (B, N, _CACHED) of physics keeps, from one step to the next, the five angles q[3:8]
@@ -937,9 +938,8 @@ def _rk4_begin(own, n, qv, pose, u, geometry, lay):
     t, R, arm, x0, c0 = pose
     w = _angle_axis(j, R, geometry[0], geometry[1], t)
     d0 = (w[1] * c0[2] - w[2] * c0[1], w[2] * c0[0] - w[0] * c0[2], w[0] * c0[1] - w[1] * c0[0])
-    for k in range(3):
-        own[n, _X0 + k], own[n, _C0 + k], own[n, _D0 + k] = x0[k], c0[k], d0[k]
-    own[n, _U], own[n, _U + 1], own[n, _U + 2] = _pick(u, pa), _pick(u, pb), _pick(u, kk)
+    for col, v in ((_X0, x0), (_C0, c0), (_D0, d0), (_U, u)):  # in the order pa, pb, k
+        own[n, col], own[n, col + 1], own[n, col + 2] = _pick(v, pa), _pick(v, pb), _pick(v, kk)
     own[n, _Q0], own[n, _Q0 + 1], own[n, _Q0 + 2] = qv[pa], qv[pb], qv[j]
     own[n, _Y], own[n, _Y + 1], own[n, _Y + 2] = qv[pa], qv[pb], qv[j]
 
@@ -992,6 +992,8 @@ GROUP = 32
 _BS, _BY, _BK, _BQ0, _BX0, _BC0, _BD0, _BU, _BX = 0, 3, 6, 9, 12, 15, 18, 21, 24
 _BSD, _BOMC = 27, 28
 _BLOCK_ROWS = 29
+# The (block row, scratch column) where each 3-wide input of a group's block starts.
+_BLOCK_IN = ((_BY, _Y), (_BQ0, _Q0), (_BU, _U), (_BX0, _X0), (_BC0, _C0), (_BD0, _D0))
 
 
 @jit(cache=True, inline="always")
@@ -1011,14 +1013,9 @@ def _rk4_lanes(w, queue, count, lay, limit2, thr, md, h, n_substeps):
         m = min(GROUP, count - first)
         for i in range(m):
             r = queue[first + i]
-            for k in range(3):
-                block[(_BY + k) * GROUP + i] = w[r, _Y + k]
-                block[(_BQ0 + k) * GROUP + i] = w[r, _Q0 + k]
-                block[(_BU + k) * GROUP + i] = w[r, _U + k]
-            for row, col in ((_BX0, _X0), (_BC0, _C0), (_BD0, _D0)):  # to the order pa, pb, k
-                block[row * GROUP + i] = w[r, col + pa]
-                block[(row + 1) * GROUP + i] = w[r, col + pb]
-                block[(row + 2) * GROUP + i] = w[r, col + kk]
+            for row, col in _BLOCK_IN:
+                for k in range(3):
+                    block[(row + k) * GROUP + i] = w[r, col + k]
         for sub in range(n_substeps):
             for k in range(3):  # the sub-step's first stage state: y; k1 + ... from 0
                 for i in range(m):
