@@ -119,7 +119,7 @@ def use_threads(n_envs: int, n_agents: int) -> bool:
 # ------------------------------------------------------------------------------------------
 # Kinematics of one agent, `manipulator.kinematics`
 # ------------------------------------------------------------------------------------------
-@jit(cache=True)
+@jit(cache=True, inline="always")
 def _arm(a1, a2, p12, p2T, c1, s1, c2, s2):
     """The body-frame arm at eta = (eta1, eta2), given cos/sin of both. a1, a2, p12, p2T are
     3-tuples. Returns (x_b (41), J_v[:, 0], J_v[:, 1], R01 p12), 12 floats."""
@@ -504,7 +504,7 @@ def _angle_axis(j, R, a1, a2, t):
 @jit(cache=True)
 def _exact_agent(b, n, q, command, axes, links, coords, limit2, dt, line):
     """The closed-form step of agent n of environment b over dt for coordinates of three
-    positions (POSITIONS; two positions and an angle take _exact_angle): J_s is a constant
+    positions (POSITIONS; two positions and an angle take _exact_lanes): J_s is a constant
     permutation, so the end-effector moves by u_i dt exactly, and so do the coordinates.
 
     Writes the end-effector position at the start into line[n, 0:3] (m) and returns whether
@@ -765,7 +765,12 @@ def _angle_point(p, t, R, arm, j):
 @jit(cache=True)
 def _turned(t, j, angle):
     """The trigonometry t (_trig) with angle j (3..7) set to `angle`."""
-    ce, se = math.cos(angle), math.sin(angle)
+    return _with_turn(t, j, math.cos(angle), math.sin(angle))
+
+
+@jit(cache=True, inline="always")
+def _with_turn(t, j, ce, se):
+    """The trigonometry t (_trig) with angle j's (cos, sin) (3..7) set to (ce, se)."""
     return (
         ce if j == 3 else t[0], se if j == 3 else t[1],
         ce if j == 4 else t[2], se if j == 4 else t[3],
@@ -846,102 +851,214 @@ def _with(p, pa, pb, ya, yb):
 @jit(cache=True, inline="always")
 def _turn_angle(sd, cd, Y, X):
     """(delta, 1 - cos(delta)) of the turn with sine sd and cosine cd, (X, Y) a positive
-    multiple of (cd, sd). With tau = tan(delta / 2) = sd / (1 + cd): 1 - cos = sd tau (no
-    cancellation), and where |tau| <= 1/8 (|delta| <= 0.249) delta = 2 atan(tau) by its
-    series through tau^17 (the first term left out below 3e-18 relative), which costs
-    nine fused multiply-adds (`fma`) where atan2 costs a libm call; atan2(Y, X) beyond,
-    and 1 - cd where cd <= 0."""
-    delta, omc = 0.0, 1.0 - cd
-    if cd > 0.0:
-        tau = sd / (1.0 + cd)
-        omc = sd * tau
-        if abs(tau) <= 0.125:
-            z = tau * tau
-            series = 1.0 / 17.0  # atan(tau) = tau (1 - z / 3 + z^2 / 5 - ...), z = tau^2
-            for k in range(7, -1, -1):  # unrolled by LLVM: Horner from z^7 down
-                series = fma(z, series, (-1.0 if k % 2 else 1.0) / (2 * k + 1))
-            delta = 2.0 * (tau * series)
-        else:
-            delta = math.atan2(Y, X)
-    else:
+    multiple of (cd, sd): `_turn_series`, and atan2(Y, X) where the series does not hold."""
+    delta, omc, by_series = _turn_series(sd, cd)
+    if not by_series:
         delta = math.atan2(Y, X)
     return delta, omc
 
 
 @jit(cache=True, inline="always")
-def _exact_angle(qv, start, u, geometry, lay, limit2, dt):
-    """The closed-form step over dt of an agent at configuration qv (8-tuple) under the
-    end-effector velocity u (m/s), if it holds: with J_s invertible along the step the
-    end-effector moves on x + u t exactly. Angle theta: x(theta0 + delta) = x0 + c sin(delta)
-    + (n x c)(1 - cos(delta)), c the angle's column, n its unit world axis (Rodrigues), so the
-    axis k not chosen gives c_k sin(delta) - d_k cos(delta) = u_k dt - d_k (d = n x c): the
-    root on the branch through delta = 0 (continuous with the current angle), and the
-    positions take up the rest.
+def _turn_series(sd, cd):
+    """(delta, 1 - cos(delta), whether delta holds) of the turn with sine sd and cosine cd.
+    With tau = tan(delta / 2) = sd / (1 + cd): 1 - cos = sd tau (no cancellation), and where
+    cd > 0 and |tau| <= 1/8 (|delta| <= 0.249) delta = 2 atan(tau) by its series through
+    tau^17 (the first term left out below 3e-18 relative), which costs nine fused
+    multiply-adds (`fma`) where atan2 costs a libm call; beyond, delta is left to atan2
+    (`_turn_angle`), and 1 - cos is 1 - cd where cd <= 0. Without a branch, for the loops
+    of `_exact_lanes`."""
+    tau = sd / (1.0 + cd)
+    z = tau * tau
+    series = 1.0 / 17.0  # atan(tau) = tau (1 - z / 3 + z^2 / 5 - ...), z = tau^2
+    for k in range(7, -1, -1):  # unrolled by LLVM: Horner from z^7 down
+        series = fma(z, series, (-1.0 if k % 2 else 1.0) / (2 * k + 1))
+    by_series = (cd > 0.0) & (abs(tau) <= 0.125)
+    return 2.0 * (tau * series), sd * tau if cd > 0.0 else 1.0 - cd, by_series
 
-    start is its pose (t, R, arm, x, c) of `_angle_pose`. Returns (holds, (ya, yb, yj) the new
-    coordinates, the pose at the end, bit for bit as `_angle_pose` computes it from the new
-    q).
-    It does not hold where sigma_min(J_s) < sqrt(limit2) at either end (the damped inverse
-    may act within the step), without a root, where the end-effector lands off its line by
-    more than _LANDING_TOL, or for a non-finite configuration."""
+
+@jit(cache=True, inline="always")
+def _exact_turn(qv, t, u, geometry, lay, limit2, dt):
+    """The first half of the closed-form step over dt of an agent at configuration qv
+    (8-tuple, t = _trig(qv)) under the end-effector velocity u (m/s): with J_s invertible
+    along the step the end-effector moves on x + u t exactly. Angle theta: x(theta0 + delta)
+    = x0 + c sin(delta) + (n x c)(1 - cos(delta)), c the angle's column, n its unit world
+    axis (Rodrigues), so the axis k not chosen gives c_k sin(delta) - d_k cos(delta) = u_k dt
+    - d_k (d = n x c): the root on the branch through delta = 0 (continuous with the current
+    angle), and the positions take up the rest (`_exact_end`).
+
+    Returns (the start's pose (R, arm, x, c) of `_pose_from`, the displacement u dt (m),
+    n x c, whether the step may hold (sigma_min(J_s) >= sqrt(limit2) at the start, a
+    root), (X, Y) a positive multiple of the turn's (cos, sin), its sine and 1 - cos, the
+    turn delta by `_turn_series` and whether that holds (else atan2(Y, X))). Without a
+    branch: every case is computed and selected, for the loops of `_exact_lanes`."""
     pa, pb, kk, j = lay
-    t, R, arm, x, c = start
+    _, R, arm, x, c = _pose_from(qv, t, geometry, j)
     ca, cb, ck = _pick(c, pa), _pick(c, pb), _pick(c, kk)
-    new = (qv[pa], qv[pb], qv[j])
-    end = start
-    if _angle_near(ca, cb, ck, limit2):
-        return False, new, end
     d = (u[0] * dt, u[1] * dt, u[2] * dt)  # the end-effector's displacement
     w = _angle_axis(j, R, geometry[0], geometry[1], t)
     dn = (w[1] * c[2] - w[2] * c[1], w[2] * c[0] - w[0] * c[2], w[0] * c[1] - w[1] * c[0])
     dk = _pick(dn, kk)
     alpha, beta, rhs = -dk, ck, _pick(d, kk) - dk  # alpha cos(delta) + beta sin(delta) = rhs
     disc = alpha * alpha + beta * beta - rhs * rhs
-    if not disc >= 0.0:  # out of reach, or NaN
-        return False, new, end
-    root = math.sqrt(disc)
+    may_hold = (disc >= 0.0) & (not _angle_near(ca, cb, ck, limit2))  # a root (not NaN)
+    root = math.sqrt(disc)  # NaN without a root: dropped by may_hold
     sgn = 1.0 if beta > 0.0 else -1.0
     # (cos, sin)(delta) = (X, Y) / (alpha^2 + beta^2): X^2 + Y^2 = (alpha^2 + beta^2)^2,
     # as root^2 = alpha^2 + beta^2 - rhs^2. So the sine and 1 - cos need no libm call, only
-    # the angle itself does (beta = c_k != 0 here: sigma_min > 0 passed _angle_near).
+    # the angle itself may (beta = c_k != 0 where sigma_min > 0 passed _angle_near).
     X, Y = alpha * rhs + sgn * beta * root, beta * rhs - sgn * alpha * root
     inv = 1.0 / (alpha * alpha + beta * beta)
     sd, cd = Y * inv, X * inv
-    delta, omc = _turn_angle(sd, cd, Y, X)
-    ya = qv[pa] + (_pick(d, pa) - (ca * sd + _pick(dn, pa) * omc))
-    yb = qv[pb] + (_pick(d, pb) - (cb * sd + _pick(dn, pb) * omc))
-    yj = qv[j] + delta
-    new = (ya, yb, yj)
-    te = _turned(t, j, yj)
-    Re, arme = _posed(te, j, R, arm, geometry)
-    xe, ce = _angle_point(_with((qv[0], qv[1], qv[2]), pa, pb, ya, yb), te, Re, arme, j)
-    end = (te, Re, arme, xe, ce)
-    if _angle_near(_pick(ce, pa), _pick(ce, pb), _pick(ce, kk), limit2):
-        return False, new, end
-    e0, e1, e2 = xe[0] - (x[0] + d[0]), xe[1] - (x[1] + d[1]), xe[2] - (x[2] + d[2])
-    scale = 1.0 + abs(x[0]) + abs(x[1]) + abs(x[2])
-    if not math.sqrt(e0 * e0 + e1 * e1 + e2 * e2) <= _LANDING_TOL * scale:
-        return False, new, end
-    ok = (
-        math.isfinite(ya) and math.isfinite(yb) and math.isfinite(yj)
-        and math.isfinite(x[0]) and math.isfinite(x[1]) and math.isfinite(x[2])
-    )  # fmt: skip
-    return ok, new, end
+    delta, omc, by_series = _turn_series(sd, cd)
+    return (R, arm, x, c), d, dn, may_hold, X, Y, sd, omc, delta, by_series
 
 
 @jit(cache=True, inline="always")
-def _rk4_begin(own, n, qv, pose, u, geometry, lay):
-    """Ready an agent for _rk4_lanes: the start of its RK4 from configuration qv (8-tuple)
-    with its pose (t, R, arm, x, c) of `_angle_pose`, under the command u (m/s), into its
-    scratch row own[n]'s columns from _LANE."""
+def _exact_end(qv, t, geometry, lay, limit2, turn, delta, ce, se):
+    """The second half of the closed-form step: the `_exact_turn` result `turn` and the
+    turn delta (rad) with the (cos, sin) (ce, se) of the end angle qv[j] + delta. Returns
+    (holds, (ya, yb, yj) the new coordinates, the pose at the end (R, arm, x, c), bit for bit
+    as `_pose_from` computes it from the new q and its trigonometry). It does not hold where
+    `_exact_turn` says so, where sigma_min(J_s) < sqrt(limit2) at the end (the damped
+    inverse may act within the step), where the end-effector lands off its line by more
+    than _LANDING_TOL, or for a non-finite configuration. Without a branch."""
     pa, pb, kk, j = lay
-    t, R, arm, x0, c0 = pose
-    w = _angle_axis(j, R, geometry[0], geometry[1], t)
-    d0 = (w[1] * c0[2] - w[2] * c0[1], w[2] * c0[0] - w[0] * c0[2], w[0] * c0[1] - w[1] * c0[0])
+    (R, arm, x, c), d, dn, may_hold, _, _, sd, omc, _, _ = turn
+    ya = qv[pa] + (_pick(d, pa) - (_pick(c, pa) * sd + _pick(dn, pa) * omc))
+    yb = qv[pb] + (_pick(d, pb) - (_pick(c, pb) * sd + _pick(dn, pb) * omc))
+    yj = qv[j] + delta
+    te = _with_turn(t, j, ce, se)
+    Re, arme = _posed(te, j, R, arm, geometry)
+    xe, c_end = _angle_point(_with((qv[0], qv[1], qv[2]), pa, pb, ya, yb), te, Re, arme, j)
+    far = not _angle_near(_pick(c_end, pa), _pick(c_end, pb), _pick(c_end, kk), limit2)
+    e0, e1, e2 = xe[0] - (x[0] + d[0]), xe[1] - (x[1] + d[1]), xe[2] - (x[2] + d[2])
+    scale = 1.0 + abs(x[0]) + abs(x[1]) + abs(x[2])
+    landed = math.sqrt(e0 * e0 + e1 * e1 + e2 * e2) <= _LANDING_TOL * scale
+    finite = (
+        math.isfinite(ya) & math.isfinite(yb) & math.isfinite(yj)
+        & math.isfinite(x[0]) & math.isfinite(x[1]) & math.isfinite(x[2])
+    )  # fmt: skip
+    return may_hold & far & landed & finite, (ya, yb, yj), (Re, arme, xe, c_end)
+
+
+@jit(cache=True, inline="always")
+def _rk4_begin(own, r, qv, x0, c0, d0, u, lay):
+    """Ready an agent for _rk4_lanes: the start of its RK4 from configuration qv (8-tuple),
+    its end-effector x0 (m), angle column c0 and d0 = n x c0 (n the angle's axis) there, under
+    the command u (m/s), into its scratch row own[r]'s columns from _LANE."""
+    pa, pb, kk, j = lay
     for col, v in ((_X0, x0), (_C0, c0), (_D0, d0), (_U, u)):  # in the order pa, pb, k
-        own[n, col], own[n, col + 1], own[n, col + 2] = _pick(v, pa), _pick(v, pb), _pick(v, kk)
-    own[n, _Q0], own[n, _Q0 + 1], own[n, _Q0 + 2] = qv[pa], qv[pb], qv[j]
-    own[n, _Y], own[n, _Y + 1], own[n, _Y + 2] = qv[pa], qv[pb], qv[j]
+        own[r, col], own[r, col + 1], own[r, col + 2] = _pick(v, pa), _pick(v, pb), _pick(v, kk)
+    own[r, _Q0], own[r, _Q0 + 1], own[r, _Q0 + 2] = qv[pa], qv[pb], qv[j]
+    own[r, _Y], own[r, _Y + 1], own[r, _Y + 2] = qv[pa], qv[pb], qv[j]
+
+
+# Agents per group of _exact_lanes and of _rk4_lanes. A group's block (rows x GROUP) stays
+# in L1 through its loops (16 kB and 7 kB); a group of every agent of a range (up to 1024 at
+# N = 4) would not.
+GROUP = 32
+# Rows of an exact group's block (_exact_lanes), one entry per agent in each (row-major,
+# flat, so that every row's offset is a constant: see _BS below): the inputs q (8), its
+# trigonometry t (10, _trig), the command u (3, m/s) and the geometry a1, a2, p12, p2T (3
+# each); the turn's (X, Y) and delta (_exact_turn), 1.0 where it may hold and where delta
+# needs atan2; the (cos, sin) of the end angle; the results: 1.0 where the step holds, the
+# new (ya, yb, yj), the end-effector at the start and at the end (m), the elbow (m), the
+# realized velocity (m/s) and the condition number at the end, and for the agents it fails
+# the angle's column c and n x c at the start (world axes).
+_EQ, _ET, _EU, _EG = 0, 8, 18, 21
+_EX, _EY, _EDELTA, _EMAY, _EATAN, _ECE, _ESE = 33, 34, 35, 36, 37, 38, 39
+_EOK, _ENEW, _EXB, _EXE, _EELBOW, _EVEL, _ECOND, _EC, _EDN = 40, 41, 44, 47, 50, 53, 56, 57, 60
+_EXACT_ROWS = 63
+
+
+@jit(cache=True, inline="always")
+def _lane3(block, row, i):
+    """Entry i of block rows row..row + 2, a 3-tuple."""
+    return block[row * GROUP + i], block[(row + 1) * GROUP + i], block[(row + 2) * GROUP + i]
+
+
+@jit(cache=True, inline="always")
+def _set_lane3(block, row, i, v):
+    """Entry i of block rows row..row + 2 set to the 3-tuple v."""
+    block[row * GROUP + i], block[(row + 1) * GROUP + i], block[(row + 2) * GROUP + i] = v
+
+
+@jit(cache=True, inline="always")
+def _exact_inputs(block, i):
+    """(qv, t, u, geometry) of agent i of an exact group's block."""
+    qv = (
+        block[_EQ * GROUP + i], block[(_EQ + 1) * GROUP + i], block[(_EQ + 2) * GROUP + i],
+        block[(_EQ + 3) * GROUP + i], block[(_EQ + 4) * GROUP + i],
+        block[(_EQ + 5) * GROUP + i], block[(_EQ + 6) * GROUP + i],
+        block[(_EQ + 7) * GROUP + i],
+    )  # fmt: skip
+    t = (
+        block[_ET * GROUP + i], block[(_ET + 1) * GROUP + i], block[(_ET + 2) * GROUP + i],
+        block[(_ET + 3) * GROUP + i], block[(_ET + 4) * GROUP + i],
+        block[(_ET + 5) * GROUP + i], block[(_ET + 6) * GROUP + i],
+        block[(_ET + 7) * GROUP + i], block[(_ET + 8) * GROUP + i],
+        block[(_ET + 9) * GROUP + i],
+    )  # fmt: skip
+    geometry = (
+        _lane3(block, _EG, i), _lane3(block, _EG + 3, i),
+        _lane3(block, _EG + 6, i), _lane3(block, _EG + 9, i),
+    )  # fmt: skip
+    return qv, t, _lane3(block, _EU, i), geometry
+
+
+@jit(cache=True)
+def _exact_lanes(block, m, layout, coords, limit2, thr, md, dt, closed):
+    """The closed-form step (`_exact_turn`, `_exact_end`) of the m agents of an exact group's
+    block, and where it holds what observe stores of them at the end (`_observed_at`; not
+    near there, so the inverse rates): two loops over the agents without a branch, which
+    LLVM vectorizes (four agents per AVX2 instruction), and between them one with the libm
+    calls (the end angle's sine and cosine, atan2 for the few turns beyond the series) for
+    the agents whose step may hold. `closed`: whether the coordinates admit the closed form
+    at all; where not, only the start's pose is left for _rk4_begin. The same operations in
+    the same order as one agent alone: the same result, bit for bit.
+
+    A function of its own, called once per group: numba compiles it once per layout code
+    (`layout` is a literal where the caller's is, so that j is a constant and the loops
+    vectorize), where inlined it was copied into every kernel that steps the range, and
+    numba's inliner took most of a compile that grew 2-3x."""
+    lay = _layout_of(layout, coords)
+    j = lay[3]
+    for i in range(m):
+        qv, t, u, geometry = _exact_inputs(block, i)
+        turn = _exact_turn(qv, t, u, geometry, lay, limit2, dt)
+        may_hold, X, Y, delta, by_series = turn[3], turn[4], turn[5], turn[8], turn[9]
+        may_hold = may_hold & closed
+        block[_EX * GROUP + i], block[_EY * GROUP + i] = X, Y
+        block[_EDELTA * GROUP + i] = delta
+        block[_EMAY * GROUP + i] = 1.0 if may_hold else 0.0
+        block[_EATAN * GROUP + i] = 1.0 if may_hold & (not by_series) else 0.0
+    for i in range(m):
+        ce, se = 1.0, 0.0
+        if block[_EMAY * GROUP + i] > 0.0:
+            if block[_EATAN * GROUP + i] > 0.0:
+                block[_EDELTA * GROUP + i] = math.atan2(block[_EY * GROUP + i],
+                                                        block[_EX * GROUP + i])  # fmt: skip
+            yj = block[(_EQ + j) * GROUP + i] + block[_EDELTA * GROUP + i]
+            ce, se = math.cos(yj), math.sin(yj)
+        block[_ECE * GROUP + i], block[_ESE * GROUP + i] = ce, se
+    for i in range(m):
+        qv, t, u, geometry = _exact_inputs(block, i)
+        turn = _exact_turn(qv, t, u, geometry, lay, limit2, dt)
+        delta, ce, se = block[_EDELTA * GROUP + i], block[_ECE * GROUP + i], block[_ESE * GROUP + i]
+        holds, new, end = _exact_end(qv, t, geometry, lay, limit2, turn, delta, ce, se)
+        holds = holds & (block[_EMAY * GROUP + i] > 0.0)
+        Re, arme, xe, c_end = end
+        p = _with((qv[0], qv[1], qv[2]), lay[0], lay[1], new[0], new[1])
+        elbow, velocity, cond = _observed_at(p, Re, arme, c_end, u, lay, False, thr, md)
+        block[_EOK * GROUP + i] = 1.0 if holds else 0.0
+        _set_lane3(block, _ENEW, i, new)
+        _set_lane3(block, _EXB, i, turn[0][2])
+        _set_lane3(block, _EXE, i, xe)
+        _set_lane3(block, _EELBOW, i, elbow)
+        _set_lane3(block, _EVEL, i, velocity)
+        block[_ECOND * GROUP + i] = cond
+        _set_lane3(block, _EC, i, turn[0][3])
+        _set_lane3(block, _EDN, i, turn[2])
 
 
 SERIES_TURN = 0.25  # rad: where the polynomials of _sin_versine_series hold to round-off
@@ -979,10 +1096,6 @@ def _sin_versine_libm(delta):
     return sd, sd * sd / (1.0 + cd) if cd > 0.0 else 1.0 - cd
 
 
-# Agents per group of _rk4_lanes. The group's block (_BLOCK_ROWS x GROUP) stays in L1
-# through its stages (about 7 kB); a group of every RK4 agent of a range (up to 256 at
-# N = 4) would not.
-GROUP = 32
 # Rows of a group's block, one entry per agent and row (row-major, flat, so that every
 # row's offset is a constant: LLVM then sees that a stage's stores never overlap its
 # loads, and vectorizes without run-time checks): the stage state s, the sub-step's y and
@@ -1103,6 +1216,14 @@ def _lane_stage(block, m, stage, limit2, thr, md, h):
 def _angle_observed(p, R, arm, c, u, lay, limit2, thr, md):
     """(elbow, realized velocity J_s J_s^+ u, condition number) of an agent at position p
     with rotation R, arm and angle column c: what observe stores besides x and the contact."""
+    near = _angle_near(_pick(c, lay[0]), _pick(c, lay[1]), _pick(c, lay[2]), limit2)
+    return _observed_at(p, R, arm, c, u, lay, near, thr, md)
+
+
+@jit(cache=True, inline="always")
+def _observed_at(p, R, arm, c, u, lay, near, thr, md):
+    """_angle_observed given `near` (_angle_near of c): where it is the constant False (an
+    agent at the end of its exact step, checked there), the damped rates fold away."""
     pa, pb, kk, _ = lay
     ex, ey, ez = arm[9], arm[10], arm[11]  # elbow = p + R R01 p12
     elbow = (
@@ -1111,7 +1232,6 @@ def _angle_observed(p, R, arm, c, u, lay, limit2, thr, md):
         p[2] + (R[6] * ex + R[7] * ey + R[8] * ez),
     )
     ca, cb, ck = _pick(c, pa), _pick(c, pb), _pick(c, kk)
-    near = _angle_near(ca, cb, ck, limit2)
     r_a, r_b, r_j = _angle_rates(
         ca, cb, ck, _pick(u, pa), _pick(u, pb), _pick(u, kk), near, thr, md
     )
@@ -1250,7 +1370,8 @@ def _payload_rk4(b, xc, vc, command, own, r0, offsets, stiffness, mass, gravity,
 def _angle_range(start, stop, state, command, physics, derived, write, layout):
     """advance_env for TWO_POSITIONS_ONE_ANGLE at the velocity level, for the environments
     start..stop - 1, and where `write` observe_env too, from the poses the step computed:
-    each agent in closed form where `family` admits it and it holds (_exact_angle), else on
+    each agent in closed form where `family` admits it and it holds (_exact_lanes, GROUP
+    agents at a time), else on
     its own RK4 sub-steps, all such agents of the range together (_rk4_lanes); the payload
     in closed form if every agent is on its line (_exact_payload), else on RK4 against the
     agents' anchors (_payload_rk4). path_counts[b] counts each step and its agent-steps on
@@ -1275,30 +1396,55 @@ def _angle_range(start, stop, state, command, physics, derived, write, layout):
     scratch = np.empty((rows, scratch_columns(n_substeps)))
     queue = np.empty(rows, np.int64)  # the rows of the agents on RK4
     count = 0
-    for b in range(start, stop):
-        for n in range(N):
-            r = (b - start) * N + n
-            geometry = _agent_geometry(n, axes, links)
+    block = np.empty(_EXACT_ROWS * GROUP)
+    closed = family != NO_CLOSED_FORM
+    for first in range(0, rows, GROUP):
+        m = min(GROUP, rows - first)
+        b, n = start + first // N, first % N
+        for i in range(m):  # the group's inputs into its block
             qv = _configuration(q, b, n)
-            u = (command[b, n, 0], command[b, n, 1], command[b, n, 2])
             t = _cached_trig(work, b, n, qv)
-            begin = _pose_from(qv, t, geometry, j)
-            ok = False
-            if family != NO_CLOSED_FORM:
-                ok, new, end = _exact_angle(qv, begin, u, geometry, lay, limit2, dt)
-            if not ok:  # to RK4, with its start's trigonometry cached for the end below
+            for k in range(8):
+                block[(_EQ + k) * GROUP + i] = qv[k]
+            for k in range(10):
+                block[(_ET + k) * GROUP + i] = t[k]
+            for k in range(3):
+                block[(_EU + k) * GROUP + i] = command[b, n, k]
+                block[(_EG + k) * GROUP + i] = axes[n, 0, k]
+                block[(_EG + 3 + k) * GROUP + i] = axes[n, 1, k]
+                block[(_EG + 6 + k) * GROUP + i] = links[n, 0, k]
+                block[(_EG + 9 + k) * GROUP + i] = links[n, 1, k]
+            n += 1
+            if n == N:
+                b, n = b + 1, 0
+        _exact_lanes(block, m, layout, coords, limit2, thr, md, dt, closed)
+        b, n = start + first // N, first % N
+        for i in range(m):  # the results out of the block
+            r = first + i
+            qv, t, u, _ = _exact_inputs(block, i)
+            if block[_EOK * GROUP + i] > 0.0:
+                x = _lane3(block, _EXB, i)
+                scratch[r, 0], scratch[r, 1], scratch[r, 2] = x[0], x[1], x[2]
+                scratch[r, LINE_ON] = 1.0
+                new = _lane3(block, _ENEW, i)
+                q[b, n, pa], q[b, n, pb], q[b, n, j] = new[0], new[1], new[2]
+                te = _with_turn(t, j, block[_ECE * GROUP + i], block[_ESE * GROUP + i])
+                _cache_trig(work, b, n, q, te)
+                if write:
+                    _write_observed(
+                        b, n, _lane3(block, _EXE, i), _lane3(block, _EELBOW, i),
+                        _lane3(block, _EVEL, i), block[_ECOND * GROUP + i], derived,
+                    )  # fmt: skip
+            else:  # to RK4, with its start's trigonometry cached for the end below
                 scratch[r, LINE_ON] = 0.0
-                _rk4_begin(scratch, r, qv, begin, u, geometry, lay)
+                x0, c0, d0 = _lane3(block, _EXB, i), _lane3(block, _EC, i), _lane3(block, _EDN, i)
+                _rk4_begin(scratch, r, qv, x0, c0, d0, u, lay)
                 _cache_trig(work, b, n, q, t)
                 queue[count] = r
                 count += 1
-                continue
-            x = begin[3]
-            scratch[r, 0], scratch[r, 1], scratch[r, 2], scratch[r, LINE_ON] = x[0], x[1], x[2], 1.0
-            q[b, n, pa], q[b, n, pb], q[b, n, j] = new[0], new[1], new[2]
-            _cache_trig(work, b, n, q, end[0])
-            if write:
-                _observe_agent(b, n, q, end, u, lay, limit2, thr, md, derived)
+            n += 1
+            if n == N:
+                b, n = b + 1, 0
     _rk4_lanes(scratch, queue, count, lay, limit2, thr, md, h, n_substeps)
     for i in range(count):
         r = queue[i]
