@@ -659,10 +659,12 @@ def _angle_near(ca, cb, ck, limit2):
 @jit(cache=True, inline="always")
 def _angle_rates(ca, cb, ck, va, vb, vk, near, thr, md):
     """(r_a, r_b, r_j) = J_s^+ v for J_s = [e_pa, e_pb, c] and v = (v_pa, v_pb, v_k): J_s^-1 v
-    (`_inverse_rates`), or where `near` the damped least-squares rates (`_damped_rates`)."""
-    if not near:
-        return _inverse_rates(ca, cb, ck, va, vb, vk)
-    return _damped_rates(ca, cb, ck, va, vb, vk, thr, md)
+    (`_inverse_rates`), or where `near` the damped least-squares rates (`_damped_rates`).
+    Both computed and one selected, so that a loop of it over agents vectorizes; where
+    `near` is the constant False, LLVM drops the damped rates."""
+    inverse = _inverse_rates(ca, cb, ck, va, vb, vk)
+    damped = _damped_rates(ca, cb, ck, va, vb, vk, thr, md)
+    return damped if near else inverse
 
 
 @jit(cache=True, inline="always")
@@ -1006,6 +1008,51 @@ def _exact_inputs(block, i):
     return qv, t, _lane3(block, _EU, i), geometry
 
 
+@jit(cache=True, inline="always")
+def _gather(block, i, q, b, n, t, command, axes, links):
+    """Agent n of environment b into entry i of an exact group's block: q[b, n], its
+    trigonometry t (_trig), its command and geometry."""
+    for k in range(8):
+        block[(_EQ + k) * GROUP + i] = q[b, n, k]
+    for k in range(10):
+        block[(_ET + k) * GROUP + i] = t[k]
+    for k in range(3):
+        block[(_EU + k) * GROUP + i] = command[b, n, k]
+        block[(_EG + k) * GROUP + i] = axes[n, 0, k]
+        block[(_EG + 3 + k) * GROUP + i] = axes[n, 1, k]
+        block[(_EG + 6 + k) * GROUP + i] = links[n, 0, k]
+        block[(_EG + 9 + k) * GROUP + i] = links[n, 1, k]
+
+
+@jit(cache=True, inline="always")
+def _scatter_observed(block, i, b, n, derived):
+    """What observe stores of entry i of a group's block (_EXE, _EELBOW, _EVEL, _ECOND) into
+    derived[b, n]."""
+    _write_observed(
+        b, n, _lane3(block, _EXE, i), _lane3(block, _EELBOW, i), _lane3(block, _EVEL, i),
+        block[_ECOND * GROUP + i], derived,
+    )  # fmt: skip
+
+
+@jit(cache=True)
+def _observe_lanes(block, m, layout, coords, limit2, thr, md):
+    """What observe stores of the m agents of a group's block at their configurations (q and
+    t its trigonometry, as _gather leaves them; the agents after their RK4), into its rows
+    _EXE, _EELBOW, _EVEL, _ECOND: one loop without a branch (both rates computed, the one
+    `_angle_near` asks for kept), which LLVM vectorizes. A function of its own, as
+    `_exact_lanes`."""
+    lay = _layout_of(layout, coords)
+    for i in range(m):
+        qv, t, u, geometry = _exact_inputs(block, i)
+        _, R, arm, x, c = _pose_from(qv, t, geometry, lay[3])
+        elbow, velocity, cond = _angle_observed((qv[0], qv[1], qv[2]), R, arm, c, u, lay,
+                                                limit2, thr, md)  # fmt: skip
+        _set_lane3(block, _EXE, i, x)
+        _set_lane3(block, _EELBOW, i, elbow)
+        _set_lane3(block, _EVEL, i, velocity)
+        block[_ECOND * GROUP + i] = cond
+
+
 @jit(cache=True)
 def _exact_lanes(block, m, layout, coords, limit2, thr, md, dt, closed):
     """The closed-form step (`_exact_turn`, `_exact_end`) of the m agents of an exact group's
@@ -1177,7 +1224,7 @@ def _lane_stage(block, m, stage, limit2, thr, md, h):
     costs no kinematics. Writes the stage's end-effector (m), where the payload's RK4 stage
     meets it, adds the stage's rates into k, and sets the next stage state (unused after the
     last stage). Both the inverse and the damped rates are computed and the one
-    `_angle_near` asks for is kept: no branch, so the loop vectorizes."""
+    `_angle_near` asks for is kept (`_angle_rates`): no branch, so the loop vectorizes."""
     wt = 2.0 if stage == 1 or stage == 2 else 1.0
     step = 0.5 * h if stage < 2 else h
     for i in range(m):
@@ -1201,9 +1248,7 @@ def _lane_stage(block, m, stage, limit2, thr, md, h):
         va, vb = block[_BU * GROUP + i], block[(_BU + 1) * GROUP + i]
         vk = block[(_BU + 2) * GROUP + i]
         near = _angle_near(ca, cb, ck, limit2)
-        ia, ib, ij = _inverse_rates(ca, cb, ck, va, vb, vk)
-        da, db, dj = _damped_rates(ca, cb, ck, va, vb, vk, thr, md)
-        ra, rb, rj = (da, db, dj) if near else (ia, ib, ij)
+        ra, rb, rj = _angle_rates(ca, cb, ck, va, vb, vk, near, thr, md)
         block[_BK * GROUP + i] = block[_BK * GROUP + i] + wt * ra
         block[(_BK + 1) * GROUP + i] = block[(_BK + 1) * GROUP + i] + wt * rb
         block[(_BK + 2) * GROUP + i] = block[(_BK + 2) * GROUP + i] + wt * rj
@@ -1402,18 +1447,8 @@ def _angle_range(start, stop, state, command, physics, derived, write, layout):
         m = min(GROUP, rows - first)
         b, n = start + first // N, first % N
         for i in range(m):  # the group's inputs into its block
-            qv = _configuration(q, b, n)
-            t = _cached_trig(work, b, n, qv)
-            for k in range(8):
-                block[(_EQ + k) * GROUP + i] = qv[k]
-            for k in range(10):
-                block[(_ET + k) * GROUP + i] = t[k]
-            for k in range(3):
-                block[(_EU + k) * GROUP + i] = command[b, n, k]
-                block[(_EG + k) * GROUP + i] = axes[n, 0, k]
-                block[(_EG + 3 + k) * GROUP + i] = axes[n, 1, k]
-                block[(_EG + 6 + k) * GROUP + i] = links[n, 0, k]
-                block[(_EG + 9 + k) * GROUP + i] = links[n, 1, k]
+            t = _cached_trig(work, b, n, _configuration(q, b, n))
+            _gather(block, i, q, b, n, t, command, axes, links)
             n += 1
             if n == N:
                 b, n = b + 1, 0
@@ -1431,10 +1466,7 @@ def _angle_range(start, stop, state, command, physics, derived, write, layout):
                 te = _with_turn(t, j, block[_ECE * GROUP + i], block[_ESE * GROUP + i])
                 _cache_trig(work, b, n, q, te)
                 if write:
-                    _write_observed(
-                        b, n, _lane3(block, _EXE, i), _lane3(block, _EELBOW, i),
-                        _lane3(block, _EVEL, i), block[_ECOND * GROUP + i], derived,
-                    )  # fmt: skip
+                    _scatter_observed(block, i, b, n, derived)
             else:  # to RK4, with its start's trigonometry cached for the end below
                 scratch[r, LINE_ON] = 0.0
                 x0, c0, d0 = _lane3(block, _EXB, i), _lane3(block, _EC, i), _lane3(block, _EDN, i)
@@ -1446,19 +1478,23 @@ def _angle_range(start, stop, state, command, physics, derived, write, layout):
             if n == N:
                 b, n = b + 1, 0
     _rk4_lanes(scratch, queue, count, lay, limit2, thr, md, h, n_substeps)
-    for i in range(count):
-        r = queue[i]
-        b, n = start + r // N, r % N
-        qv = _configuration(q, b, n)
-        t = _cached_trig(work, b, n, qv)  # the start's: cached above
-        y0, y1, y2 = scratch[r, _Y], scratch[r, _Y + 1], scratch[r, _Y + 2]
-        q[b, n, pa], q[b, n, pb], q[b, n, j] = y0, y1, y2
-        te = _turned(t, j, y2)
-        end = _pose_from(_configuration(q, b, n), te, _agent_geometry(n, axes, links), j)
-        _cache_trig(work, b, n, q, te)
+    for first in range(0, count, GROUP):  # their ends, and where `write` observed
+        m = min(GROUP, count - first)
+        for i in range(m):
+            r = queue[first + i]
+            b, n = start + r // N, r % N
+            t = _cached_trig(work, b, n, _configuration(q, b, n))  # the start's: cached above
+            y0, y1, y2 = scratch[r, _Y], scratch[r, _Y + 1], scratch[r, _Y + 2]
+            q[b, n, pa], q[b, n, pb], q[b, n, j] = y0, y1, y2
+            te = _turned(t, j, y2)
+            _cache_trig(work, b, n, q, te)
+            if write:
+                _gather(block, i, q, b, n, te, command, axes, links)
         if write:
-            u = (command[b, n, 0], command[b, n, 1], command[b, n, 2])
-            _observe_agent(b, n, q, end, u, lay, limit2, thr, md, derived)
+            _observe_lanes(block, m, layout, coords, limit2, thr, md)
+            for i in range(m):
+                r = queue[first + i]
+                _scatter_observed(block, i, start + r // N, r % N, derived)
     stiffening = contact_kind == STIFFENING
     for b in range(start, stop):
         r0 = (b - start) * N
@@ -1487,15 +1523,6 @@ def _angle_advance(start, stop, state, command, physics):
     compiles one signature), never touched with write=False."""
     q, xc = state[0], state[1]
     _angle_range(start, stop, state, command, physics, (q, q, q, q, q, xc), False, RUNTIME_LAYOUT)
-
-
-@jit(cache=True, inline="always")
-def _observe_agent(b, n, q, pose, u, lay, limit2, thr, md, derived):
-    """What observe stores of agent n of environment b, at its new q with its pose (t, R,
-    arm, x, c) under the command u, into derived (all but the contact: _contact_derived)."""
-    p = (q[b, n, 0], q[b, n, 1], q[b, n, 2])
-    elbow, velocity, cond = _angle_observed(p, pose[1], pose[2], pose[4], u, lay, limit2, thr, md)
-    _write_observed(b, n, pose[3], elbow, velocity, cond, derived)
 
 
 @jit(cache=True)
