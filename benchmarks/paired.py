@@ -40,14 +40,17 @@ POOL = 16  # actions cycled, as in benchmarks.throughput
 
 @dataclass(frozen=True)
 class Case:
-    """A batch to step: scenario, overrides, environments, action scale, and whether the
-    pool is antithetic (its second half negates the first: no drift towards a singularity)."""
+    """A batch to step: scenario, overrides, environments, action scale, whether the pool is
+    antithetic (its second half negates the first: no drift towards a singularity), and
+    whether the bare simulation (TransportSim.step, the actions as end-effector velocities
+    in m/s) is stepped rather than the task's TransportBatch."""
 
     scenario: str
     overrides: tuple[tuple[str, object], ...]
     n_envs: int
     scale: float = 1.0
     antithetic: bool = False
+    bare: bool = False
 
 
 CASES = {
@@ -60,6 +63,7 @@ CASES = {
     "ring4-16k-small": Case("ring", (("n_agents", 4),), 16384, 0.05, True),
     "paper-5.1": Case("paper-5.1", (), 512),
     "paper-5.2": Case("paper-5.2", (), 256),
+    "sim-ring4": Case("ring", (("n_agents", 4),), 1024, 0.5, bare=True),
 }
 DEFAULT_CASES = "ring4-random,ring4-small,paper-5.2,ring2-16k,ring4-16k"
 
@@ -103,6 +107,12 @@ def actions(case: Case, n_agents: int) -> list[np.ndarray]:
     return [rng.uniform(-case.scale, case.scale, shape) for _ in range(POOL)]
 
 
+def _state(batch) -> tuple[np.ndarray, np.ndarray]:
+    """(q, x_c) of a TransportBatch or a TransportSim."""
+    sim = getattr(batch, "sim", batch)
+    return sim.q, sim.payload_position
+
+
 def compare(new_pkg, old_pkg, case: Case, steps: int) -> dict[str, float | bool | int]:
     """Step a batch of each package `steps` times in turn (the order alternating, the first
     5 steps untimed). Returns the median seconds per step of each, whether every step gave
@@ -111,8 +121,14 @@ def compare(new_pkg, old_pkg, case: Case, steps: int) -> dict[str, float | bool 
     batches = []
     for pkg in (new_pkg, old_pkg):
         config = pkg.scenarios.make(case.scenario, max_steps=10**9, **dict(case.overrides))
-        batch = importlib.import_module(f"{pkg.__name__}.batch").TransportBatch(config, case.n_envs)
-        batch.reset(0)
+        if case.bare:
+            batch = importlib.import_module(f"{pkg.__name__}.sim").TransportSim(config, case.n_envs)
+            batch.reset(np.random.default_rng(0))
+        else:
+            batch = importlib.import_module(f"{pkg.__name__}.batch").TransportBatch(
+                config, case.n_envs
+            )
+            batch.reset(0)
         batches.append(batch)
     pool = actions(case, batches[0].config.n_agents)
     times: list[list[float]] = [[], []]
@@ -127,21 +143,21 @@ def compare(new_pkg, old_pkg, case: Case, steps: int) -> dict[str, float | bool 
         new, old = outs
         if identical:
             identical = (
-                np.array_equal(new.obs, old.obs, equal_nan=True)
+                case.bare
+                or np.array_equal(new.obs, old.obs, equal_nan=True)
                 and np.array_equal(new.reward, old.reward, equal_nan=True)
-                and np.array_equal(batches[0].sim.q, batches[1].sim.q, equal_nan=True)
-                and np.array_equal(
-                    batches[0].sim.payload_position, batches[1].sim.payload_position,
-                    equal_nan=True,
-                )
+            ) and all(
+                np.array_equal(a, b, equal_nan=True)
+                for a, b in zip(*(_state(batch) for batch in batches), strict=True)
             )  # fmt: skip
         for batch, out in zip(batches, outs, strict=True):
-            ended = out.terminated | out.truncated
-            if ended.any():
+            ended = None if case.bare else out.terminated | out.truncated
+            if ended is not None and ended.any():
                 batch.autoreset(out, ended)
     new_t, old_t = (np.median(t[5:]) if len(t) > 5 else np.median(t) for t in times)
-    q_diff = np.nanmax(np.abs(batches[0].sim.q - batches[1].sim.q))
-    xc_diff = np.nanmax(np.abs(batches[0].sim.payload_position - batches[1].sim.payload_position))
+    (q_new, xc_new), (q_old, xc_old) = (_state(batch) for batch in batches)
+    q_diff = np.nanmax(np.abs(q_new - q_old))
+    xc_diff = np.nanmax(np.abs(xc_new - xc_old))
     return {  # seconds, seconds, bool, m or rad, m, count
         "new": float(new_t),
         "old": float(old_t),

@@ -91,6 +91,8 @@ class TransportSim:
         # [:, kernel.EXACT] all in closed form, [:, kernel.RK4] all on the RK4 sub-steps,
         # [:, kernel.MIXED] some of each; [:, kernel.RK4_AGENTS] agent-steps on RK4.
         self.path_counts = self._physics_arguments[-1]
+        # The step kernel compiled for the coordinates' layout (kernel.layout_code).
+        self._layout_code = kernel.layout_code(config.coordinates)
         horizon = config.max_steps * config.dt
         self.schedule_params = config.desired_velocity.draw(np.random.default_rng(0), B, horizon)
         self._constant_v_d = None
@@ -190,7 +192,11 @@ class TransportSim:
         # In place: q, payload_position, payload_velocity, _v_ee advance; the derived arrays
         # (positions, velocities, deformation, force, condition) are written from the result.
         kernel.advance_observe(
-            self.state_arrays(), command, self.physics_arguments(), self.derived_arrays()
+            self.state_arrays(),
+            command,
+            self.physics_arguments(),
+            self.derived_arrays(),
+            self._layout_code,
         )
         self.advance_clock()
 

@@ -137,6 +137,9 @@ def test_paired_finds_a_package_identical_to_itself_and_refuses_bad_input(tmp_pa
     result = paired.compare(calt_env, calt_env, paired.Case("ring", (("n_agents", 2),), 8), 8)
     assert result["identical"] and result["q"] == 0.0 and result["x_c"] == 0.0
     assert result["n_agents"] == 2 and result["new"] > 0.0 and result["old"] > 0.0
+    bare = paired.Case("ring", (("n_agents", 3),), 8, 0.5, bare=True)  # TransportSim.step
+    result = paired.compare(calt_env, calt_env, bare, 8)
+    assert result["identical"] and result["q"] == 0.0 and result["n_agents"] == 3
     with pytest.raises(ValueError, match="REV: git archive 'no-such-revision' failed"):
         paired.checkout("no-such-revision", tmp_path)
     assert paired.main(["HEAD", "--cases", "ring4-random,nonsense"]) == 2  # before any work

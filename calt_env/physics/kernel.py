@@ -2040,14 +2040,15 @@ def step_range_inline(start, stop, state, command, physics, derived, layout):
 
 
 @jit(cache=True)
-def step_range(start, stop, state, command, physics, derived):
-    """step_range_inline as a function of its own."""
-    step_range_inline(start, stop, state, command, physics, derived, RUNTIME_LAYOUT)
+def step_range(start, stop, state, command, physics, derived, layout):
+    """step_range_inline as a function of its own (numba compiles it per literal layout)."""
+    step_range_inline(start, stop, state, command, physics, derived, layout)
 
 
 def _make_loops(parallel: bool):
-    """The three loops over environments, compiled with or without numba's threads: over
-    ranges of CHUNK environments (observe over single ones: it has no RK4 to batch)."""
+    """The loops over environments of advance and observe, compiled with or without numba's
+    threads: over ranges of CHUNK environments (observe over single ones: it has no RK4 to
+    batch)."""
 
     @jit(cache=True, parallel=parallel)
     def advance_envs(state, command, physics):
@@ -2064,41 +2065,56 @@ def _make_loops(parallel: bool):
         for b in prange(command.shape[0]):
             observe_env(b, state, command, physics, derived)
 
+    return advance_envs, observe_envs
+
+
+def _make_step_loop(parallel: bool, layout_code: int):
+    """The loop of advance_observe over ranges of CHUNK environments, for the layout code
+    `layout_code` (a closure cell, so numba types it as a literal and compiles the step for
+    that layout, as the task kernel does: the groups of `_exact_lanes` vectorize only where
+    the angle is a constant), with or without numba's threads."""
+
     @jit(cache=True, parallel=parallel)
     def step_envs(state, command, physics, derived):
-        if parallel:
+        if parallel:  # a closure cell, so numba's cache tells the two builds apart
             pass
+        layout = layout_code
         B = command.shape[0]
         for c in prange((B + CHUNK - 1) // CHUNK):
-            step_range(c * CHUNK, min(B, (c + 1) * CHUNK), state, command, physics, derived)
+            step_range(c * CHUNK, min(B, (c + 1) * CHUNK), state, command, physics, derived, layout)
 
-    return advance_envs, observe_envs, step_envs
+    return step_envs
 
 
 _THREADED, _SERIAL = _make_loops(True), _make_loops(False)
+_STEP_LOOPS: dict[int, tuple] = {}  # layout code: (threaded, serial) step loops
 
 
-def _run(index: int, n_envs: int, *args) -> None:
-    """Loop `index` of _make_loops over environments: threaded where use_threads (below,
-    launching costs more), one threaded caller at a time (calt_env.physics.threads). args[1]
-    is the command (B, N, 3)."""
+def _run(loops: tuple, n_envs: int, *args) -> None:
+    """One of the (threaded, serial) loops over environments: threaded where use_threads
+    (below, launching costs more), one threaded caller at a time (calt_env.physics.threads).
+    args[1] is the command (B, N, 3)."""
     if use_threads(n_envs, args[1].shape[1]):
-        threads.call(_THREADED[index], _SERIAL[index], *args)
+        threads.call(loops[0], loops[1], *args)
     else:
-        _SERIAL[index](*args)
+        loops[1](*args)
 
 
 def advance(state, command, physics) -> None:
     """In place: n_substeps RK4 steps of the coupled ODE for every environment."""
-    _run(0, command.shape[0], state, command, physics)
+    _run((_THREADED[0], _SERIAL[0]), command.shape[0], state, command, physics)
 
 
 def observe(state, command, physics, derived) -> None:
     """What TransportSim._observe stores, for every environment, into `derived`."""
-    _run(1, command.shape[0], state, command, physics, derived)
+    _run((_THREADED[1], _SERIAL[1]), command.shape[0], state, command, physics, derived)
 
 
-def advance_observe(state, command, physics, derived) -> None:
+def advance_observe(state, command, physics, derived, layout: int = RUNTIME_LAYOUT) -> None:
     """advance then observe per environment, in one call (one dispatch, one pass over
-    memory): TransportSim.step."""
-    _run(2, command.shape[0], state, command, physics, derived)
+    memory): TransportSim.step. layout: layout_code of the physics' coordinates, for the
+    step compiled for it (RUNTIME_LAYOUT reads them from physics, slower where they have
+    two positions and one angle; a code of other coordinates would move the wrong ones)."""
+    if layout not in _STEP_LOOPS:
+        _STEP_LOOPS[layout] = (_make_step_loop(True, layout), _make_step_loop(False, layout))
+    _run(_STEP_LOOPS[layout], command.shape[0], state, command, physics, derived)
