@@ -63,7 +63,7 @@ def announce_first_compile(coordinates, stream=None) -> bool:
     if kernel_ready(coordinates):
         return False
     print(
-        "calt_env: compiling the simulation kernels on first use (about 30 s of CPU, once; "
+        "calt_env: compiling the simulation kernels on first use (2-3 min of CPU, once; "
         "numba caches them for later runs)",
         file=stream or sys.stderr,
         flush=True,
