@@ -9,7 +9,8 @@ revision REV (`git archive REV calt_env`, renamed calt_env_rev in a temporary di
 compiled there by numba on first use: about a minute), builds the same batch of both, and
 steps them in turn under the same actions, alternating which goes first. Per case it prints
 the median time per step of each and their ratio (REV / working tree: above 1 the working
-tree is faster), and whether the two stayed bit-identical (observations, rewards, q, x_c),
+tree is faster), and whether the two stayed bit-identical (observations, rewards, q, x_c;
+for a bare TransportSim case every state and derived array),
 else the largest difference in q and x_c after the steps. Ended environments are reset in
 both alike.
 """
@@ -113,10 +114,19 @@ def _state(batch) -> tuple[np.ndarray, np.ndarray]:
     return sim.q, sim.payload_position
 
 
+def _compared(batch) -> tuple[np.ndarray, ...]:
+    """What must stay bit-identical besides the task's observations and rewards: q and x_c of
+    a TransportBatch; every state and derived array of a bare TransportSim (its observation)."""
+    if hasattr(batch, "sim"):
+        return _state(batch)
+    return tuple(batch.state_arrays()) + tuple(batch.derived_arrays())
+
+
 def compare(new_pkg, old_pkg, case: Case, steps: int) -> dict[str, float | bool | int]:
     """Step a batch of each package `steps` times in turn (the order alternating, the first
     5 steps untimed). Returns the median seconds per step of each, whether every step gave
-    the same observations, rewards, q and x_c bit for bit, the final largest |q| and |x_c|
+    the same observations, rewards, q and x_c bit for bit (a bare case: the same state and
+    derived arrays), the final largest |q| and |x_c|
     differences, and N."""
     batches = []
     for pkg in (new_pkg, old_pkg):
@@ -148,7 +158,7 @@ def compare(new_pkg, old_pkg, case: Case, steps: int) -> dict[str, float | bool 
                 and np.array_equal(new.reward, old.reward, equal_nan=True)
             ) and all(
                 np.array_equal(a, b, equal_nan=True)
-                for a, b in zip(*(_state(batch) for batch in batches), strict=True)
+                for a, b in zip(*(_compared(batch) for batch in batches), strict=True)
             )  # fmt: skip
         for batch, out in zip(batches, outs, strict=True):
             ended = None if case.bare else out.terminated | out.truncated

@@ -287,6 +287,29 @@ def test_advance_observe_is_advance_then_observe(B):
         np.testing.assert_array_equal(a, obs[k])
 
 
+def test_advance_observe_for_a_layout_is_the_runtime_one():
+    """The step compiled for the coordinates' layout (TransportSim.step's) and the one that
+    reads the layout at run time give the same state and observation, bit for bit, on steps
+    where agents take their closed form (in groups) and others RK4."""
+    rng = np.random.default_rng(16)
+    coords = (1, 0, 5)
+    state, command, p = make_case(rng, 40, 3, coords, False, "linear")
+    names = ("x", "elbow", "velocity", "deformation", "force", "condition")
+    results = []
+    for layout in (kernel.layout_code(coords), kernel.RUNTIME_LAYOUT):
+        physics = p.kernel_arguments(False, 0.005, 3, exact=True)
+        s = tuple(np.array(a) for a in state)
+        out = tuple(np.empty(s[0].shape[:2] + ((3,) if k != "condition" else ())) for k in names)
+        for _ in range(3):
+            kernel.advance_observe(s, command, physics, out, layout)
+        results.append((s, out, physics[-1]))
+    (s1, out1, counts), (s2, out2, _) = results
+    assert kernel.layout_code(coords) != kernel.RUNTIME_LAYOUT
+    assert counts[:, kernel.EXACT].sum() > 0 and counts[:, kernel.RK4_AGENTS].sum() > 0
+    for a, b in zip(s1 + out1, s2 + out2):
+        np.testing.assert_array_equal(a, b)
+
+
 def test_nan_state_propagates_like_numpy():
     rng = np.random.default_rng(3)
     state, command, p = make_case(rng, 2, 2, (0, 1, 5), True, "linear", "random")

@@ -54,9 +54,10 @@ from calt_env.physics import threads
 # numba's default ("python") raises ZeroDivisionError. No divisor whose quotient is used is
 # zero on a valid input: the integer divisions are by N >= 1 or by constants, and the float
 # ones are guarded by a test beside them or by the config's validation (thresholds, damping
-# and masses finite and > 0). The branch-free code of the RK4 groups (_lane_stage) also
-# computes the cases it then drops, which may divide by zero: there the numpy model is
-# needed for the result, not only for speed. Were a used divisor ever zero, the task step
+# and masses finite and > 0). The branch-free code of the groups (_lane_stage, _exact_lanes,
+# _observe_lanes, and _turn_series, _exact_turn and _angle_rates in them) also computes the
+# cases it then drops, which may divide by zero: there the numpy model is needed for the
+# result, not only for speed. Were a used divisor ever zero, the task step
 # would end that episode as
 # NON_FINITE rather than stop halfway through its environments (the bare simulation
 # carries the NaN in its state). The default also put a branch to a raise after every
@@ -853,7 +854,9 @@ def _with(p, pa, pb, ya, yb):
 @jit(cache=True, inline="always")
 def _turn_angle(sd, cd, Y, X):
     """(delta, 1 - cos(delta)) of the turn with sine sd and cosine cd, (X, Y) a positive
-    multiple of (cd, sd): `_turn_series`, and atan2(Y, X) where the series does not hold."""
+    multiple of (cd, sd): `_turn_series`, and atan2(Y, X) where the series does not hold.
+    The turn `_exact_lanes` takes (in two of its loops), stated for one agent: the tests'
+    handle on it."""
     delta, omc, by_series = _turn_series(sd, cd)
     if not by_series:
         delta = math.atan2(Y, X)
@@ -956,8 +959,8 @@ def _rk4_begin(own, r, qv, x0, c0, d0, u, lay):
 
 
 # Agents per group of _exact_lanes and of _rk4_lanes. A group's block (rows x GROUP) stays
-# in L1 through its loops (16 kB and 7 kB); a group of every agent of a range (up to 1024 at
-# N = 4) would not.
+# in L1 through its loops (16 kB and 7 kB); a group of every agent of a range (256 at N = 4)
+# would not.
 GROUP = 32
 # Rows of an exact group's block (_exact_lanes), one entry per agent in each (row-major,
 # flat, so that every row's offset is a constant: see _BS below): the inputs q (8), its
@@ -1060,9 +1063,11 @@ def _exact_lanes(block, m, layout, coords, limit2, thr, md, dt, closed):
     near there, so the inverse rates): two loops over the agents without a branch, which
     LLVM vectorizes (four agents per AVX2 instruction), and between them one with the libm
     calls (the end angle's sine and cosine, atan2 for the few turns beyond the series) for
-    the agents whose step may hold. `closed`: whether the coordinates admit the closed form
-    at all; where not, only the start's pose is left for _rk4_begin. The same operations in
-    the same order as one agent alone: the same result, bit for bit.
+    the agents whose step may hold: scalar, as numba has no vector libm here (with SVML,
+    from icc_rt, LLVM could vectorize it with other roundings). `closed`: whether the
+    coordinates admit the closed form at all; where not, only the start's pose is left for
+    _rk4_begin. The same operations in the same order as one agent alone: the same result,
+    bit for bit.
 
     A function of its own, called once per group: numba compiles it once per layout code
     (`layout` is a literal where the caller's is, so that j is a constant and the loops
