@@ -1019,12 +1019,10 @@ def _gather(block, i, q, b, n, t, command, axes, links):
         block[(_EQ + k) * GROUP + i] = q[b, n, k]
     for k in range(10):
         block[(_ET + k) * GROUP + i] = t[k]
-    for k in range(3):
-        block[(_EU + k) * GROUP + i] = command[b, n, k]
-        block[(_EG + k) * GROUP + i] = axes[n, 0, k]
-        block[(_EG + 3 + k) * GROUP + i] = axes[n, 1, k]
-        block[(_EG + 6 + k) * GROUP + i] = links[n, 0, k]
-        block[(_EG + 9 + k) * GROUP + i] = links[n, 1, k]
+    _set_lane3(block, _EU, i, (command[b, n, 0], command[b, n, 1], command[b, n, 2]))
+    a1, a2, p12, p2T = _agent_geometry(n, axes, links)
+    for row, v in ((_EG, a1), (_EG + 3, a2), (_EG + 6, p12), (_EG + 9, p2T)):
+        _set_lane3(block, row, i, v)
 
 
 @jit(cache=True, inline="always")
