@@ -18,7 +18,6 @@ import numpy as np
 from calt_env import task_kernel
 from calt_env.checks import integer
 from calt_env.config import TransportConfig
-from calt_env.physics import kernel
 from calt_env.sim import TransportSim
 from calt_env.task import MAX_STEPS, TransportTask
 
@@ -39,11 +38,11 @@ class BatchStep:
 _announced = False
 
 
-def kernel_ready(coordinates) -> bool:
-    """Whether the step kernel for these coordinates is compiled in this process, or numba's
-    on-disk cache holds step kernels (of some layout: its index is one file for all; True
-    when numba's internals cannot tell: then nothing is announced)."""
-    dispatcher = task_kernel.kernels(kernel.layout_code(coordinates))[1]
+def kernel_ready(layout_code: int) -> bool:
+    """Whether the step kernel for this layout code (kernel.layout_code) is compiled in this
+    process, or numba's on-disk cache holds step kernels (of some layout: its index is one
+    file for all; True when numba's internals cannot tell: then nothing is announced)."""
+    dispatcher = task_kernel.kernels(layout_code)[1]
     if dispatcher.signatures:
         return True
     try:
@@ -52,15 +51,15 @@ def kernel_ready(coordinates) -> bool:
         return True
 
 
-def announce_first_compile(coordinates, stream=None) -> bool:
-    """Print one line to stderr (once per process) when the step kernel for these
-    coordinates (TransportConfig.coordinates) is not compiled yet, so that the first use's
-    compile (tens of seconds) is not a silent wait. Returns whether it printed."""
+def announce_first_compile(layout_code: int, stream=None) -> bool:
+    """Print one line to stderr (once per process) when the step kernel for this layout code
+    (kernel.layout_code) is not compiled yet, so that the first use's compile (tens of
+    seconds) is not a silent wait. Returns whether it printed."""
     global _announced
     if _announced:
         return False
     _announced = True
-    if kernel_ready(coordinates):
+    if kernel_ready(layout_code):
         return False
     print(
         "calt_env: compiling the simulation kernels on first use (2-3 min of CPU, once; "
@@ -75,11 +74,9 @@ class TransportBatch:
     """B environments of one task, with the Generator that seeds them."""
 
     def __init__(self, config: TransportConfig, n_envs: int = 1) -> None:
-        announce_first_compile(config.coordinates)
         self.config = config
-        # the step kernel compiled for these coordinates (physics/kernel.py, RUNTIME_LAYOUT)
-        self._layout_code = kernel.layout_code(config.coordinates)
         self.sim = TransportSim(config, n_envs=n_envs)
+        announce_first_compile(self.sim.layout_code)
         self.task = TransportTask(config)
         self.spec = self.task.spec
         self.n_envs = n_envs
@@ -166,7 +163,7 @@ class TransportBatch:
             extra,
             self.task.kernel_arguments,
             (obs, reward, reason),
-            self._layout_code,
+            self.sim.layout_code,
         )
         sim.set_desired_velocity(v_d_next)
         truncated = reason == MAX_STEPS

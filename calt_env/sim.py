@@ -91,8 +91,10 @@ class TransportSim:
         # [:, kernel.EXACT] all in closed form, [:, kernel.RK4] all on the RK4 sub-steps,
         # [:, kernel.MIXED] some of each; [:, kernel.RK4_AGENTS] agent-steps on RK4.
         self.path_counts = self._physics_arguments[-1]
-        # The step kernel compiled for the coordinates' layout (kernel.layout_code).
-        self._layout_code = kernel.layout_code(config.coordinates)
+        # The step kernels compiled for the coordinates' layout at this level (read-only).
+        self.layout_code = kernel.layout_code(
+            config.coordinates, force_level=self.params.force_level
+        )
         horizon = config.max_steps * config.dt
         self.schedule_params = config.desired_velocity.draw(np.random.default_rng(0), B, horizon)
         self._constant_v_d = None
@@ -196,7 +198,7 @@ class TransportSim:
             command,
             self.physics_arguments(),
             self.derived_arrays(),
-            self._layout_code,
+            self.layout_code,
         )
         self.advance_clock()
 

@@ -215,18 +215,24 @@ _PHYSICS_SOURCE = _source_key(kernel)
 # Not cached on their own: they inline physics/kernel.py, which numba's cache of this file
 # would not see change. They are compiled, and cached, as part of the step kernel that calls
 # them, whose cache key holds the physics source (_PHYSICS_SOURCE).
-@kernel.jit(cache=False)
-def _step_range(start, stop, action, scale, clipped, command, physics, state, derived, extra,
-                task, out, layout):  # fmt: skip
+def _make_range(physics_range):
     """The task step of the environments start..stop - 1 (the arguments as in `step`;
-    layout: the literal layout code the step kernel was made for): one function, with the
-    physics step of the range and everything it calls inlined (a call passing these tuples
-    costs more than some of the work)."""
-    for b in range(start, stop):
-        _command_env(b, action, scale, clipped, command, derived, extra)
-    kernel.step_range_inline(start, stop, state, command, physics, derived, layout)
-    for b in range(start, stop):
-        _after_physics(b, clipped, state, derived, extra, task, out)
+    layout: the literal layout code the step kernel was made for), with `physics_range`
+    (kernel.step_range, or kernel.step_angle_range for a literal layout) for the physics of
+    the range: one function, with the commands before it and everything after it inlined
+    (a call passing these tuples costs more than some of the work). The physics is a call,
+    compiled once per layout for this kernel and TransportSim's alike."""
+
+    @kernel.jit(cache=False)
+    def step_range(start, stop, action, scale, clipped, command, physics, state, derived,
+                   extra, task, out, layout):  # fmt: skip
+        for b in range(start, stop):
+            _command_env(b, action, scale, clipped, command, derived, extra)
+        physics_range(start, stop, state, command, physics, derived, layout)
+        for b in range(start, stop):
+            _after_physics(b, clipped, state, derived, extra, task, out)
+
+    return step_range
 
 
 @kernel.jit(cache=False, inline="always")
@@ -267,6 +273,7 @@ def _make_step(parallel: bool, layout_code: int):
     types it as a literal, so the kernel is compiled for that layout, and keys its cache on
     it."""
     physics_source = _PHYSICS_SOURCE
+    angle_only = layout_code != kernel.RUNTIME_LAYOUT
 
     @kernel.jit(cache=True, parallel=parallel)
     def step_envs(action, scale, clipped, command, physics, state, derived, extra, task, out):
@@ -275,14 +282,23 @@ def _make_step(parallel: bool, layout_code: int):
         layout = layout_code
         B = action.shape[0]
         for c in prange((B + kernel.CHUNK - 1) // kernel.CHUNK):
-            _step_range(
-                c * kernel.CHUNK, min(B, (c + 1) * kernel.CHUNK), action, scale, clipped,
-                command, physics, state, derived, extra, task, out, layout,
-            )  # fmt: skip
+            start, stop = c * kernel.CHUNK, min(B, (c + 1) * kernel.CHUNK)
+            if angle_only:  # a closure constant: numba drops the other call before typing
+                _step_angle_range(
+                    start, stop, action, scale, clipped, command, physics, state, derived,
+                    extra, task, out, layout,
+                )  # fmt: skip
+            else:
+                _step_range(
+                    start, stop, action, scale, clipped, command, physics, state, derived,
+                    extra, task, out, layout,
+                )  # fmt: skip
 
     return step_envs
 
 
+_step_range = _make_range(kernel.step_range)
+_step_angle_range = _make_range(kernel.step_angle_range)
 _KERNELS: dict[int, tuple] = {}
 
 
@@ -314,9 +330,11 @@ def step(
             max_deformation m, max_roll rad, min_separation m, has_noise);
     out = (obs (B, N, obs_dim) float32, reward (B, N), reason (B,) int64: MAX_STEPS when
            the episode reached max_steps without terminating);
-    layout_code = kernel.layout_code(the physics' coordinates): which kernel runs (one
-    compiled for another layout would move the wrong coordinates).
+    layout_code = kernel.layout_code(the physics' coordinates and level): which kernel runs
+    (one compiled for another layout would move the wrong coordinates; ValueError where the
+    physics do not take the angle path a literal code is for).
     """
+    kernel.check_layout(layout_code, physics)
     threaded, serial = kernels(layout_code)
     args = (action, scale, clipped, command, physics, state, derived, extra, task, out)
     if kernel.use_threads(action.shape[0], action.shape[1]):

@@ -128,17 +128,17 @@ def test_writable_file_and_command_line(tmp_path):
 def test_first_compile_notice(monkeypatch):
     stream = io.StringIO()
     monkeypatch.setattr(batch_module, "_announced", False)
-    monkeypatch.setattr(batch_module, "kernel_ready", lambda coordinates: False)
-    assert batch_module.announce_first_compile((0, 1, 5), stream)
+    monkeypatch.setattr(batch_module, "kernel_ready", lambda layout_code: False)
+    assert batch_module.announce_first_compile(48, stream)
     assert "compiling" in stream.getvalue()
-    assert not batch_module.announce_first_compile((0, 1, 5), stream)  # once per process
+    assert not batch_module.announce_first_compile(48, stream)  # once per process
 
 
 def test_kernel_ready_after_a_step():
     env = calt_env.parallel_env("paper-5.1")
     env.reset(seed=0)
     env.step({a: env.action_space(a).sample() for a in env.agents})
-    assert batch_module.kernel_ready(env.config.coordinates)
+    assert batch_module.kernel_ready(env.sim.layout_code)
 
 
 def test_existing_dir(tmp_path):

@@ -14,7 +14,7 @@ import pytest
 
 pytest.importorskip("numba")
 
-from calt_env import scenarios  # noqa: E402
+from calt_env import scenarios, task_kernel  # noqa: E402
 from calt_env.physics import kernel  # noqa: E402
 from calt_env.physics.contact import CONTACT_MODELS  # noqa: E402
 from calt_env.physics.dynamics import DynamicsParams  # noqa: E402
@@ -292,11 +292,12 @@ def test_advance_observe_for_a_layout_is_the_runtime_one():
     reads the layout at run time give the same state and observation, bit for bit, on steps
     where agents take their closed form (in groups) and others RK4."""
     rng = np.random.default_rng(16)
-    coords = (1, 0, 5)
+    coords = (4, 2, 0)  # positions out of order, so that a swap would show (the ring test's)
     state, command, p = make_case(rng, 40, 3, coords, False, "linear")
     names = ("x", "elbow", "velocity", "deformation", "force", "condition")
     results = []
-    for layout in (kernel.layout_code(coords), kernel.RUNTIME_LAYOUT):
+    code = kernel.layout_code(coords, force_level=False)
+    for layout in (code, kernel.RUNTIME_LAYOUT):
         physics = p.kernel_arguments(False, 0.005, 3, exact=True)
         s = tuple(np.array(a) for a in state)
         out = tuple(np.empty(s[0].shape[:2] + ((3,) if k != "condition" else ())) for k in names)
@@ -304,10 +305,26 @@ def test_advance_observe_for_a_layout_is_the_runtime_one():
             kernel.advance_observe(s, command, physics, out, layout)
         results.append((s, out, physics[-1]))
     (s1, out1, counts), (s2, out2, _) = results
-    assert kernel.layout_code(coords) != kernel.RUNTIME_LAYOUT
+    assert code != kernel.RUNTIME_LAYOUT
     assert counts[:, kernel.EXACT].sum() > 0 and counts[:, kernel.RK4_AGENTS].sum() > 0
     for a, b in zip(s1 + out1, s2 + out2):
         np.testing.assert_array_equal(a, b)
+
+
+def test_a_layout_code_is_refused_for_physics_off_the_angle_path():
+    """A literal layout code runs the angle path alone: on force-mode physics (or any other
+    structure) the kernels would step the wrong equations, so the entry points refuse it
+    before anything moves; RUNTIME_LAYOUT stays open to every physics."""
+    rng = np.random.default_rng(3)
+    state, command, p = make_case(rng, 2, 2, (0, 1, 5), True, "linear")
+    physics = p.kernel_arguments(False, 0.005, 2)
+    q = np.array(state[0])
+    with pytest.raises(ValueError, match="layout: code 48"):
+        kernel.advance_observe(state, command, physics, (q,) * 5 + (q[..., 0],), 48)
+    np.testing.assert_array_equal(state[0], q)
+    with pytest.raises(ValueError, match="layout"):
+        task_kernel.step(*([None] * 4), physics, *([None] * 5), 48)
+    kernel.check_layout(kernel.RUNTIME_LAYOUT, physics)
 
 
 def test_nan_state_propagates_like_numpy():

@@ -224,7 +224,8 @@ def test_all_finite_on_other_dtypes_and_layouts():
 def test_layout_codes_decode_to_the_runtime_layout():
     """kernel.layout_code packs every choice of two positions and one angle into the code
     the step kernel is compiled for, and _layout_of decodes it to what _layout reads from
-    the coordinates at run time; other coordinates get RUNTIME_LAYOUT."""
+    the coordinates at run time; other coordinates, and every one in force mode, get
+    RUNTIME_LAYOUT."""
     from itertools import permutations
 
     from numba import njit
@@ -233,10 +234,12 @@ def test_layout_codes_decode_to_the_runtime_layout():
     def both(code, coords):
         return kernel._layout_of(code, coords), kernel._layout(coords)
 
-    assert kernel.layout_code((0, 1, 5)) == 0 + 3 * 1 + 9 * 5
+    assert kernel.layout_code((0, 1, 5), force_level=False) == 0 + 3 * 1 + 9 * 5
     codes = set()
     for coords in permutations(range(8), 3):
-        code = kernel.layout_code(coords)
+        code = kernel.layout_code(coords, force_level=False)
+        # in force mode no coordinates take the angle path, which the codes are for
+        assert kernel.layout_code(coords, force_level=True) == kernel.RUNTIME_LAYOUT
         if kernel.closed_form_family(coords) != kernel.TWO_POSITIONS_ONE_ANGLE:
             assert code == kernel.RUNTIME_LAYOUT, coords
             continue

@@ -622,10 +622,12 @@ def _layout(coords):
 RUNTIME_LAYOUT = -1
 
 
-def layout_code(coordinates) -> int:
-    """The compile-time layout of coordinates with two positions and one angle (see
-    RUNTIME_LAYOUT); RUNTIME_LAYOUT for any other coordinates, whose paths do not use it."""
-    if closed_form_family(coordinates) != TWO_POSITIONS_ONE_ANGLE:
+def layout_code(coordinates, *, force_level: bool) -> int:
+    """The compile-time layout of coordinates with two positions and one angle at the
+    velocity level, whose steps take the angle path (`_angle_range`); RUNTIME_LAYOUT for
+    any other coordinates and in force mode, whose paths do not use it. A literal code
+    also selects the kernels compiled for that path alone (step_angle_range)."""
+    if force_level or closed_form_family(coordinates) != TWO_POSITIONS_ONE_ANGLE:
         return RUNTIME_LAYOUT
     pa, pb, _, j = _layout(np.asarray(coordinates, dtype=np.int64))
     return int(pa + 3 * pb + 9 * j)
@@ -1414,7 +1416,7 @@ def _payload_rk4(b, xc, vc, command, own, r0, offsets, stiffness, mass, gravity,
     vc[b, 0], vc[b, 1], vc[b, 2] = y[3], y[4], y[5]
 
 
-@jit(cache=True, inline="always")
+@jit(cache=True)
 def _angle_range(start, stop, state, command, physics, derived, write, layout):
     """advance_env for TWO_POSITIONS_ONE_ANGLE at the velocity level, for the environments
     start..stop - 1, and where `write` observe_env too, from the poses the step computed:
@@ -1912,11 +1914,12 @@ def advance_env(b, state, command, physics):
     agents without it take n_substeps RK4 steps and the payload RK4 with the others'
     end-effectors on their exact lines (MIXED; also where every agent holds but the payload's
     closed form does not: no spring left, or an overflow), or everything takes RK4 (RK4), as
-    without `family`. path_counts[b] counts the step and its agent-steps on RK4."""
+    without `family`. path_counts[b] counts the step and its agent-steps on RK4.
+
+    Not for physics whose structure (physics[16]) is TWO_POSITIONS_ONE_ANGLE: those take
+    `_angle_range`, which every caller here dispatches to first (so that this function,
+    compiled into the kernels of every other path, holds no copy of it)."""
     q, xc, vc, vee = state
-    if physics[16] == TWO_POSITIONS_ONE_ANGLE:
-        _angle_advance(b, b + 1, state, command, physics)
-        return
     offsets, stiffness, payload_mass, agent_mass, axes, links, coords = physics[:7]
     contact_kind, force_level, project_velocity, gravity = physics[7:11]
     thr, md, h, n_substeps, _, _, family, path_counts = physics[11:]
@@ -2027,13 +2030,12 @@ def advance_range(start, stop, state, command, physics):
         advance_env(b, state, command, physics)
 
 
-@jit(cache=True, inline="always")
-def step_range_inline(start, stop, state, command, physics, derived, layout):
+@jit(cache=True)
+def step_range(start, stop, state, command, physics, derived, layout):
     """advance_env then observe_env for the environments start..stop - 1: the simulation's
     step (for TWO_POSITIONS_ONE_ANGLE in one pass, observing from the kinematics the step
-    computed), for the layout code `layout` (layout_code, a literal where the caller's is,
-    or RUNTIME_LAYOUT). Inlined into its caller, which must not be a prange body (numba's
-    gufunc builder rejects the tuples it would hoist): call step_range there."""
+    computed), with the layout read at run time (layout = RUNTIME_LAYOUT): the kernels of
+    coordinates without a literal layout code call it."""
     if physics[16] == TWO_POSITIONS_ONE_ANGLE:
         _angle_range(start, stop, state, command, physics, derived, True, layout)
         return
@@ -2043,9 +2045,13 @@ def step_range_inline(start, stop, state, command, physics, derived, layout):
 
 
 @jit(cache=True)
-def step_range(start, stop, state, command, physics, derived, layout):
-    """step_range_inline as a function of its own (numba compiles it per literal layout)."""
-    step_range_inline(start, stop, state, command, physics, derived, layout)
+def step_angle_range(start, stop, state, command, physics, derived, layout):
+    """step_range for a literal layout code (layout_code): physics whose structure is
+    TWO_POSITIONS_ONE_ANGLE, stepped on the angle path alone. numba compiles it once per
+    code, and TransportSim's step loop and the fused task step of that code both call it.
+    Without the other paths (advance_env, observe_env) in it, the first kernel of a process
+    compiles in about a third of the time."""
+    _angle_range(start, stop, state, command, physics, derived, True, layout)
 
 
 def _make_loops(parallel: bool):
@@ -2077,6 +2083,8 @@ def _make_step_loop(parallel: bool, layout_code: int):
     that layout, as the task kernel does: the groups of `_exact_lanes` vectorize only where
     the angle is a constant), with or without numba's threads."""
 
+    angle_only = layout_code != RUNTIME_LAYOUT
+
     @jit(cache=True, parallel=parallel)
     def step_envs(state, command, physics, derived):
         if parallel:  # a closure cell, so numba's cache tells the two builds apart
@@ -2084,13 +2092,28 @@ def _make_step_loop(parallel: bool, layout_code: int):
         layout = layout_code
         B = command.shape[0]
         for c in prange((B + CHUNK - 1) // CHUNK):
-            step_range(c * CHUNK, min(B, (c + 1) * CHUNK), state, command, physics, derived, layout)
+            start, stop = c * CHUNK, min(B, (c + 1) * CHUNK)
+            if angle_only:  # a closure constant: numba drops the other call before typing
+                step_angle_range(start, stop, state, command, physics, derived, layout)
+            else:
+                step_range(start, stop, state, command, physics, derived, layout)
 
     return step_envs
 
 
 _THREADED, _SERIAL = _make_loops(True), _make_loops(False)
 _STEP_LOOPS: dict[int, tuple] = {}  # layout code: (threaded, serial) step loops
+
+
+def check_layout(layout: int, physics: tuple) -> None:
+    """ValueError unless `layout` is RUNTIME_LAYOUT or a code for physics that take the angle
+    path (the only physics its kernels step)."""
+    if layout != RUNTIME_LAYOUT and physics[16] != TWO_POSITIONS_ONE_ANGLE:
+        raise ValueError(
+            f"layout: code {layout} is for coordinates with two positions and one angle at "
+            "the velocity level; these physics take another path (use RUNTIME_LAYOUT, or "
+            "kernel.layout_code of their coordinates and level)"
+        )
 
 
 def _run(loops: tuple, n_envs: int, *args) -> None:
@@ -2118,6 +2141,7 @@ def advance_observe(state, command, physics, derived, layout: int = RUNTIME_LAYO
     memory): TransportSim.step. layout: layout_code of the physics' coordinates, for the
     step compiled for it (RUNTIME_LAYOUT reads them from physics, slower where they have
     two positions and one angle; a code of other coordinates would move the wrong ones)."""
+    check_layout(layout, physics)
     if layout not in _STEP_LOOPS:
         _STEP_LOOPS[layout] = (_make_step_loop(True, layout), _make_step_loop(False, layout))
     _run(_STEP_LOOPS[layout], command.shape[0], state, command, physics, derived)
