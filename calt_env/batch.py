@@ -62,7 +62,7 @@ def announce_first_compile(layout_code: int, stream=None) -> bool:
     if kernel_ready(layout_code):
         return False
     print(
-        "calt_env: compiling the simulation kernels on first use (2-3 min of CPU, once; "
+        "calt_env: compiling the simulation kernels on first use (about a minute of CPU, once; "
         "numba caches them for later runs)",
         file=stream or sys.stderr,
         flush=True,

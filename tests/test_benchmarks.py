@@ -146,6 +146,27 @@ def test_paired_finds_a_package_identical_to_itself_and_refuses_bad_input(tmp_pa
     assert "--cases: unknown ['nonsense']" in capsys.readouterr().err
 
 
+def test_compile_time_measures_every_stage_and_refuses_bad_input(tmp_path, capsys):
+    """benchmarks.compile_time: each stage runs and is timed (here in this process, on
+    kernels the suite has compiled or compiles now), the table compares per stage and in
+    sum, and bad input is refused before any child starts."""
+    from benchmarks import compile_time
+
+    seconds = compile_time.measure("calt_env")
+    assert list(seconds) == list(compile_time.STAGES)
+    assert all(s >= 0.0 for s in seconds.values())
+    old = dict(zip(compile_time.STAGES, (10.0, 100.0, 50.0, 40.0)))
+    new = dict(zip(compile_time.STAGES, (10.0, 25.0, 2.0, 40.0)))
+    rows = compile_time.table("abc123", old, new)
+    assert rows[0] == "| stage | abc123, s | working tree, s | abc123 / working tree |"
+    assert "| ring-4 first step | 100.0 | 25.0 | 4.00x |" in rows
+    assert rows[-1] == "| all stages | 200.0 | 77.0 | 2.60x |"
+    assert compile_time.main([]) == 2
+    assert "REV: give the git revision" in capsys.readouterr().err
+    assert compile_time.main(["HEAD", "--write", str(tmp_path)]) == 2
+    assert "--write" in capsys.readouterr().err
+
+
 def test_rates_interleave_the_windows_of_every_stepper():
     """rates() gives each stepper one window per round, in turn (so that compared envs share
     the machine's phases), and reports each one's own work per second."""

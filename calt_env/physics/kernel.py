@@ -2049,8 +2049,9 @@ def step_angle_range(start, stop, state, command, physics, derived, layout):
     """step_range for a literal layout code (layout_code): physics whose structure is
     TWO_POSITIONS_ONE_ANGLE, stepped on the angle path alone. numba compiles it once per
     code, and TransportSim's step loop and the fused task step of that code both call it.
-    Without the other paths (advance_env, observe_env) in it, the first kernel of a process
-    compiles in about a third of the time."""
+    Without the other paths (advance_env, observe_env) in it and compiled once for both
+    (rather than inlined into each), the ring's first task step compiles in 29 s of CPU
+    against 149 s (benchmarks.compile_time)."""
     _angle_range(start, stop, state, command, physics, derived, True, layout)
 
 
