@@ -91,7 +91,8 @@ def _child(package: str, path: str | None) -> dict[str, float]:
 
 def table(rev: str, old: dict[str, float], new: dict[str, float]) -> list[str]:
     """The markdown rows: per stage, REV's seconds, the working tree's and their ratio (above
-    1 the working tree compiles faster), and the sum of the stages."""
+    1 the working tree compiles faster; "-" where the working tree took no time), and the
+    sum of the stages."""
     rows = [
         f"| stage | {rev}, s | working tree, s | {rev} / working tree |",
         "| --- | --- | --- | --- |",
@@ -99,7 +100,8 @@ def table(rev: str, old: dict[str, float], new: dict[str, float]) -> list[str]:
     for stage in (*STAGES, "all stages"):
         a = sum(old.values()) if stage == "all stages" else old[stage]
         b = sum(new.values()) if stage == "all stages" else new[stage]
-        rows.append(f"| {stage} | {a:.1f} | {b:.1f} | {a / b:.2f}x |")
+        ratio = f"{a / b:.2f}x" if b > 0.0 else "-"
+        rows.append(f"| {stage} | {a:.1f} | {b:.1f} | {ratio} |")
     return rows
 
 

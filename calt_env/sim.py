@@ -91,8 +91,7 @@ class TransportSim:
         # [:, kernel.EXACT] all in closed form, [:, kernel.RK4] all on the RK4 sub-steps,
         # [:, kernel.MIXED] some of each; [:, kernel.RK4_AGENTS] agent-steps on RK4.
         self.path_counts = self._physics_arguments[-1]
-        # The step kernels compiled for the coordinates' layout at this level (read-only).
-        self.layout_code = kernel.layout_code(
+        self._layout_code = kernel.layout_code(
             config.coordinates, force_level=self.params.force_level
         )
         horizon = config.max_steps * config.dt
@@ -198,9 +197,15 @@ class TransportSim:
             command,
             self.physics_arguments(),
             self.derived_arrays(),
-            self.layout_code,
+            self._layout_code,
         )
         self.advance_clock()
+
+    @property
+    def layout_code(self) -> int:
+        """kernel.layout_code of the coordinates at this level: which compiled step kernels
+        this simulation (and a TransportBatch over it) runs."""
+        return self._layout_code
 
     def state_arrays(self) -> tuple[np.ndarray, ...]:
         """(q, payload_position, payload_velocity, _v_ee): the state the kernel integrates."""

@@ -212,9 +212,11 @@ def _source_key(module) -> int:
 _PHYSICS_SOURCE = _source_key(kernel)
 
 
-# Not cached on their own: they inline physics/kernel.py, which numba's cache of this file
-# would not see change. They are compiled, and cached, as part of the step kernel that calls
-# them, whose cache key holds the physics source (_PHYSICS_SOURCE).
+# Not cached on their own: they inline or call physics/kernel.py, which numba's cache of this
+# file would not see change, and _make_range's functions hold a dispatcher in their closure,
+# which numba pickles with a uuid that differs in every process (a cache key that never
+# hits). They are compiled, and cached, as part of the step kernel that calls them, whose
+# cache key holds the physics source (_PHYSICS_SOURCE).
 def _make_range(physics_range):
     """The task step of the environments start..stop - 1 (the arguments as in `step`;
     layout: the literal layout code the step kernel was made for), with `physics_range`

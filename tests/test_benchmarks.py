@@ -1,5 +1,6 @@
 """The throughput benchmark's own logic: its timing helper and its verdicts on the targets."""
 
+import json
 import time
 
 from benchmarks.throughput import (
@@ -152,15 +153,19 @@ def test_compile_time_measures_every_stage_and_refuses_bad_input(tmp_path, capsy
     sum, and bad input is refused before any child starts."""
     from benchmarks import compile_time
 
-    seconds = compile_time.measure("calt_env")
+    assert compile_time.main(["--child", "calt_env"]) == 0  # what a child prints
+    seconds = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert list(seconds) == list(compile_time.STAGES)
-    assert all(s >= 0.0 for s in seconds.values())
+    assert all(isinstance(s, float) and s >= 0.0 for s in seconds.values())
+    assert seconds["ring-4 first step"] > 0.0  # a step, compiled or not, takes CPU time
     old = dict(zip(compile_time.STAGES, (10.0, 100.0, 50.0, 40.0)))
     new = dict(zip(compile_time.STAGES, (10.0, 25.0, 2.0, 40.0)))
     rows = compile_time.table("abc123", old, new)
     assert rows[0] == "| stage | abc123, s | working tree, s | abc123 / working tree |"
     assert "| ring-4 first step | 100.0 | 25.0 | 4.00x |" in rows
     assert rows[-1] == "| all stages | 200.0 | 77.0 | 2.60x |"
+    new["ring-4 sim step"] = 0.0
+    assert "| ring-4 sim step | 50.0 | 0.0 | - |" in compile_time.table("abc123", old, new)
     assert compile_time.main([]) == 2
     assert "REV: give the git revision" in capsys.readouterr().err
     assert compile_time.main(["HEAD", "--write", str(tmp_path)]) == 2

@@ -2139,9 +2139,10 @@ def observe(state, command, physics, derived) -> None:
 
 def advance_observe(state, command, physics, derived, layout: int = RUNTIME_LAYOUT) -> None:
     """advance then observe per environment, in one call (one dispatch, one pass over
-    memory): TransportSim.step. layout: layout_code of the physics' coordinates, for the
-    step compiled for it (RUNTIME_LAYOUT reads them from physics, slower where they have
-    two positions and one angle; a code of other coordinates would move the wrong ones)."""
+    memory): TransportSim.step. layout: layout_code of the physics' coordinates and level,
+    for the step compiled for it (RUNTIME_LAYOUT reads them from physics, slower where they
+    take the angle path; a code of other coordinates would move the wrong ones, and a code
+    for physics off the angle path is refused: ValueError, check_layout)."""
     check_layout(layout, physics)
     if layout not in _STEP_LOOPS:
         _STEP_LOOPS[layout] = (_make_step_loop(True, layout), _make_step_loop(False, layout))
