@@ -336,7 +336,7 @@ def step(
     (one compiled for another layout would move the wrong coordinates; ValueError where the
     physics do not take the angle path a literal code is for).
     """
-    kernel.check_layout(layout_code, physics)
+    kernel.check_layout(layout_code, physics, runtime_angle=False)
     threaded, serial = kernels(layout_code)
     args = (action, scale, clipped, command, physics, state, derived, extra, task, out)
     if kernel.use_threads(action.shape[0], action.shape[1]):

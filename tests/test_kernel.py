@@ -314,7 +314,7 @@ def test_advance_observe_for_a_layout_is_the_runtime_one():
 def test_a_layout_code_is_refused_for_physics_off_the_angle_path():
     """A literal layout code runs the angle path alone: on force-mode physics (or any other
     structure) the kernels would step the wrong equations, so the entry points refuse it
-    before anything moves; RUNTIME_LAYOUT stays open to every physics."""
+    before anything moves; RUNTIME_LAYOUT stays open to every physics in advance_observe."""
     rng = np.random.default_rng(3)
     state, command, p = make_case(rng, 2, 2, (0, 1, 5), True, "linear")
     physics = p.kernel_arguments(False, 0.005, 2)
@@ -325,6 +325,12 @@ def test_a_layout_code_is_refused_for_physics_off_the_angle_path():
     with pytest.raises(ValueError, match="layout"):
         task_kernel.step(*([None] * 4), physics, *([None] * 5), 48)
     kernel.check_layout(kernel.RUNTIME_LAYOUT, physics)
+    # the task kernels of RUNTIME_LAYOUT hold only the other paths: angle physics need a code
+    _, _, angle = make_case(rng, 2, 2, (0, 1, 5), False, "linear")
+    angle_physics = angle.kernel_arguments(False, 0.005, 2)
+    kernel.check_layout(kernel.RUNTIME_LAYOUT, angle_physics)  # the sim's loops take either
+    with pytest.raises(ValueError, match="RUNTIME_LAYOUT, but these physics take the angle"):
+        task_kernel.step(*([None] * 4), angle_physics, *([None] * 5), kernel.RUNTIME_LAYOUT)
 
 
 def test_nan_state_propagates_like_numpy():

@@ -2033,12 +2033,10 @@ def advance_range(start, stop, state, command, physics):
 @jit(cache=True)
 def step_range(start, stop, state, command, physics, derived, layout):
     """advance_env then observe_env for the environments start..stop - 1: the simulation's
-    step (for TWO_POSITIONS_ONE_ANGLE in one pass, observing from the kinematics the step
-    computed), with the layout read at run time (layout = RUNTIME_LAYOUT): the kernels of
-    coordinates without a literal layout code call it."""
-    if physics[16] == TWO_POSITIONS_ONE_ANGLE:
-        _angle_range(start, stop, state, command, physics, derived, True, layout)
-        return
+    step for physics off the angle path (physics[16] is not TWO_POSITIONS_ONE_ANGLE: force
+    mode, other coordinates; `layout`, RUNTIME_LAYOUT there, is not read). The kernels of
+    those physics call it, and hold no copy of the angle path (in force mode the first
+    batch step compiled in 44 s of CPU with it)."""
     for b in range(start, stop):
         advance_env(b, state, command, physics)
         observe_env(b, state, command, physics, derived)
@@ -2046,9 +2044,10 @@ def step_range(start, stop, state, command, physics, derived, layout):
 
 @jit(cache=True)
 def step_angle_range(start, stop, state, command, physics, derived, layout):
-    """step_range for a literal layout code (layout_code): physics whose structure is
-    TWO_POSITIONS_ONE_ANGLE, stepped on the angle path alone. numba compiles it once per
-    code, and TransportSim's step loop and the fused task step of that code both call it.
+    """step_range for physics whose structure is TWO_POSITIONS_ONE_ANGLE: the angle path,
+    for a literal layout code (layout_code; RUNTIME_LAYOUT reads the layout from physics,
+    as kernel.advance_observe may be asked to). numba compiles it once per code, and
+    TransportSim's step loop and the fused task step of that code both call it.
     Without the other paths (advance_env, observe_env) in it and compiled once for both
     (rather than inlined into each), the ring's first task step compiles in 29 s of CPU
     against 149 s (benchmarks.compile_time)."""
@@ -2078,13 +2077,12 @@ def _make_loops(parallel: bool):
     return advance_envs, observe_envs
 
 
-def _make_step_loop(parallel: bool, layout_code: int):
+def _make_step_loop(parallel: bool, layout_code: int, angle_only: bool):
     """The loop of advance_observe over ranges of CHUNK environments, for the layout code
     `layout_code` (a closure cell, so numba types it as a literal and compiles the step for
     that layout, as the task kernel does: the groups of `_exact_lanes` vectorize only where
-    the angle is a constant), with or without numba's threads."""
-
-    angle_only = layout_code != RUNTIME_LAYOUT
+    the angle is a constant), with or without numba's threads; `angle_only`: whether the
+    physics take the angle path (step_angle_range) or the others (step_range)."""
 
     @jit(cache=True, parallel=parallel)
     def step_envs(state, command, physics, derived):
@@ -2103,17 +2101,25 @@ def _make_step_loop(parallel: bool, layout_code: int):
 
 
 _THREADED, _SERIAL = _make_loops(True), _make_loops(False)
-_STEP_LOOPS: dict[int, tuple] = {}  # layout code: (threaded, serial) step loops
+_STEP_LOOPS: dict[tuple, tuple] = {}  # (layout code, angle path): (threaded, serial) loops
 
 
-def check_layout(layout: int, physics: tuple) -> None:
+def check_layout(layout: int, physics: tuple, runtime_angle: bool = True) -> None:
     """ValueError unless `layout` is RUNTIME_LAYOUT or a code for physics that take the angle
-    path (the only physics its kernels step)."""
-    if layout != RUNTIME_LAYOUT and physics[16] != TWO_POSITIONS_ONE_ANGLE:
+    path (the only physics its kernels step); with runtime_angle=False also where it is
+    RUNTIME_LAYOUT for physics that take it (the task kernels of RUNTIME_LAYOUT step only
+    the other paths)."""
+    angle = physics[16] == TWO_POSITIONS_ONE_ANGLE
+    if layout != RUNTIME_LAYOUT and not angle:
         raise ValueError(
             f"layout: code {layout} is for coordinates with two positions and one angle at "
             "the velocity level; these physics take another path (use RUNTIME_LAYOUT, or "
             "kernel.layout_code of their coordinates and level)"
+        )
+    if layout == RUNTIME_LAYOUT and angle and not runtime_angle:
+        raise ValueError(
+            "layout: RUNTIME_LAYOUT, but these physics take the angle path: give "
+            "kernel.layout_code of their coordinates and level"
         )
 
 
@@ -2144,6 +2150,7 @@ def advance_observe(state, command, physics, derived, layout: int = RUNTIME_LAYO
     take the angle path; a code of other coordinates would move the wrong ones, and a code
     for physics off the angle path is refused: ValueError, check_layout)."""
     check_layout(layout, physics)
-    if layout not in _STEP_LOOPS:
-        _STEP_LOOPS[layout] = (_make_step_loop(True, layout), _make_step_loop(False, layout))
-    _run(_STEP_LOOPS[layout], command.shape[0], state, command, physics, derived)
+    key = (layout, physics[16] == TWO_POSITIONS_ONE_ANGLE)  # the path: step_angle_range or not
+    if key not in _STEP_LOOPS:
+        _STEP_LOOPS[key] = (_make_step_loop(True, *key), _make_step_loop(False, *key))
+    _run(_STEP_LOOPS[key], command.shape[0], state, command, physics, derived)
