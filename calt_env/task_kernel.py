@@ -334,7 +334,8 @@ def step(
            the episode reached max_steps without terminating);
     layout_code = kernel.layout_code(the physics' coordinates and level): which kernel runs
     (one compiled for another layout would move the wrong coordinates; ValueError where the
-    physics do not take the angle path a literal code is for).
+    physics do not take the angle path a literal code is for, or take it under
+    RUNTIME_LAYOUT, whose kernels step only the other paths).
     """
     kernel.check_layout(layout_code, physics, runtime_angle=False)
     threaded, serial = kernels(layout_code)

@@ -2035,8 +2035,8 @@ def step_range(start, stop, state, command, physics, derived, layout):
     """advance_env then observe_env for the environments start..stop - 1: the simulation's
     step for physics off the angle path (physics[16] is not TWO_POSITIONS_ONE_ANGLE: force
     mode, other coordinates; `layout`, RUNTIME_LAYOUT there, is not read). The kernels of
-    those physics call it, and hold no copy of the angle path (in force mode the first
-    batch step compiled in 44 s of CPU with it)."""
+    those physics call it, and hold no copy of the angle path (in force mode a first batch
+    step compiled in 44 s of CPU with it, 14 s without: benchmarks.compile_time)."""
     for b in range(start, stop):
         advance_env(b, state, command, physics)
         observe_env(b, state, command, physics, derived)
@@ -2050,7 +2050,7 @@ def step_angle_range(start, stop, state, command, physics, derived, layout):
     TransportSim's step loop and the fused task step of that code both call it.
     Without the other paths (advance_env, observe_env) in it and compiled once for both
     (rather than inlined into each), the ring's first task step compiles in 29 s of CPU
-    against 149 s (benchmarks.compile_time)."""
+    against 111-149 s (two runs of benchmarks.compile_time)."""
     _angle_range(start, stop, state, command, physics, derived, True, layout)
 
 
