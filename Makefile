@@ -3,9 +3,9 @@
 # Two venvs, because Ray RLlib pins gymnasium==1.2.2 and the project must also pass on the
 # newest Gymnasium:
 #   .venv        ".[plot,train,dev]", the newest Gymnasium; the RLlib tests skip there.
-#   .venv-rllib  ".[plot,train,dev,rllib]", Gymnasium 1.2.2 + Ray: the tests of everything that
-#                meets Gymnasium, PettingZoo or SB3, and the RLlib tests (make test-rllib-all:
-#                the whole suite there; running it in make test too would pass 15 min here).
+#   .venv-rllib  ".[plot,train,dev,rllib]", Gymnasium 1.2.2 + Ray: the whole suite again, with
+#                the RLlib tests (about 6 min here on an empty numba cache, beside the main
+#                venv's 4 on the other core).
 PYTHON ?= python3.11
 VENV   := .venv
 PY     := $(VENV)/bin/python
@@ -13,9 +13,6 @@ STAMP  := $(VENV)/.installed
 RVENV  := .venv-rllib
 RPY    := $(RVENV)/bin/python
 RSTAMP := $(RVENV)/.installed
-
-RLLIB_TESTS := tests/test_gymnasium.py tests/test_pettingzoo_api.py tests/test_vec_env.py \
-	tests/test_train.py tests/test_rllib.py
 
 .PHONY: demo test test-main test-rllib test-rllib-all lint setup setup-rllib clean
 
@@ -49,11 +46,9 @@ test-main: $(STAMP)
 	$(VENV)/bin/ruff check .
 	$(PY) -m pytest -q
 
-# RLlib's pinned Gymnasium: the Gymnasium / PettingZoo / SB3 surface and the RLlib tests.
-test-rllib: $(RSTAMP)
-	$(RPY) -m pytest -q $(RLLIB_TESTS)
-
-test-rllib-all: $(RSTAMP)
+# RLlib's pinned Gymnasium: every test, the RLlib ones included (test-rllib-all: the same,
+# kept for the command it was).
+test-rllib test-rllib-all: $(RSTAMP)
 	$(RPY) -m pytest -q
 
 lint: $(STAMP)
