@@ -1,7 +1,10 @@
-"""The throughput benchmark's own logic: its timing helper and its verdicts on the targets."""
+"""The benchmarks' own logic: the throughput timing helper and its verdicts on the targets, and
+the other benchmark commands' tables and refusals."""
 
 import json
 import time
+
+import pytest
 
 from benchmarks.throughput import (
     WINDOWS,
@@ -191,3 +194,29 @@ def test_rates_interleave_the_windows_of_every_stepper():
     assert 100 < got["slow"] < 600
     runs = [name for i, name in enumerate(order) if i == 0 or order[i - 1] != name]
     assert runs == ["fast", "slow"] * (1 + WINDOWS)  # warm-ups, then a window of each per round
+
+
+def test_schedule_steps_both_schedules_quiet_and_beside_a_busy_core(capsys, tmp_path):
+    """A real, tiny run: each B timed quiet and beside the spinning child, the schedule
+    calt_env picks named, kernel.SHARED_FROM put back, the section written."""
+    from benchmarks import schedule
+    from calt_env.physics import kernel
+
+    shared_from = kernel.SHARED_FROM
+    doc = tmp_path / "bench.md"
+    args = ["--batches", f"{2 * kernel.CHUNK}", "--rounds", "1", "--steps", "2"]
+    assert schedule.main([*args, "--write", str(doc)]) == 0
+    section = capsys.readouterr().out.split("<!-- schedule:start -->")[1]
+    rows = [line for line in section.splitlines() if line.startswith(f"| {2 * kernel.CHUNK} x 4 |")]
+    assert [row.split(" | ")[1] for row in rows] == ["quiet", "busy core"]
+    assert all(row.endswith("| a share per thread |") for row in rows)
+    assert shared_from == kernel.SHARED_FROM
+    assert "<!-- schedule:start -->" in doc.read_text()
+
+
+@pytest.mark.parametrize("batches", ["", "0", "64,x"])
+def test_schedule_refuses_bad_batches(batches, capsys):
+    from benchmarks import schedule
+
+    assert schedule.main(["--batches", batches]) != 0
+    assert "--batches" in capsys.readouterr().err

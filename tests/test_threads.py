@@ -13,6 +13,7 @@ import sys
 import textwrap
 import threading
 
+import numba
 import numpy as np
 import pytest
 import torch
@@ -201,3 +202,40 @@ def test_seeded_ppo_is_bit_identical_in_one_process():
     first, second = trained(), trained()
     for a, b in zip(first, second, strict=True):
         np.testing.assert_array_equal(a, b)
+
+
+def test_range_chunk_hands_out_ranges_from_shared_from_on():
+    assert kernel.range_chunk(kernel.SHARED_FROM) == kernel.SHARE_RANGES > 0
+    assert kernel.range_chunk(kernel.SHARED_FROM - 1) == 0
+
+
+def test_a_loop_handed_out_a_range_at_a_time_steps_as_the_serial_build(monkeypatch):
+    """Threads taking one range of kernel.CHUNK environments at a time (threads.call's
+    chunk) give the serial build's results bit for bit, and the caller's chunk size is put
+    back after the call."""
+    B = 3 * kernel.CHUNK + 5  # four ranges, the last partial
+    assert kernel.use_threads(B, 4)
+    batches = [TransportBatch(scenarios.make("ring", n_agents=4), n_envs=B) for _ in range(2)]
+    for b in batches:
+        b.reset(11)
+    actions = np.random.default_rng(2).uniform(-1.0, 1.0, (5, B, 4, 3))
+    monkeypatch.setattr(kernel, "SHARED_FROM", 0)
+    monkeypatch.setattr(kernel, "SHARE_RANGES", 1)
+    handed = [batches[0].step(a) for a in actions]
+    with monkeypatch.context() as m:
+        m.setattr(kernel, "use_threads", lambda *_: False)
+        serial = [batches[1].step(a) for a in actions]
+    assert numba.get_parallel_chunksize() == 0
+    for h, s in zip(handed, serial, strict=True):
+        np.testing.assert_array_equal(h.obs, s.obs)
+        np.testing.assert_array_equal(h.reward, s.reward)
+    np.testing.assert_array_equal(batches[0].sim.q, batches[1].sim.q)
+
+
+def test_call_puts_the_chunk_size_back_when_the_kernel_raises():
+    def failing(*_):
+        raise RuntimeError("kernel failed")
+
+    with pytest.raises(RuntimeError, match="kernel failed"):
+        threads.call(failing, failing, chunk=4)
+    assert numba.get_parallel_chunksize() == 0

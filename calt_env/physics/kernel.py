@@ -111,6 +111,20 @@ CONTACT_KINDS = {"linear": LINEAR, "stiffening": STIFFENING}  # by CONTACT_MODEL
 PARALLEL_MIN_AGENTS = 512 if threads.LAYER == "tbb" else 2048
 
 
+# A threaded loop over ranges of CHUNK environments is handed out SHARE_RANGES ranges at a
+# time from SHARED_FROM environments on (threads.call's chunk), below that split into one
+# share per thread up front. With a process spinning on one of the two cores, 8192 x 4 and
+# 16384 x 4 task steps ran 1.34x and 1.18x faster handed out, as fast on a quiet machine;
+# at 4096 x 4 it gained nothing measurable (python -m benchmarks.schedule, docs/benchmarks.md).
+SHARE_RANGES = 8
+SHARED_FROM = 8192
+
+
+def range_chunk(n_envs: int) -> int:
+    """threads.call's chunk for a loop over the ranges of n_envs environments."""
+    return SHARE_RANGES if n_envs >= SHARED_FROM else 0
+
+
 def use_threads(n_envs: int, n_agents: int) -> bool:
     """Whether a kernel call over n_envs environments of n_agents agents launches threads
     (never for one range of CHUNK environments: the loops run over ranges)."""
@@ -2123,19 +2137,21 @@ def check_layout(layout: int, physics: tuple, runtime_angle: bool = True) -> Non
         )
 
 
-def _run(loops: tuple, n_envs: int, *args) -> None:
+def _run(loops: tuple, n_envs: int, *args, chunk: int = 0) -> None:
     """One of the (threaded, serial) loops over environments: threaded where use_threads
-    (below, launching costs more), one threaded caller at a time (calt_env.physics.threads).
+    (below, launching costs more), one threaded caller at a time (calt_env.physics.threads),
+    its loop handed out `chunk` iterations at a time (0: a share per thread up front).
     args[1] is the command (B, N, 3)."""
     if use_threads(n_envs, args[1].shape[1]):
-        threads.call(loops[0], loops[1], *args)
+        threads.call(loops[0], loops[1], *args, chunk=chunk)
     else:
         loops[1](*args)
 
 
 def advance(state, command, physics) -> None:
     """In place: n_substeps RK4 steps of the coupled ODE for every environment."""
-    _run((_THREADED[0], _SERIAL[0]), command.shape[0], state, command, physics)
+    B = command.shape[0]
+    _run((_THREADED[0], _SERIAL[0]), B, state, command, physics, chunk=range_chunk(B))
 
 
 def observe(state, command, physics, derived) -> None:
@@ -2153,4 +2169,5 @@ def advance_observe(state, command, physics, derived, layout: int = RUNTIME_LAYO
     key = (layout, physics[16] == TWO_POSITIONS_ONE_ANGLE)  # the path: step_angle_range or not
     if key not in _STEP_LOOPS:
         _STEP_LOOPS[key] = (_make_step_loop(True, *key), _make_step_loop(False, *key))
-    _run(_STEP_LOOPS[key], command.shape[0], state, command, physics, derived)
+    B = command.shape[0]
+    _run(_STEP_LOOPS[key], B, state, command, physics, derived, chunk=range_chunk(B))

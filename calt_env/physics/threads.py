@@ -103,11 +103,22 @@ LAYER = _choose()
 _LOCK = threading.Lock()
 
 
-def call(threaded: Callable[..., Any], serial: Callable[..., Any], *args: Any) -> Any:
-    """threaded(*args) if no other thread is inside a threaded kernel, else serial(*args)."""
+def call(
+    threaded: Callable[..., Any], serial: Callable[..., Any], *args: Any, chunk: int = 0
+) -> Any:
+    """threaded(*args) if no other thread is inside a threaded kernel, else serial(*args).
+
+    chunk: iterations of the threaded kernel's prange per scheduled piece
+    (numba.set_parallel_chunksize, for this call only). 0, numba's default, splits the loop
+    into one equal piece per thread up front; pieces of `chunk` iterations are handed out as
+    threads finish them (under tbb; workqueue still gives each thread an equal share), so a
+    thread whose core is busy with another process does less of the loop rather than hold
+    up the call."""
     if _LOCK.acquire(blocking=False):
+        previous = numba.set_parallel_chunksize(chunk)
         try:
             return threaded(*args)
         finally:
+            numba.set_parallel_chunksize(previous)
             _LOCK.release()
     return serial(*args)
