@@ -29,6 +29,28 @@ def describe() -> str:
     )
 
 
+def cpu_times() -> tuple[int, int] | None:
+    """(stolen, total) CPU time of all cores since boot, in clock ticks, from /proc/stat:
+    stolen is the time the hypervisor ran something else while a core had work. None where
+    /proc/stat is not there to read (not Linux)."""
+    try:
+        with open("/proc/stat") as f:
+            fields = f.readline().split()
+    except OSError:
+        return None
+    if len(fields) < 9 or fields[0] != "cpu":
+        return None
+    ticks = [int(x) for x in fields[1:9]]  # user nice system idle iowait irq softirq steal
+    return ticks[7], sum(ticks)
+
+
+def steal_text(before: tuple[int, int] | None, after: tuple[int, int] | None) -> str:
+    """The share of CPU time stolen by the hypervisor between two cpu_times() readings."""
+    if before is None or after is None or after[1] <= before[1]:
+        return "not known here (no /proc/stat)"
+    return f"{(after[0] - before[0]) / (after[1] - before[1]):.1%} of CPU time"
+
+
 def write_section(path: Path, start: str, end: str, body: str) -> None:
     """Put `body` (which begins with `start` and ends with `end`) into the markdown file at
     `path`, replacing the previous section between those markers, or appending it."""

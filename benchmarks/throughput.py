@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 import calt_env
-from benchmarks.report import describe, publish
+from benchmarks.report import cpu_times, describe, publish, steal_text
 from calt_env.cli import CliParser, command_line, positive, run_cli, writable_file
 from calt_env.extras import require
 
@@ -377,6 +377,7 @@ def _run(args: argparse.Namespace, command: str) -> None:
     ]
 
     header_end = len(lines)  # the targets table goes here once everything is measured
+    cpu_before = cpu_times()
     parallel_n2: list[float] = []
     vec_4096_4 = floor_4096_4 = vmas_4096_4 = None
     share = None
@@ -508,16 +509,24 @@ def _run(args: argparse.Namespace, command: str) -> None:
             lines.append(f"| SuperSuit concat_vec_envs | {theirs:,.0f} | {theirs / ours:.2f}x |")
         lines += ["", f"Environment share of PPO wall time on make_vec_env: {share:.1%}.", ""]
 
-    lines[header_end:header_end] = _targets(
-        min(parallel_n2) / mpe if mpe else None,
-        vec_4096_4 / vmas_4096_4 if vmas_4096_4 and vec_4096_4 else None,
-        floor_4096_4 / vmas_4096_4 if vmas_4096_4 and floor_4096_4 else None,
-        share,
-    ) + _grid_targets(
-        min(batch_ratios) if batch_ratios else None,
-        min(gym_ratios) if gym_ratios else None,
-        min(vec_ratios) if vec_ratios else None,
-    )
+    steal = steal_text(cpu_before, cpu_times())
+    lines[header_end:header_end] = [
+        f"Hypervisor steal over the run (/proc/stat): {steal}. On this VM figures swing"
+        " between runs by up to 2x, more at large B, where a step runs on both cores for"
+        " milliseconds; compare within one run.",
+        "",
+        *_targets(
+            min(parallel_n2) / mpe if mpe else None,
+            vec_4096_4 / vmas_4096_4 if vmas_4096_4 and vec_4096_4 else None,
+            floor_4096_4 / vmas_4096_4 if vmas_4096_4 and floor_4096_4 else None,
+            share,
+        ),
+        *_grid_targets(
+            min(batch_ratios) if batch_ratios else None,
+            min(gym_ratios) if gym_ratios else None,
+            min(vec_ratios) if vec_ratios else None,
+        ),
+    ]
     if args.write:
         plot = args.write.parent / "throughput_scaling.png"
         _plot(curves, plot)

@@ -220,3 +220,15 @@ def test_schedule_refuses_bad_batches(batches, capsys):
 
     assert schedule.main(["--batches", batches]) != 0
     assert "--batches" in capsys.readouterr().err
+
+
+def test_steal_text_is_the_stolen_share_between_two_readings():
+    from benchmarks.report import cpu_times, steal_text
+
+    assert steal_text((10, 1000), (15, 2000)) == "0.5% of CPU time"
+    assert steal_text(None, (15, 2000)).startswith("not known")
+    assert steal_text((10, 1000), (10, 1000)).startswith("not known")  # no time passed
+    reading = cpu_times()
+    if reading is not None:  # Linux
+        stolen, total = reading
+        assert 0 <= stolen <= total and total > 0
