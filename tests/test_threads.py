@@ -73,8 +73,9 @@ def test_layer_is_tbb_where_installed_else_workqueue():
     assert numba.threading_layer() == threads.LAYER == expected
 
 
-# A child process: steps batched envs large enough to launch threads, then forks a Pool whose
-# workers launch threads too, and prints its layer, numba's and the threshold.
+# A child process: steps batched envs large enough to launch threads, split per thread and
+# handed out (the same rewards), then forks a Pool whose workers launch threads too, and
+# prints its layer, numba's and the threshold.
 _FORKING_CHILD = textwrap.dedent(
     """
     import multiprocessing, sys
@@ -93,6 +94,10 @@ _FORKING_CHILD = textwrap.dedent(
     B = kernel.PARALLEL_MIN_AGENTS // 4 + kernel.CHUNK
     assert kernel.use_threads(B, 4)
     expected = [rollout(s) for s in (0, 1)]
+    shared = kernel.SHARED_FROM, kernel.SHARE_RANGES
+    kernel.SHARED_FROM, kernel.SHARE_RANGES = 0, 1  # the ranges handed out one at a time
+    assert [rollout(s) for s in (0, 1)] == expected
+    kernel.SHARED_FROM, kernel.SHARE_RANGES = shared
     with multiprocessing.get_context("fork").Pool(2) as pool:
         assert pool.map_async(rollout, [0, 1]).get(timeout=120) == expected
     print(threads.LAYER, numba.threading_layer(), kernel.PARALLEL_MIN_AGENTS)
