@@ -46,8 +46,10 @@ def cpu_times() -> tuple[int, int] | None:
 
 def steal_text(before: tuple[int, int] | None, after: tuple[int, int] | None) -> str:
     """The share of CPU time stolen by the hypervisor between two cpu_times() readings."""
-    if before is None or after is None or after[1] <= before[1]:
+    if before is None or after is None:
         return "not known here (no /proc/stat)"
+    if after[1] <= before[1]:
+        return "not known (no time passed between the readings)"
     return f"{(after[0] - before[0]) / (after[1] - before[1]):.1%} of CPU time"
 
 

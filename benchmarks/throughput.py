@@ -511,9 +511,8 @@ def _run(args: argparse.Namespace, command: str) -> None:
 
     steal = steal_text(cpu_before, cpu_times())
     lines[header_end:header_end] = [
-        f"Hypervisor steal over the run (/proc/stat): {steal}. On this VM figures swing"
-        " between runs by up to 2x, more at large B, where a step runs on both cores for"
-        " milliseconds; compare within one run.",
+        f"Hypervisor steal over the run (/proc/stat): {steal}. Figures from different runs"
+        " do not compare: only the ratios within one run do.",
         "",
         *_targets(
             min(parallel_n2) / mpe if mpe else None,

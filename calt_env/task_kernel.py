@@ -340,9 +340,9 @@ def step(
     kernel.check_layout(layout_code, physics, runtime_angle=False)
     threaded, serial = kernels(layout_code)
     args = (action, scale, clipped, command, physics, state, derived, extra, task, out)
-    B = action.shape[0]
-    if kernel.use_threads(B, action.shape[1]):
-        threads.call(threaded, serial, *args, chunk=kernel.range_chunk(B))
+    B, N = action.shape[:2]
+    if kernel.use_threads(B, N):
+        threads.call(threaded, serial, *args, chunk=kernel.range_chunk(B, N))
     else:
         serial(*args)
 

@@ -209,16 +209,49 @@ def test_seeded_ppo_is_bit_identical_in_one_process():
         np.testing.assert_array_equal(a, b)
 
 
-def test_range_chunk_hands_out_ranges_from_shared_from_on():
-    assert kernel.range_chunk(kernel.SHARED_FROM) == kernel.SHARE_RANGES > 0
-    assert kernel.range_chunk(kernel.SHARED_FROM - 1) == 0
+def test_range_chunk_cuts_loops_into_pieces_from_shared_from_agents_on():
+    assert kernel.range_chunk(kernel.SHARED_FROM // 4, 4) == kernel.SHARE_RANGES > 0
+    assert kernel.range_chunk(kernel.SHARED_FROM // 8, 8) == kernel.SHARE_RANGES
+    assert kernel.range_chunk(kernel.SHARED_FROM // 4 - 1, 4) == 0
 
 
-def test_a_loop_handed_out_a_range_at_a_time_steps_as_the_serial_build(monkeypatch):
-    """Threads taking one range of kernel.CHUNK environments at a time (threads.call's
-    chunk) give the serial build's results bit for bit, and the caller's chunk size is put
-    back after the call."""
-    B = 3 * kernel.CHUNK + 5  # four ranges, the last partial
+def test_call_runs_the_kernel_with_the_chunk_and_puts_the_callers_back():
+    previous = numba.set_parallel_chunksize(3)
+    try:
+        assert threads.call(numba.get_parallel_chunksize, None, chunk=8) == 8
+        assert numba.get_parallel_chunksize() == 3
+
+        def failing(*_):
+            raise RuntimeError("kernel failed")
+
+        with pytest.raises(RuntimeError, match="kernel failed"):
+            threads.call(failing, failing, chunk=4)
+        assert numba.get_parallel_chunksize() == 3
+        with pytest.raises(ValueError):  # numba refuses the chunk: the lock is released
+            threads.call(failing, failing, chunk=-1)
+        assert threads.call(numba.get_parallel_chunksize, None, chunk=5) == 5
+    finally:
+        numba.set_parallel_chunksize(previous)
+
+
+@pytest.mark.parametrize("n_envs", [kernel.SHARED_FROM // 4, kernel.SHARED_FROM // 4 - 1])
+def test_every_threaded_range_loop_is_called_with_its_chunk(monkeypatch, n_envs):
+    """The task step and the simulation's step and advance pass range_chunk to threads.call
+    (a spy on the call; the kernels themselves are not run)."""
+    chunks = []
+    monkeypatch.setattr(threads, "call", lambda *_, chunk: chunks.append(chunk))
+    batch = TransportBatch(scenarios.make("ring", n_agents=4), n_envs=n_envs)
+    batch.step(np.zeros((n_envs, 4, 3)))
+    sim = batch.sim
+    sim.step(np.zeros((n_envs, 4, 3)))
+    kernel.advance(sim.state_arrays(), np.zeros((n_envs, 4, 3)), sim.physics_arguments())
+    assert chunks == [kernel.range_chunk(n_envs, 4)] * 3
+
+
+def test_a_loop_cut_into_single_ranges_steps_as_the_serial_build(monkeypatch):
+    """Threads balancing pieces of one range of kernel.CHUNK environments (threads.call's
+    chunk) give the serial build's results bit for bit."""
+    B = max(3 * kernel.CHUNK, kernel.PARALLEL_MIN_AGENTS // 4) + 5  # the last range partial
     assert kernel.use_threads(B, 4)
     batches = [TransportBatch(scenarios.make("ring", n_agents=4), n_envs=B) for _ in range(2)]
     for b in batches:
@@ -226,21 +259,11 @@ def test_a_loop_handed_out_a_range_at_a_time_steps_as_the_serial_build(monkeypat
     actions = np.random.default_rng(2).uniform(-1.0, 1.0, (5, B, 4, 3))
     monkeypatch.setattr(kernel, "SHARED_FROM", 0)
     monkeypatch.setattr(kernel, "SHARE_RANGES", 1)
-    handed = [batches[0].step(a) for a in actions]
+    pieces = [batches[0].step(a) for a in actions]
     with monkeypatch.context() as m:
         m.setattr(kernel, "use_threads", lambda *_: False)
         serial = [batches[1].step(a) for a in actions]
-    assert numba.get_parallel_chunksize() == 0
-    for h, s in zip(handed, serial, strict=True):
-        np.testing.assert_array_equal(h.obs, s.obs)
-        np.testing.assert_array_equal(h.reward, s.reward)
+    for p, s in zip(pieces, serial, strict=True):
+        np.testing.assert_array_equal(p.obs, s.obs)
+        np.testing.assert_array_equal(p.reward, s.reward)
     np.testing.assert_array_equal(batches[0].sim.q, batches[1].sim.q)
-
-
-def test_call_puts_the_chunk_size_back_when_the_kernel_raises():
-    def failing(*_):
-        raise RuntimeError("kernel failed")
-
-    with pytest.raises(RuntimeError, match="kernel failed"):
-        threads.call(failing, failing, chunk=4)
-    assert numba.get_parallel_chunksize() == 0

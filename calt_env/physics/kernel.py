@@ -111,18 +111,22 @@ CONTACT_KINDS = {"linear": LINEAR, "stiffening": STIFFENING}  # by CONTACT_MODEL
 PARALLEL_MIN_AGENTS = 512 if threads.LAYER == "tbb" else 2048
 
 
-# A threaded loop over ranges of CHUNK environments is handed out SHARE_RANGES ranges at a
-# time from SHARED_FROM environments on (threads.call's chunk), below that split into one
-# share per thread up front. With a process spinning on one of the two cores, 8192 x 4 and
-# 16384 x 4 task steps ran 1.34x and 1.18x faster handed out, as fast on a quiet machine;
-# at 4096 x 4 it gained nothing measurable (python -m benchmarks.schedule, docs/benchmarks.md).
+# A threaded loop over ranges of CHUNK environments is cut into pieces of SHARE_RANGES
+# ranges from SHARED_FROM agents per call on (threads.call's chunk), which tbb balances
+# between the threads (workqueue: equal shares still); below that it is split into one share
+# per thread up front. In two runs of python -m benchmarks.schedule (N = 4), 8192 x 4 and
+# 16384 x 4 task steps ran 1.15-1.34x faster in pieces with a process spinning on one of the
+# two cores, and 1.00-1.17x faster without one (this VM's two cores run at uneven speeds at
+# times: a one-thread step pinned to each took 4.2-6.1 ms in four runs in a row); at
+# 4096 x 4 pieces gained nothing measurable. The threshold counts agents: a range's work
+# grows with N.
 SHARE_RANGES = 8
-SHARED_FROM = 8192
+SHARED_FROM = 8192 * 4
 
 
-def range_chunk(n_envs: int) -> int:
-    """threads.call's chunk for a loop over the ranges of n_envs environments."""
-    return SHARE_RANGES if n_envs >= SHARED_FROM else 0
+def range_chunk(n_envs: int, n_agents: int) -> int:
+    """threads.call's chunk for a loop over the ranges of n_envs environments of n_agents."""
+    return SHARE_RANGES if n_envs * n_agents >= SHARED_FROM else 0
 
 
 def use_threads(n_envs: int, n_agents: int) -> bool:
@@ -2140,7 +2144,7 @@ def check_layout(layout: int, physics: tuple, runtime_angle: bool = True) -> Non
 def _run(loops: tuple, n_envs: int, *args, chunk: int = 0) -> None:
     """One of the (threaded, serial) loops over environments: threaded where use_threads
     (below, launching costs more), one threaded caller at a time (calt_env.physics.threads),
-    its loop handed out `chunk` iterations at a time (0: a share per thread up front).
+    its loop cut into pieces of `chunk` iterations (0: a share per thread up front).
     args[1] is the command (B, N, 3)."""
     if use_threads(n_envs, args[1].shape[1]):
         threads.call(loops[0], loops[1], *args, chunk=chunk)
@@ -2150,8 +2154,8 @@ def _run(loops: tuple, n_envs: int, *args, chunk: int = 0) -> None:
 
 def advance(state, command, physics) -> None:
     """In place: n_substeps RK4 steps of the coupled ODE for every environment."""
-    B = command.shape[0]
-    _run((_THREADED[0], _SERIAL[0]), B, state, command, physics, chunk=range_chunk(B))
+    B, N = command.shape[:2]
+    _run((_THREADED[0], _SERIAL[0]), B, state, command, physics, chunk=range_chunk(B, N))
 
 
 def observe(state, command, physics, derived) -> None:
@@ -2169,5 +2173,5 @@ def advance_observe(state, command, physics, derived, layout: int = RUNTIME_LAYO
     key = (layout, physics[16] == TWO_POSITIONS_ONE_ANGLE)  # the path: step_angle_range or not
     if key not in _STEP_LOOPS:
         _STEP_LOOPS[key] = (_make_step_loop(True, *key), _make_step_loop(False, *key))
-    B = command.shape[0]
-    _run(_STEP_LOOPS[key], B, state, command, physics, derived, chunk=range_chunk(B))
+    B, N = command.shape[:2]
+    _run(_STEP_LOOPS[key], B, state, command, physics, derived, chunk=range_chunk(B, N))

@@ -108,17 +108,19 @@ def call(
 ) -> Any:
     """threaded(*args) if no other thread is inside a threaded kernel, else serial(*args).
 
-    chunk: iterations of the threaded kernel's prange per scheduled piece
-    (numba.set_parallel_chunksize, for this call only). 0, numba's default, splits the loop
-    into one equal piece per thread up front; pieces of `chunk` iterations are handed out as
-    threads finish them (under tbb; workqueue still gives each thread an equal share), so a
-    thread whose core is busy with another process does less of the loop rather than hold
-    up the call."""
+    chunk: the threaded kernel's prange is cut into pieces of `chunk` iterations
+    (numba.set_parallel_chunksize, for this call only; the setting is per Python thread).
+    0, numba's default, splits the loop into one equal share per thread up front. Under
+    tbb the pieces are balanced between the threads by work stealing, so a thread whose
+    core is busy with another process does less of the loop rather than hold up the call;
+    workqueue still gives each thread an equal share of them."""
     if _LOCK.acquire(blocking=False):
-        previous = numba.set_parallel_chunksize(chunk)
         try:
-            return threaded(*args)
+            previous = numba.set_parallel_chunksize(chunk)
+            try:
+                return threaded(*args)
+            finally:
+                numba.set_parallel_chunksize(previous)
         finally:
-            numba.set_parallel_chunksize(previous)
             _LOCK.release()
     return serial(*args)
