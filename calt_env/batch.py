@@ -19,7 +19,13 @@ from calt_env import task_kernel
 from calt_env.checks import integer
 from calt_env.config import TransportConfig
 from calt_env.sim import TransportSim
-from calt_env.task import MAX_STEPS, TransportTask
+from calt_env.task import MAX_STEPS, REASONS, TransportTask
+
+# By reason code (calt_env.task.REASONS): whether the episode terminated, or was truncated.
+# A lookup per step costs a third of what the comparisons it replaces did (0.6 against
+# 2.4 us at B = 16), about 4 % of a make_vec_env step there.
+_TERMINATED = np.array([0 < code < MAX_STEPS for code in range(len(REASONS))])
+_TRUNCATED = np.array([code == MAX_STEPS for code in range(len(REASONS))])
 
 
 @dataclass
@@ -81,6 +87,9 @@ class TransportBatch:
         self.spec = self.task.spec
         self.n_envs = n_envs
         self.rng = np.random.default_rng()
+        # The kernel's scratch for the physical command (B, N, 3): never handed out, so it
+        # is kept from step to step (the outputs of a step are new arrays every time).
+        self._command = np.empty((n_envs, config.n_agents, 3))
 
     def reset(
         self, seed: int | Sequence[int | None] | None = None, mask: np.ndarray | None = None
@@ -134,19 +143,26 @@ class TransportBatch:
         step (physics, observation, reward, termination) is one call of the fused kernel of
         calt_env/task_kernel.py.
         """
-        sim, cfg = self.sim, self.config
         action = np.asarray(action, dtype=float)
-        expected = (self.n_envs, cfg.n_agents, 3)
+        expected = (self.n_envs, self.config.n_agents, 3)
         if action.shape != expected:
             raise ValueError(f"action: expected shape {expected}, got {action.shape}")
         action = np.ascontiguousarray(action)
         if not task_kernel.all_finite(action):  # before anything draws or changes
             raise ValueError("action: contains NaN or inf")
+        return self._step_checked(action)
+
+    def _step_checked(self, action: np.ndarray) -> BatchStep:
+        """`step` of an action already checked: a C-contiguous float64 (B, N, 3) array of
+        finite entries (what calt_env.envs.validation.as_action_array returns, reshaped).
+        For the adapters that check their actions themselves, so that a step checks once."""
+        sim, cfg = self.sim, self.config
+        expected = action.shape
         sim.apply_failure()
         v_d_next = sim.next_desired_velocity()
         noise = self.task.force_noise(self.rng, expected)
         B, N = expected[:2]
-        clipped, command = np.empty(expected), np.empty(expected)
+        clipped = np.empty(expected)
         obs = np.empty((B, N, self.spec.obs_dim), np.float32)
         reward, reason = np.empty((B, N)), np.empty(B, np.int64)
         attached = sim.attached.view(np.uint8)  # no bool array enters the kernel
@@ -156,7 +172,7 @@ class TransportBatch:
             action,
             float(cfg.action_scale),
             clipped,
-            command,
+            self._command,
             sim.physics_arguments(),
             sim.state_arrays(),
             sim.derived_arrays(),
@@ -166,6 +182,4 @@ class TransportBatch:
             self.sim.layout_code,
         )
         sim.set_desired_velocity(v_d_next)
-        truncated = reason == MAX_STEPS
-        terminated = (reason > 0) & ~truncated
-        return BatchStep(obs, reward, terminated, truncated, reason, clipped)
+        return BatchStep(obs, reward, _TERMINATED[reason], _TRUNCATED[reason], reason, clipped)

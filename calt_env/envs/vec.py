@@ -69,6 +69,7 @@ class TransportVecEnv(VecEnv):
         self._started = False  # step before the first reset() is an error
         self._returns = np.zeros(self.num_envs)  # Monitor's statistics, per entry
         self._lengths = np.zeros(self.num_envs, dtype=np.int64)
+        self._env_of_entry = np.repeat(np.arange(self.n_envs), self.n_agents)  # (B * N,)
         self._t_start = time.time()
         self._renderer = LazyRenderer(self.config, "rgb_array", check=False)
 
@@ -94,12 +95,12 @@ class TransportVecEnv(VecEnv):
         if self._actions is None:
             raise RuntimeError("step_wait() without step_async(actions)")
         B, N = self.n_envs, self.n_agents
-        out = self.batch.step(self._actions.reshape(B, N, 3))
+        out = self.batch._step_checked(self._actions.reshape(B, N, 3))  # as_action_array
         self._actions = None
         ended = out.terminated | out.truncated  # (B,)
         obs = self._entries(out.obs)
         rewards = out.reward.reshape(-1).astype(np.float32)
-        dones = np.repeat(ended, N)
+        dones = ended[self._env_of_entry]  # (B * N,): an index costs less than np.repeat
         self._returns += rewards
         self._lengths += 1
         infos: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
