@@ -9,7 +9,8 @@ Measures, in this one process:
   3. the same shapes on VMAS's "transport" scenario on CPU, timed in turn with ours window
      by window, and one env of MPE2's simple_spread (optional: skipped with a message when
      vmas / mpe2 are not installed);
-  4. PPO training fps on make_vec_env against SuperSuit's path;
+  4. PPO training fps on make_vec_env against SuperSuit's path, and the env's share of that
+     run's wall time (its step_async and step_wait timed inside the run);
   5. the per-agent-step time of TransportBatch.step on one thread with each physics path
      (propagator "exact", which hands an agent to RK4 sub-steps where its closed form does
      not hold, and "rk4"), and the share of steps and agent-steps on RK4 under
@@ -299,8 +300,9 @@ def mpe2_stepper():
     return step, 1.0
 
 
-def ppo_rates(timesteps: int) -> tuple[float, float | None, float]:
-    """(fps on make_vec_env, fps on SuperSuit's path or None, env share of our wall time)."""
+def ppo_rates(timesteps: int) -> tuple[float, float | None, float, float]:
+    """(fps on make_vec_env, fps on SuperSuit's path or None, the env's share of our PPO
+    run's wall time, timed inside it, and the same share from its step timed alone)."""
     import torch
     from stable_baselines3 import PPO
 
@@ -308,14 +310,15 @@ def ppo_rates(timesteps: int) -> tuple[float, float | None, float]:
     venv = calt_env.make_vec_env("paper-5.1", n_envs=16, seed=0)
     model = PPO("MlpPolicy", venv, n_steps=64, batch_size=512, seed=0, device="cpu")
     env_time = _time_env_steps(venv)
+    inside = _EnvClock(venv)
     start = time.perf_counter()
     model.learn(timesteps)
-    ours = timesteps / (time.perf_counter() - start)
-    share = env_time * ours
+    wall = time.perf_counter() - start
+    ours, share, share_alone = timesteps / wall, inside.seconds / wall, env_time * timesteps / wall
     try:
         import supersuit as ss
     except ImportError:
-        return ours, None, share
+        return ours, None, share, share_alone
     sv = ss.concat_vec_envs_v1(
         ss.pettingzoo_env_to_vec_env_v1(calt_env.parallel_env()),
         num_vec_envs=16,
@@ -324,18 +327,43 @@ def ppo_rates(timesteps: int) -> tuple[float, float | None, float]:
     model = PPO("MlpPolicy", sv, n_steps=64, batch_size=512, device="cpu")  # no seed: raises
     start = time.perf_counter()
     model.learn(timesteps)
-    return ours, timesteps / (time.perf_counter() - start), share
+    return ours, timesteps / (time.perf_counter() - start), share, share_alone
+
+
+class _EnvClock:
+    """Sums the wall time of a VecEnv's step_async and step_wait calls (what SB3's
+    VecEnv.step runs) from now on, by wrapping the two methods of this instance."""
+
+    def __init__(self, venv) -> None:
+        self.seconds = 0.0
+        for name in ("step_async", "step_wait"):
+            setattr(venv, name, self._timed(getattr(venv, name)))
+
+    def _timed(self, method):
+        def timed(*args):
+            start = time.perf_counter()
+            try:
+                return method(*args)
+            finally:
+                self.seconds += time.perf_counter() - start
+
+        return timed
 
 
 def _time_env_steps(venv, steps: int = 200) -> float:
-    """Seconds of env time per entry-step (one agent-step), measured on its own."""
+    """Seconds of env time per entry-step (one agent-step), zero actions, measured on its
+    own: the best of WINDOWS windows of `steps` steps, after one untimed window."""
     venv.reset()
     action = np.zeros((venv.num_envs, 3), np.float32)
-    start = time.perf_counter()
-    for _ in range(steps):
-        venv.step_async(action)
-        venv.step_wait()
-    return (time.perf_counter() - start) / (steps * venv.num_envs)
+    best = float("inf")
+    for window in range(WINDOWS + 1):
+        start = time.perf_counter()
+        for _ in range(steps):
+            venv.step_async(action)
+            venv.step_wait()
+        if window:
+            best = min(best, (time.perf_counter() - start) / (steps * venv.num_envs))
+    return best
 
 
 def threads() -> str:
@@ -497,7 +525,7 @@ def _run(args: argparse.Namespace, command: str) -> None:
     lines.append("")
 
     if not args.no_ppo:
-        ours, theirs, share = ppo_rates(args.ppo_timesteps)
+        ours, theirs, share, share_alone = ppo_rates(args.ppo_timesteps)
         lines += [
             "### PPO training (paper-5.1, 16 envs x 2 agents, 1 torch thread)",
             "",
@@ -507,7 +535,15 @@ def _run(args: argparse.Namespace, command: str) -> None:
         ]
         if theirs:
             lines.append(f"| SuperSuit concat_vec_envs | {theirs:,.0f} | {theirs / ours:.2f}x |")
-        lines += ["", f"Environment share of PPO wall time on make_vec_env: {share:.1%}.", ""]
+        lines += [
+            "",
+            f"Environment share of PPO wall time on make_vec_env: {share:.1%}, the env's"
+            " step_async and step_wait timed inside the run (the policy's actions, episodes"
+            " ending, caches the policy has just used). Its step timed alone under zero"
+            f" actions (best of {WINDOWS} windows of 200 steps) times the run's rate gives"
+            f" {share_alone:.1%}: the figure earlier runs reported, which understates it.",
+            "",
+        ]
 
     steal = steal_text(cpu_before, cpu_times())
     lines[header_end:header_end] = [
