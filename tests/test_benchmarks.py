@@ -233,3 +233,21 @@ def test_steal_text_is_the_stolen_share_between_two_readings():
     if reading is not None:  # Linux
         stolen, total = reading
         assert 0 <= stolen <= total and total > 0
+
+
+def test_env_clock_sums_the_time_of_step_async_and_step_wait_and_passes_results_on():
+    from benchmarks.throughput import _EnvClock
+
+    class Venv:
+        def step_async(self, actions):
+            time.sleep(0.01)
+
+        def step_wait(self):
+            time.sleep(0.02)
+            return "result"
+
+    venv = Venv()
+    clock = _EnvClock(venv)
+    venv.step_async(None)
+    assert venv.step_wait() == "result"
+    assert 0.03 <= clock.seconds < 0.5
