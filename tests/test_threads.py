@@ -237,9 +237,14 @@ def test_call_runs_the_kernel_with_the_chunk_and_puts_the_callers_back():
 @pytest.mark.parametrize("n_envs", [kernel.SHARED_FROM // 4, kernel.SHARED_FROM // 4 - 1])
 def test_every_threaded_range_loop_is_called_with_its_chunk(monkeypatch, n_envs):
     """The task step and the simulation's step and advance pass range_chunk to threads.call
-    (a spy on the call; the kernels themselves are not run)."""
+    (a spy on the call, which runs the serial build)."""
     chunks = []
-    monkeypatch.setattr(threads, "call", lambda *_, chunk: chunks.append(chunk))
+
+    def spy(threaded, serial, *args, chunk):
+        chunks.append(chunk)
+        return serial(*args)
+
+    monkeypatch.setattr(threads, "call", spy)
     batch = TransportBatch(scenarios.make("ring", n_agents=4), n_envs=n_envs)
     batch.step(np.zeros((n_envs, 4, 3)))
     sim = batch.sim
