@@ -8,7 +8,7 @@ actions, with every ended environment reset as the API does it:
     call; the rest is the Python around it (checking and copying the action, allocating the
     outputs, the desired velocity, the noise);
   * TransportBatch.autoreset: its time per step, beside the step's;
-  * make_vec_env's step_wait: the time outside TransportBatch.step and autoreset, i.e. the
+  * make_vec_env's step_wait: the time outside the batch's step and autoreset, i.e. the
     SB3 adapter (the B x N info dicts, the reshapes, the float32 rewards);
 so that an optimization of the allocations, the autoreset or the info list is judged by the
 share of the step it could remove at most.
@@ -84,8 +84,9 @@ def vec_env_shares(B: int, steps: int) -> dict[str, float]:
     rng = np.random.default_rng(0)
     pool = [rng.uniform(-1.0, 1.0, (B * N_AGENTS, 3)).astype(np.float32) for _ in range(POOL)]
     venv.step(pool[0])
-    inner_step, inner_reset = Timer(venv.batch.step), Timer(venv.batch.autoreset)
-    venv.batch.step, venv.batch.autoreset = inner_step, inner_reset
+    # the adapter checks the actions itself and steps through _step_checked
+    inner_step, inner_reset = Timer(venv.batch._step_checked), Timer(venv.batch.autoreset)
+    venv.batch._step_checked, venv.batch.autoreset = inner_step, inner_reset
     total = 0.0
     for k in range(steps):
         start = time.perf_counter()

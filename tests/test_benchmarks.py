@@ -55,7 +55,7 @@ def test_step_overheads_split_the_step_into_kernel_python_and_adapter():
     b = batch_shares(8, 3)
     assert 0.0 < b["kernel"] <= b["step"] and b["autoreset"] >= 0.0
     v = vec_env_shares(8, 3)
-    assert 0.0 <= v["adapter"] <= v["step_wait"]
+    assert 0.0 <= v["adapter"] < v["step_wait"]  # the batch's own calls were timed
 
 
 def test_batch_rate_reports_the_paths_its_steps_took():
