@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 from numba import prange
 
-from calt_env.physics import kernel, threads
+from calt_env.physics import kernel
 
 # Every kernel is compiled by kernel.jit: numba with the error model physics/kernel.py explains.
 
@@ -338,13 +338,8 @@ def step(
     RUNTIME_LAYOUT, whose kernels step only the other paths).
     """
     kernel.check_layout(layout_code, physics, runtime_angle=False)
-    threaded, serial = kernels(layout_code)
     args = (action, scale, clipped, command, physics, state, derived, extra, task, out)
-    B, N = action.shape[:2]
-    if kernel.use_threads(B, N):
-        threads.call(threaded, serial, *args, chunk=kernel.range_chunk(B, N))
-    else:
-        serial(*args)
+    kernel.run(kernels(layout_code), action.shape, *args)
 
 
 @kernel.jit(cache=True)

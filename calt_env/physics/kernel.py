@@ -2141,12 +2141,15 @@ def check_layout(layout: int, physics: tuple, runtime_angle: bool = True) -> Non
         )
 
 
-def _run(loops: tuple, n_envs: int, *args, chunk: int = 0) -> None:
-    """One of the (threaded, serial) loops over environments: threaded where use_threads
-    (below, launching costs more), one threaded caller at a time (calt_env.physics.threads),
-    its loop cut into pieces of `chunk` iterations (0: a share per thread up front).
-    args[1] is the command (B, N, 3)."""
-    if use_threads(n_envs, args[1].shape[1]):
+def run(loops: tuple, shape: tuple, *args, over_ranges: bool = True) -> None:
+    """One of the (threaded, serial) loops over the environments of command shape (B, N,
+    ...): threaded where use_threads (below its threshold a launch costs more than it
+    gains), one threaded caller at a time (calt_env.physics.threads), a loop over ranges
+    cut into pieces of range_chunk (over_ranges=False: a loop over single environments, a
+    share per thread up front). The fused task step (task_kernel.step) runs through it too."""
+    B, N = shape[:2]
+    if use_threads(B, N):
+        chunk = range_chunk(B, N) if over_ranges else 0
         threads.call(loops[0], loops[1], *args, chunk=chunk)
     else:
         loops[1](*args)
@@ -2154,13 +2157,13 @@ def _run(loops: tuple, n_envs: int, *args, chunk: int = 0) -> None:
 
 def advance(state, command, physics) -> None:
     """In place: n_substeps RK4 steps of the coupled ODE for every environment."""
-    B, N = command.shape[:2]
-    _run((_THREADED[0], _SERIAL[0]), B, state, command, physics, chunk=range_chunk(B, N))
+    run((_THREADED[0], _SERIAL[0]), command.shape, state, command, physics)
 
 
 def observe(state, command, physics, derived) -> None:
     """What TransportSim._observe stores, for every environment, into `derived`."""
-    _run((_THREADED[1], _SERIAL[1]), command.shape[0], state, command, physics, derived)
+    run((_THREADED[1], _SERIAL[1]), command.shape, state, command, physics, derived,
+        over_ranges=False)  # fmt: skip
 
 
 def advance_observe(state, command, physics, derived, layout: int = RUNTIME_LAYOUT) -> None:
@@ -2173,5 +2176,4 @@ def advance_observe(state, command, physics, derived, layout: int = RUNTIME_LAYO
     key = (layout, physics[16] == TWO_POSITIONS_ONE_ANGLE)  # the path: step_angle_range or not
     if key not in _STEP_LOOPS:
         _STEP_LOOPS[key] = (_make_step_loop(True, *key), _make_step_loop(False, *key))
-    B, N = command.shape[:2]
-    _run(_STEP_LOOPS[key], B, state, command, physics, derived, chunk=range_chunk(B, N))
+    run(_STEP_LOOPS[key], command.shape, state, command, physics, derived)
