@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 import calt_env
-from benchmarks.report import describe, publish
+from benchmarks.report import Timer, describe, publish
 from calt_env import task_kernel
 from calt_env.cli import CliParser, command_line, positive, run_cli, writable_file
 
@@ -32,20 +32,6 @@ START, END = "<!-- step-overheads:start -->", "<!-- step-overheads:end -->"
 BATCHES = (1024, 16384)
 N_AGENTS = 4
 POOL = 16  # random actions cycled, as in benchmarks.throughput
-
-
-class Timer:
-    """Wraps a callable and sums the seconds spent in it."""
-
-    def __init__(self, fn) -> None:
-        self.fn, self.seconds = fn, 0.0
-
-    def __call__(self, *args, **kwargs):
-        start = time.perf_counter()
-        try:
-            return self.fn(*args, **kwargs)
-        finally:
-            self.seconds += time.perf_counter() - start
 
 
 def batch_shares(B: int, steps: int) -> dict[str, float]:

@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 
 import calt_env
-from benchmarks.report import cpu_times, describe, publish, steal_text
+from benchmarks.report import Timer, cpu_times, describe, publish, steal_text
 from calt_env.cli import CliParser, command_line, positive, run_cli, writable_file
 from calt_env.extras import require
 
@@ -310,11 +310,12 @@ def ppo_rates(timesteps: int) -> tuple[float, float | None, float, float]:
     venv = calt_env.make_vec_env("paper-5.1", n_envs=16, seed=0)
     model = PPO("MlpPolicy", venv, n_steps=64, batch_size=512, seed=0, device="cpu")
     env_time = _time_env_steps(venv)
-    inside = _EnvClock(venv)
+    inside = _clock_env(venv)
     start = time.perf_counter()
     model.learn(timesteps)
     wall = time.perf_counter() - start
-    ours, share, share_alone = timesteps / wall, inside.seconds / wall, env_time * timesteps / wall
+    share = sum(timer.seconds for timer in inside) / wall
+    ours, share_alone = timesteps / wall, env_time * timesteps / wall
     try:
         import supersuit as ss
     except ImportError:
@@ -330,24 +331,12 @@ def ppo_rates(timesteps: int) -> tuple[float, float | None, float, float]:
     return ours, timesteps / (time.perf_counter() - start), share, share_alone
 
 
-class _EnvClock:
-    """Sums the wall time of a VecEnv's step_async and step_wait calls (what SB3's
-    VecEnv.step runs) from now on, by wrapping the two methods of this instance."""
-
-    def __init__(self, venv) -> None:
-        self.seconds = 0.0
-        for name in ("step_async", "step_wait"):
-            setattr(venv, name, self._timed(getattr(venv, name)))
-
-    def _timed(self, method):
-        def timed(*args):
-            start = time.perf_counter()
-            try:
-                return method(*args)
-            finally:
-                self.seconds += time.perf_counter() - start
-
-        return timed
+def _clock_env(venv) -> tuple[Timer, Timer]:
+    """Timers on the VecEnv's step_async and step_wait (what SB3's VecEnv.step runs),
+    installed on this instance: their seconds from now on."""
+    timers = Timer(venv.step_async), Timer(venv.step_wait)
+    venv.step_async, venv.step_wait = timers
+    return timers
 
 
 def _time_env_steps(venv, steps: int = 200) -> float:

@@ -236,7 +236,7 @@ def test_steal_text_is_the_stolen_share_between_two_readings():
 
 
 def test_env_clock_sums_the_time_of_step_async_and_step_wait_and_passes_results_on():
-    from benchmarks.throughput import _EnvClock
+    from benchmarks.throughput import _clock_env
 
     class Venv:
         def step_async(self, actions):
@@ -247,7 +247,7 @@ def test_env_clock_sums_the_time_of_step_async_and_step_wait_and_passes_results_
             return "result"
 
     venv = Venv()
-    clock = _EnvClock(venv)
+    clock = _clock_env(venv)
     venv.step_async(None)
     assert venv.step_wait() == "result"
-    assert 0.03 <= clock.seconds < 0.5
+    assert 0.03 <= sum(timer.seconds for timer in clock) < 0.5
