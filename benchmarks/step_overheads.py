@@ -70,9 +70,9 @@ def vec_env_shares(B: int, steps: int) -> dict[str, float]:
     rng = np.random.default_rng(0)
     pool = [rng.uniform(-1.0, 1.0, (B * N_AGENTS, 3)).astype(np.float32) for _ in range(POOL)]
     venv.step(pool[0])
-    # the adapter checks the actions itself and steps through _step_checked
-    inner_step, inner_reset = Timer(venv.batch._step_checked), Timer(venv.batch.autoreset)
-    venv.batch._step_checked, venv.batch.autoreset = inner_step, inner_reset
+    # the adapter checks the actions itself and steps through _advance
+    inner_step, inner_reset = Timer(venv.batch._advance), Timer(venv.batch.autoreset)
+    venv.batch._advance, venv.batch.autoreset = inner_step, inner_reset
     total = 0.0
     for k in range(steps):
         start = time.perf_counter()

@@ -40,6 +40,11 @@ class BatchStep:
     reason: np.ndarray
     action: np.ndarray
 
+    @classmethod
+    def of_reasons(cls, obs, reward, reason, action) -> BatchStep:
+        """The step whose terminated and truncated follow from its reason codes."""
+        return cls(obs, reward, _TERMINATED[reason], _TRUNCATED[reason], reason, action)
+
 
 _announced = False
 
@@ -90,6 +95,9 @@ class TransportBatch:
         # The kernel's scratch for the physical command (B, N, 3): never handed out, so it
         # is kept from step to step (the outputs of a step are new arrays every time).
         self._command = np.empty((n_envs, config.n_agents, 3))
+        self._obs_shape = (n_envs, config.n_agents, self.spec.obs_dim)
+        # The kernel's scalars: action_scale, dt s and max_steps (the config is frozen).
+        self._scalars = (float(config.action_scale), float(config.dt), int(config.max_steps))
 
     def reset(
         self, seed: int | Sequence[int | None] | None = None, mask: np.ndarray | None = None
@@ -154,23 +162,33 @@ class TransportBatch:
 
     def _step_checked(self, action: np.ndarray) -> BatchStep:
         """`step` of an action already checked: a C-contiguous float64 (B, N, 3) array of
-        finite entries (what calt_env.envs.validation.as_action_array returns, reshaped).
-        For the adapters that check their actions themselves, so that a step checks once."""
-        sim, cfg = self.sim, self.config
-        expected = action.shape
+        finite entries (what calt_env.envs.validation.as_action_array returns, reshaped)."""
+        B, N = action.shape[:2]
+        clipped = np.empty(action.shape)
+        reward, reason = np.empty((B, N)), np.empty(B, np.int64)
+        obs, _ = self._advance(action, clipped, reward, reason)
+        return BatchStep.of_reasons(obs, reward, reason, clipped)
+
+    def _advance(
+        self, action: np.ndarray, clipped: np.ndarray, reward: np.ndarray, reason: np.ndarray
+    ) -> tuple[np.ndarray, int]:
+        """The step of a checked action (as `_step_checked`) into the caller's arrays:
+        clipped (B, N, 3), reward (B, N) float64, reason (B,) int64. Returns the new
+        observations (B, N, obs_dim) float32 (a new array) and how many environments' episodes
+        ended. For the adapters that check their actions themselves (one check per step) and
+        keep these arrays from step to step (the SB3 VecEnv: fewer calls per step)."""
+        sim = self.sim
         sim.apply_failure()
         v_d_next = sim.next_desired_velocity()
-        noise = self.task.force_noise(self.rng, expected)
-        B, N = expected[:2]
-        clipped = np.empty(expected)
-        obs = np.empty((B, N, self.spec.obs_dim), np.float32)
-        reward, reason = np.empty((B, N)), np.empty(B, np.int64)
+        noise = self.task.force_noise(self.rng, action.shape)
+        obs = np.empty(self._obs_shape, np.float32)
         attached = sim.attached.view(np.uint8)  # no bool array enters the kernel
+        scale, dt, max_steps = self._scalars
         extra = (sim.velocity_error_integral, attached, sim.desired_velocity_buffer(), v_d_next,
-                 sim.time, sim.steps, noise, float(cfg.dt), int(cfg.max_steps))  # fmt: skip
-        task_kernel.step(
+                 sim.time, sim.steps, noise, dt, max_steps)  # fmt: skip
+        ended = task_kernel.step(
             action,
-            float(cfg.action_scale),
+            scale,
             clipped,
             self._command,
             sim.physics_arguments(),
@@ -179,7 +197,7 @@ class TransportBatch:
             extra,
             self.task.kernel_arguments,
             (obs, reward, reason),
-            self.sim.layout_code,
+            sim.layout_code,
         )
         sim.set_desired_velocity(v_d_next)
-        return BatchStep(obs, reward, _TERMINATED[reason], _TRUNCATED[reason], reason, clipped)
+        return obs, ended

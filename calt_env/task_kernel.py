@@ -295,6 +295,11 @@ def _make_step(parallel: bool, layout_code: int):
                     start, stop, action, scale, clipped, command, physics, state, derived,
                     extra, task, out, layout,
                 )  # fmt: skip
+        reason, ended = out[2], 0
+        for b in range(B):  # the caller's test for autoresets, without a numpy call
+            if reason[b] != 0:
+                ended += 1
+        return ended
 
     return step_envs
 
@@ -314,9 +319,10 @@ def kernels(layout_code: int) -> tuple:
 
 def step(
     action, scale, clipped, command, physics, state, derived, extra, task, out, layout_code
-) -> None:
-    """One task step of every environment, in place. The caller has checked that the action
-    is finite (all_finite), before anything else could change or draw.
+) -> int:
+    """One task step of every environment, in place; returns how many environments' episodes
+    ended (reason != 0). The caller has checked that the action is finite (all_finite),
+    before anything else could change or draw.
 
     action (B, N, 3) float64 normalized; scale: physical units per unit of action; clipped,
     command (B, N, 3): outputs, the clipped action and the command it scales to;
@@ -339,7 +345,7 @@ def step(
     """
     kernel.check_layout(layout_code, physics, runtime_angle=False)
     args = (action, scale, clipped, command, physics, state, derived, extra, task, out)
-    kernel.run(kernels(layout_code), action.shape, *args)
+    return kernel.run(kernels(layout_code), action.shape, *args)
 
 
 @kernel.jit(cache=True)

@@ -7,15 +7,15 @@ import numpy as np
 
 def spy_steps(batch) -> list[np.ndarray]:
     """Record the observations (B, N, obs_dim) every batch step produces, before any reset
-    (TransportBatch.step and the adapters that check their actions themselves both step
-    through _step_checked)."""
+    (TransportBatch.step and the adapters that check their actions themselves all step
+    through _advance)."""
     seen: list[np.ndarray] = []
-    step = batch._step_checked
+    advance = batch._advance
 
-    def spy(action):
-        out = step(action)
-        seen.append(out.obs.copy())
-        return out
+    def spy(*args):
+        obs, ended = advance(*args)
+        seen.append(obs.copy())
+        return obs, ended
 
-    batch._step_checked = spy
+    batch._advance = spy
     return seen

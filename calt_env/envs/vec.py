@@ -26,7 +26,7 @@ from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices
 
 from calt_env import scenarios
-from calt_env.batch import TransportBatch
+from calt_env.batch import BatchStep, TransportBatch
 from calt_env.checks import integer
 from calt_env.config import TransportConfig
 from calt_env.envs.validation import as_action_array
@@ -67,8 +67,11 @@ class TransportVecEnv(VecEnv):
         self._first_seed = seed
         self._actions: np.ndarray | None = None
         self._started = False  # step before the first reset() is an error
-        self._returns = np.zeros(self.num_envs)  # Monitor's statistics, per entry
-        self._lengths = np.zeros(self.num_envs, dtype=np.int64)
+        self._returns = np.zeros(self.num_envs)  # Monitor's return, per entry (its length:
+        # the simulation's step count)
+        self._clipped = np.empty((self.n_envs, self.n_agents, 3))  # scratch of batch._advance
+        self._reward = np.empty((self.n_envs, self.n_agents))
+        self._reason = np.empty(self.n_envs, np.int64)
         self._env_of_entry = np.repeat(np.arange(self.n_envs), self.n_agents)  # (B * N,)
         self._t_start = time.time()
         self._renderer = LazyRenderer(self.config, "rgb_array", check=False)
@@ -83,7 +86,7 @@ class TransportVecEnv(VecEnv):
         if not self._started:
             self._t_start = time.time()
         self._started = True
-        self._returns[:], self._lengths[:] = 0.0, 0
+        self._returns[:] = 0.0
         return self._entries(obs)
 
     def step_async(self, actions: np.ndarray) -> None:
@@ -95,20 +98,22 @@ class TransportVecEnv(VecEnv):
         if self._actions is None:
             raise RuntimeError("step_wait() without step_async(actions)")
         B, N = self.n_envs, self.n_agents
-        out = self.batch._step_checked(self._actions.reshape(B, N, 3))  # as_action_array
+        reward, reason = self._reward, self._reason  # kept from step to step, never handed out
+        obs, n_ended = self.batch._advance(
+            self._actions.reshape(B, N, 3), self._clipped, reward, reason
+        )  # checked by as_action_array
         self._actions = None
-        ended = out.terminated | out.truncated  # (B,)
-        obs = self._entries(out.obs)
-        rewards = out.reward.reshape(-1).astype(np.float32)
-        dones = ended[self._env_of_entry]  # (B * N,): an index costs less than np.repeat
+        rewards = reward.reshape(-1).astype(np.float32)  # a new array
         self._returns += rewards
-        self._lengths += 1
         infos: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
-        if ended.any():
-            self._fill_ended(infos, out, ended, obs)
-            self._returns[dones], self._lengths[dones] = 0.0, 0
-            obs = self._entries(self.batch.autoreset(out, ended))
-        return obs, rewards, dones, infos
+        if not n_ended:  # most steps: a new all-False dones, no lookups
+            return self._entries(obs), rewards, np.zeros(self.num_envs, dtype=bool), infos
+        out = BatchStep.of_reasons(obs, reward, reason, self._clipped)
+        ended = out.terminated | out.truncated  # (B,)
+        dones = ended[self._env_of_entry]  # (B * N,): an index costs less than np.repeat
+        self._fill_ended(infos, out, ended, self._entries(obs))
+        self._returns[dones] = 0.0
+        return self._entries(self.batch.autoreset(out, ended)), rewards, dones, infos
 
     def close(self) -> None:
         self._renderer.close()
@@ -150,7 +155,8 @@ class TransportVecEnv(VecEnv):
         terminal = obs[entries]  # a copy: fancy indexing
         bootstrap = np.repeat((out.truncated & ~out.terminated)[rows], N).tolist()
         codes = np.repeat(out.reason[rows], N).tolist()
-        returns, lengths = self._returns[entries].tolist(), self._lengths[entries].tolist()
+        returns = self._returns[entries].tolist()
+        lengths = np.repeat(self.batch.sim.steps[rows], N).tolist()
         elapsed = round(time.time() - self._t_start, 6)
         for i, k in enumerate(entries.tolist()):
             infos[k] = {

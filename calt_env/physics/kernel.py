@@ -2141,18 +2141,18 @@ def check_layout(layout: int, physics: tuple, runtime_angle: bool = True) -> Non
         )
 
 
-def run(loops: tuple, shape: tuple, *args, over_ranges: bool = True) -> None:
+def run(loops: tuple, shape: tuple, *args, over_ranges: bool = True):
     """One of the (threaded, serial) loops over the environments of command shape (B, N,
     ...): threaded where use_threads (below its threshold a launch costs more than it
     gains), one threaded caller at a time (calt_env.physics.threads), a loop over ranges
     cut into pieces of range_chunk (over_ranges=False: a loop over single environments, a
-    share per thread up front). The fused task step (task_kernel.step) runs through it too."""
+    share per thread up front). The fused task step (task_kernel.step) runs through it too.
+    Returns what the loop returns."""
     B, N = shape[:2]
     if use_threads(B, N):
         chunk = range_chunk(B, N) if over_ranges else 0
-        threads.call(loops[0], loops[1], *args, chunk=chunk)
-    else:
-        loops[1](*args)
+        return threads.call(loops[0], loops[1], *args, chunk=chunk)
+    return loops[1](*args)
 
 
 def advance(state, command, physics) -> None:
