@@ -10,7 +10,7 @@ Measures, in this one process:
      by window, and one env of MPE2's simple_spread (optional: skipped with a message when
      vmas / mpe2 are not installed);
   4. PPO training fps on make_vec_env against SuperSuit's path, and the env's share of that
-     run's wall time (its step_async and step_wait timed inside the run);
+     run's wall time (its VecEnv.step, step_async then step_wait, timed inside the run);
   5. the per-agent-step time of TransportBatch.step on one thread with each physics path
      (propagator "exact", which hands an agent to RK4 sub-steps where its closed form does
      not hold, and "rk4"), and the share of steps and agent-steps on RK4 under
@@ -314,7 +314,7 @@ def ppo_rates(timesteps: int) -> tuple[float, float | None, float, float]:
     start = time.perf_counter()
     model.learn(timesteps)
     wall = time.perf_counter() - start
-    share = sum(timer.seconds for timer in inside) / wall
+    share = inside.seconds / wall
     ours, share_alone = timesteps / wall, env_time * timesteps / wall
     try:
         import supersuit as ss
@@ -331,12 +331,12 @@ def ppo_rates(timesteps: int) -> tuple[float, float | None, float, float]:
     return ours, timesteps / (time.perf_counter() - start), share, share_alone
 
 
-def _clock_env(venv) -> tuple[Timer, Timer]:
-    """Timers on the VecEnv's step_async and step_wait (what SB3's VecEnv.step runs),
-    installed on this instance: their seconds from now on."""
-    timers = Timer(venv.step_async), Timer(venv.step_wait)
-    venv.step_async, venv.step_wait = timers
-    return timers
+def _clock_env(venv) -> Timer:
+    """A Timer on the VecEnv's step (step_async, then step_wait: what SB3's rollout calls),
+    installed on this instance: its seconds from now on. One timer, not one on each half,
+    so that less of the timer's own work is counted as the env's."""
+    venv.step = Timer(venv.step)
+    return venv.step
 
 
 def _time_env_steps(venv, steps: int = 200) -> float:
@@ -527,8 +527,9 @@ def _run(args: argparse.Namespace, command: str) -> None:
         lines += [
             "",
             f"Environment share of PPO wall time on make_vec_env: {share:.1%}, the env's"
-            " step_async and step_wait timed inside the run (the policy's actions, episodes"
-            " ending, caches the policy has just used). Its step timed alone under zero"
+            " VecEnv.step (step_async, then step_wait) timed inside the run (the policy's"
+            " actions, episodes ending, caches the policy has just used). Its step timed"
+            " alone under zero"
             f" actions (best of {WINDOWS} windows of 200 steps) times the run's rate gives"
             f" {share_alone:.1%}: the figure earlier runs reported, which understates it.",
             "",

@@ -46,6 +46,7 @@ class BatchStep:
         return cls(obs, reward, _TERMINATED[reason], _TRUNCATED[reason], reason, action)
 
 
+NOT_FINITE = "action: contains NaN or inf"
 _announced = False
 
 
@@ -98,6 +99,8 @@ class TransportBatch:
         self._obs_shape = (n_envs, config.n_agents, self.spec.obs_dim)
         # The kernel's scalars: action_scale, dt s and max_steps (the config is frozen).
         self._scalars = (float(config.action_scale), float(config.dt), int(config.max_steps))
+        self._may_fail = config.failure_agent is not None
+        self._checks_first = self._may_fail or self.task.has_noise  # see _advance
 
     def reset(
         self, seed: int | Sequence[int | None] | None = None, mask: np.ndarray | None = None
@@ -147,22 +150,18 @@ class TransportBatch:
     def step(self, action: np.ndarray) -> BatchStep:
         """Advance every environment under normalized actions (B, N, 3), clipped to [-1, 1].
 
-        A NaN or inf raises ValueError before any integration; a wrong shape too. The whole
-        step (physics, observation, reward, termination) is one call of the fused kernel of
-        calt_env/task_kernel.py.
+        A NaN or inf raises ValueError before any integration, and before anything draws or
+        changes; a wrong shape too. The whole step (physics, observation, reward,
+        termination) is one call of the fused kernel of calt_env/task_kernel.py.
         """
         action = np.asarray(action, dtype=float)
         expected = (self.n_envs, self.config.n_agents, 3)
         if action.shape != expected:
             raise ValueError(f"action: expected shape {expected}, got {action.shape}")
-        action = np.ascontiguousarray(action)
-        if not task_kernel.all_finite(action):  # before anything draws or changes
-            raise ValueError("action: contains NaN or inf")
-        return self._step_checked(action)
+        return self._step_checked(np.ascontiguousarray(action))
 
     def _step_checked(self, action: np.ndarray) -> BatchStep:
-        """`step` of an action already checked: a C-contiguous float64 (B, N, 3) array of
-        finite entries (what calt_env.envs.validation.as_action_array returns, reshaped)."""
+        """`step` of a C-contiguous float64 (B, N, 3) array (finiteness: see _advance)."""
         B, N = action.shape[:2]
         clipped = np.empty(action.shape)
         reward, reason = np.empty((B, N)), np.empty(B, np.int64)
@@ -172,20 +171,25 @@ class TransportBatch:
     def _advance(
         self, action: np.ndarray, clipped: np.ndarray, reward: np.ndarray, reason: np.ndarray
     ) -> tuple[np.ndarray, int]:
-        """The step of a checked action (as `_step_checked`) into the caller's arrays:
+        """The step of a C-contiguous float64 action (B, N, 3) into the caller's arrays:
         clipped (B, N, 3), reward (B, N) float64, reason (B,) int64. Returns the new
         observations (B, N, obs_dim) float32 (a new array) and how many environments' episodes
-        ended. For the adapters that check their actions themselves (one check per step) and
-        keep these arrays from step to step (the SB3 VecEnv: fewer calls per step)."""
+        ended. ValueError, with nothing drawn or changed, where an entry of the action is
+        not finite: the kernel refuses it before it writes anything, and where a step draws
+        sensor noise or lets an agent go before the kernel, it is checked first. For the
+        adapters that keep these arrays from step to step (the SB3 VecEnv: fewer calls per
+        step)."""
+        if self._checks_first and not task_kernel.all_finite_c64(action):
+            raise ValueError(NOT_FINITE)
         sim = self.sim
-        sim.apply_failure()
+        if self._may_fail:  # a call fewer per step where no agent fails
+            sim.apply_failure()
         v_d_next = sim.next_desired_velocity()
         noise = self.task.force_noise(self.rng, action.shape)
         obs = np.empty(self._obs_shape, np.float32)
-        attached = sim.attached.view(np.uint8)  # no bool array enters the kernel
         scale, dt, max_steps = self._scalars
-        extra = (sim.velocity_error_integral, attached, sim.desired_velocity_buffer(), v_d_next,
-                 sim.time, sim.steps, noise, dt, max_steps)  # fmt: skip
+        extra = (sim.velocity_error_integral, sim.attached_bytes, sim.desired_velocity_buffer(),
+                 v_d_next, sim.time, sim.steps, noise, dt, max_steps)  # fmt: skip
         ended = task_kernel.step(
             action,
             scale,
@@ -199,5 +203,7 @@ class TransportBatch:
             (obs, reward, reason),
             sim.layout_code,
         )
+        if ended == task_kernel.REFUSED:
+            raise ValueError(NOT_FINITE)
         sim.set_desired_velocity(v_d_next)
         return obs, ended

@@ -60,7 +60,10 @@ class TransportSim:
         self.condition = np.ones((B, N))
         self.time = np.zeros(B)
         self.steps = np.zeros(B, dtype=np.int64)
-        self.attached = np.ones((B, N), dtype=bool)  # False once an agent has let go
+        # False once an agent has let go. Kept as bytes (no bool array enters the kernels:
+        # task_kernel.step) with a bool view of them, both made once: see `attached`.
+        self.attached_bytes = np.ones((B, N), dtype=np.uint8)
+        self._attached = self.attached_bytes.view(bool)
         # int_0^t (x_i' - v_d) dt (B, N, 3) m, by the rectangle rule on the control samples:
         # the velocity observed at a step's start is the one held over that step.
         self.velocity_error_integral = np.zeros((B, N, 3))
@@ -202,6 +205,16 @@ class TransportSim:
         self.advance_clock()
 
     @property
+    def attached(self) -> np.ndarray:
+        """(B, N) bool: whether agent i still holds the payload (False once it has let go).
+        A view of attached_bytes, which the kernels read; assigning writes into it."""
+        return self._attached
+
+    @attached.setter
+    def attached(self, value: np.ndarray) -> None:
+        self._attached[...] = value
+
+    @property
     def layout_code(self) -> int:
         """kernel.layout_code of the coordinates at this level: which compiled step kernels
         this simulation (and a TransportBatch over it) runs."""
@@ -240,6 +253,8 @@ class TransportSim:
 
     def next_desired_velocity(self) -> np.ndarray:
         """v_d (B, 3) m/s one control step ahead, at t + dt."""
+        if self._constant_v_d is not None:  # a call fewer per step
+            return self._constant_v_d
         return self._desired_velocity_ahead(1)
 
     def apply_failure(self) -> None:

@@ -32,6 +32,7 @@ from calt_env.physics import kernel
 # Observation bound, in SI units, for every field: far beyond any state an episode survives
 # (a force of 1e6 N, a speed of 1e6 m/s); observations saturate there, like a sensor's range.
 OBS_LIMIT = 1e6
+REFUSED = -1  # what `step` returns for an action with a NaN or an inf: nothing has changed
 DEFORMATION, COLLISION, ROLL, NON_FINITE, MAX_STEPS = 1, 2, 3, 4, 5  # of task.REASONS
 
 
@@ -48,17 +49,18 @@ _EXPONENT = 0x7FF0000000000000
 
 
 def all_finite(arr) -> bool:
-    """True when every entry of the array is finite: _all_finite_float64 for a C-contiguous
+    """True when every entry of the array is finite: all_finite_c64 for a C-contiguous
     float64 array (what the step's checks pass), numpy for any other."""
     if arr.dtype == np.float64 and arr.flags.c_contiguous:
-        return bool(_all_finite_float64(arr))
+        return bool(all_finite_c64(arr))
     return bool(np.isfinite(arr).all())
 
 
 @kernel.jit(cache=True)
-def _all_finite_float64(arr):
+def all_finite_c64(arr):
     """True when every entry of the C-contiguous float64 array is finite (its bits read as
-    int64: for another dtype the answer would be wrong, hence all_finite). By the largest
+    int64: for another dtype, or another layout, the answer would be wrong: the caller
+    guarantees both, or calls all_finite). By the largest
     exponent field, without a branch per entry, so the loop vectorizes: about 2x the rate
     of numpy's isfinite-and-all over 196,608 entries here (an early exit per entry made
     the loop 1.4x slower than numpy), and 2-3 us less at a handful."""
@@ -281,6 +283,8 @@ def _make_step(parallel: bool, layout_code: int):
     def step_envs(action, scale, clipped, command, physics, state, derived, extra, task, out):
         if parallel or physics_source == 0:  # closure cells: part of numba's cache key
             pass
+        if not all_finite_c64(action):  # before anything is written: the caller raises
+            return REFUSED
         layout = layout_code
         B = action.shape[0]
         for c in prange((B + kernel.CHUNK - 1) // kernel.CHUNK):
@@ -321,11 +325,13 @@ def step(
     action, scale, clipped, command, physics, state, derived, extra, task, out, layout_code
 ) -> int:
     """One task step of every environment, in place; returns how many environments' episodes
-    ended (reason != 0). The caller has checked that the action is finite (all_finite),
-    before anything else could change or draw.
+    ended (reason != 0), or REFUSED, having changed nothing, where an entry of the action is
+    not finite (the caller raises; a caller that draws or changes anything before this call
+    checks first, with all_finite).
 
-    action (B, N, 3) float64 normalized; scale: physical units per unit of action; clipped,
-    command (B, N, 3): outputs, the clipped action and the command it scales to;
+    action (B, N, 3) float64 C-contiguous, normalized; scale: physical units per unit of
+    action; clipped, command (B, N, 3): outputs, the clipped action and the command it
+    scales to;
     physics, state, derived: the tuples of calt_env.physics.kernel;
     extra = (integral (B, N, 3), attached (B, N) uint8 (numba 0.68 mis-writes bool arrays in
              a tuple inside a parallel loop, so no bool array enters this kernel),

@@ -235,10 +235,14 @@ def test_steal_text_is_the_stolen_share_between_two_readings():
         assert 0 <= stolen <= total and total > 0
 
 
-def test_env_clock_sums_the_time_of_step_async_and_step_wait_and_passes_results_on():
+def test_env_clock_sums_the_time_of_the_vec_env_step_and_passes_results_on():
+    from stable_baselines3.common.vec_env.base_vec_env import VecEnv
+
     from benchmarks.throughput import _clock_env
 
     class Venv:
+        step = VecEnv.step  # step_async, then step_wait: what SB3's rollout calls
+
         def step_async(self, actions):
             time.sleep(0.01)
 
@@ -248,6 +252,5 @@ def test_env_clock_sums_the_time_of_step_async_and_step_wait_and_passes_results_
 
     venv = Venv()
     clock = _clock_env(venv)
-    venv.step_async(None)
-    assert venv.step_wait() == "result"
-    assert 0.03 <= sum(timer.seconds for timer in clock) < 0.5
+    assert venv.step(None) == "result"
+    assert 0.03 <= clock.seconds < 0.5

@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from calt_env import scenarios, task
+from calt_env import scenarios, task, task_kernel
 from calt_env.batch import TransportBatch
 from calt_env.physics import kernel
 from tests.reference import task_observe, task_reward, task_termination
@@ -94,16 +94,58 @@ def test_fused_step_matches_the_numpy_task(name, B, monkeypatch):
     assert expected.get(name, set()) <= reasons, reasons  # the tight limits were hit
 
 
-def test_non_finite_action_changes_nothing():
-    config, fused, _ = _pair({}, 3)
-    before = [a.copy() for a in fused.sim.state_arrays()]
+def _everything(batch: TransportBatch) -> list:
+    """What a step could change or draw: the simulation's arrays, the Generator's state."""
+    sim = batch.sim
+    arrays = [*sim.state_arrays(), *sim.derived_arrays(), sim.velocity_error_integral,
+              sim.attached, sim.time, sim.steps, sim.params.stiffness, sim.path_counts]  # fmt: skip
+    return [a.copy() for a in arrays] + [repr(batch.rng.bit_generator.state)]
+
+
+@pytest.mark.parametrize(
+    "case",
+    [{}, CASES["noisy-observe-all"], dict(CASES["force-failure"], failure_time=0.0)],
+    ids=["kernel-refuses", "noise-checked-first", "failure-checked-first"],
+)
+@pytest.mark.parametrize("bad", [np.inf, -np.inf, np.nan])
+def test_non_finite_action_changes_and_draws_nothing(case, bad):
+    """Refused before anything changes or draws: by the kernel itself where nothing comes
+    before it, by the batch first where the step would draw noise or let an agent go."""
+    config, fused, _ = _pair(case, 3)
+    before = _everything(fused)
     action = np.zeros((3, config.n_agents, 3))
-    action[2, 1, 0] = np.inf
+    action[2, 1, 0] = bad
     with pytest.raises(ValueError, match="action: contains NaN or inf"):
         fused.step(action)
-    for a, b in zip(before, fused.sim.state_arrays()):
+    for a, b in zip(before, _everything(fused)):
         np.testing.assert_array_equal(a, b)
     assert fused.sim.steps.tolist() == [0, 0, 0]
+    out = fused.step(np.zeros_like(action))  # and the batch steps on as if nothing happened
+    assert fused.sim.steps.tolist() == [1, 1, 1] and np.isfinite(out.obs).all()
+
+
+def test_the_kernel_refuses_a_non_finite_action_itself():
+    """task_kernel.step returns REFUSED, having written nothing, when called without a check."""
+    config, fused, _ = _pair({}, 2)
+    action = np.zeros((2, config.n_agents, 3))
+    action[0, 0, 2] = np.nan
+    before = _everything(fused)
+    sim, B, N = fused.sim, 2, config.n_agents
+    obs = np.full((B, N, fused.spec.obs_dim), 7.0, np.float32)
+    reward, reason, clipped = np.full((B, N), 7.0), np.full(B, 7), np.full((B, N, 3), 7.0)
+    extra = (sim.velocity_error_integral, sim.attached_bytes, sim.desired_velocity_buffer(),
+             sim.next_desired_velocity(), sim.time, sim.steps, np.zeros((1, 1, 3)),
+             config.dt, config.max_steps)  # fmt: skip
+    code = task_kernel.step(
+        action, config.action_scale, clipped, np.zeros((B, N, 3)), sim.physics_arguments(),
+        sim.state_arrays(), sim.derived_arrays(), extra, fused.task.kernel_arguments,
+        (obs, reward, reason), sim.layout_code,
+    )  # fmt: skip
+    assert code == task_kernel.REFUSED
+    assert (obs == 7.0).all() and (reward == 7.0).all() and (reason == 7).all()
+    assert (clipped == 7.0).all()
+    for a, b in zip(before, _everything(fused)):
+        np.testing.assert_array_equal(a, b)
 
 
 def test_observations_saturate_and_zero_non_finite_entries():

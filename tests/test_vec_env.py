@@ -86,6 +86,30 @@ def test_raw_step_types_and_bad_actions():
             venv.step(bad)
 
 
+@pytest.mark.parametrize("overrides", [{}, {"force_noise": 0.2}], ids=["plain", "noisy"])
+def test_a_non_finite_action_raises_from_step_wait_and_changes_nothing(overrides):
+    venv = calt_env.make_vec_env("paper-5.1", n_envs=2, seed=0, **overrides)
+    twin = calt_env.make_vec_env("paper-5.1", n_envs=2, seed=0, **overrides)
+    venv.reset(), twin.reset()
+    rng = np.random.default_rng(1)
+    for _ in range(3):
+        actions = rng.uniform(-1.0, 1.0, (4, 3)).astype(np.float32)
+        venv.step(actions), twin.step(actions)
+    bad = np.zeros((4, 3), np.float32)
+    bad[3, 1] = np.nan
+    venv.step_async(bad)  # dtype and shape pass here; the value is the step's to refuse
+    with pytest.raises(ValueError, match="contains NaN or inf"):
+        venv.step_wait()
+    with pytest.raises(RuntimeError, match="without step_async"):
+        venv.step_wait()  # the refused actions are not kept for another try
+    actions = rng.uniform(-1.0, 1.0, (4, 3)).astype(np.float32)
+    for got, want in zip(venv.step(actions), twin.step(actions)):  # as if never sent
+        if isinstance(want, np.ndarray):
+            np.testing.assert_array_equal(got, want)
+        else:
+            assert got == want
+
+
 # --- autoreset and truncation ----------------------------------------------------------------
 CONFIG = dict(max_steps=30, max_deformation=0.05)  # paper-5.1, short episodes, a tight limit
 

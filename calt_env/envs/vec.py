@@ -90,24 +90,26 @@ class TransportVecEnv(VecEnv):
         return self._entries(obs)
 
     def step_async(self, actions: np.ndarray) -> None:
+        """Take the actions (B * N, 3) of the next step. A wrong dtype or shape raises
+        ValueError here; a NaN or inf raises it from step_wait, with nothing changed."""
         if not self._started:
             raise RuntimeError("step() called before reset()")
-        self._actions = as_action_array(actions, (self.num_envs, 3), "actions")
+        # NaN or inf: ValueError from step_wait, whose batch step refuses it unchanged
+        self._actions = as_action_array(actions, (self.num_envs, 3), "actions", finite=False)
 
     def step_wait(self):
         if self._actions is None:
             raise RuntimeError("step_wait() without step_async(actions)")
         B, N = self.n_envs, self.n_agents
         reward, reason = self._reward, self._reason  # kept from step to step, never handed out
-        obs, n_ended = self.batch._advance(
-            self._actions.reshape(B, N, 3), self._clipped, reward, reason
-        )  # checked by as_action_array
-        self._actions = None
-        rewards = reward.reshape(-1).astype(np.float32)  # a new array
+        actions, self._actions = self._actions.reshape(B, N, 3), None
+        # dtype, shape and layout checked by as_action_array; NaN or inf: ValueError here
+        obs, n_ended = self.batch._advance(actions, self._clipped, reward, reason)
+        rewards = reward.astype(np.float32).reshape(-1)  # a new array
         self._returns += rewards
         infos: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
         if not n_ended:  # most steps: a new all-False dones, no lookups
-            return self._entries(obs), rewards, np.zeros(self.num_envs, dtype=bool), infos
+            return obs.reshape(self.num_envs, -1), rewards, np.zeros(self.num_envs, bool), infos
         out = BatchStep.of_reasons(obs, reward, reason, self._clipped)
         ended = out.terminated | out.truncated  # (B,)
         dones = ended[self._env_of_entry]  # (B * N,): an index costs less than np.repeat
