@@ -99,6 +99,10 @@ class TransportBatch:
         self._obs_shape = (n_envs, config.n_agents, self.spec.obs_dim)
         # The kernel's scalars: action_scale, dt s and max_steps (the config is frozen).
         self._scalars = (float(config.action_scale), float(config.dt), int(config.max_steps))
+        # The sum of each agent's float32-rounded rewards since its episode's first step,
+        # (B, N): the kernel's; after a reset it holds the last episode's until a step.
+        self.episode_return = np.zeros((n_envs, config.n_agents))
+        self._reward32 = np.empty(n_envs * config.n_agents, np.float32)  # scratch
         self._may_fail = config.failure_agent is not None
         self._checks_first = self._may_fail or self.task.has_noise  # see _advance
 
@@ -165,14 +169,20 @@ class TransportBatch:
         B, N = action.shape[:2]
         clipped = np.empty(action.shape)
         reward, reason = np.empty((B, N)), np.empty(B, np.int64)
-        obs, _ = self._advance(action, clipped, reward, reason)
+        obs, _ = self._advance(action, clipped, reward, reason, self._reward32)
         return BatchStep.of_reasons(obs, reward, reason, clipped)
 
     def _advance(
-        self, action: np.ndarray, clipped: np.ndarray, reward: np.ndarray, reason: np.ndarray
+        self,
+        action: np.ndarray,
+        clipped: np.ndarray,
+        reward: np.ndarray,
+        reason: np.ndarray,
+        reward32: np.ndarray,
     ) -> tuple[np.ndarray, int]:
         """The step of a C-contiguous float64 action (B, N, 3) into the caller's arrays:
-        clipped (B, N, 3), reward (B, N) float64, reason (B,) int64. Returns the new
+        clipped (B, N, 3), reward (B, N) float64, reason (B,) int64, reward32 (B * N,)
+        float32 (the reward rounded, environment-major; episode_return sums it). Returns the new
         observations (B, N, obs_dim) float32 (a new array) and how many environments' episodes
         ended. ValueError, with nothing drawn or changed, where an entry of the action is
         not finite: the kernel refuses it before it writes anything, and where a step draws
@@ -200,7 +210,7 @@ class TransportBatch:
             sim.derived_arrays(),
             extra,
             self.task.kernel_arguments,
-            (obs, reward, reason),
+            (obs, reward, reason, reward32, self.episode_return),
             sim.layout_code,
         )
         if ended == task_kernel.REFUSED:

@@ -10,7 +10,8 @@ a numpy statement of the observation, reward and termination as this kernel's or
   4. the clock (t += dt, steps += 1), then the observation (B, N, obs_dim) float32 at
      t + dt, saturated at +-OBS_LIMIT (a non-finite entry reads 0);
   5. the termination reason and the reward (B, N): the step cost clipped at max_step_cost,
-     and at a terminating step the cost of every step the episode had left at that cap.
+     and at a terminating step the cost of every step the episode had left at that cap;
+     its float32 copy and the episode's return (what the SB3 adapter hands out and reports).
 
 One dispatch and one pass over memory replace a dozen numpy passes; at B = 1 the dispatch is
 most of the cost, so the arguments come in a few tuples.
@@ -254,9 +255,10 @@ def _command_env(b, action, scale, clipped, command, derived, extra):
 
 @kernel.jit(cache=False, inline="always")
 def _after_physics(b, clipped, state, derived, extra, task, out):
-    """Steps 4 and 5 of environment b: the clock, observation, termination and reward."""
+    """Steps 4 and 5 of environment b: the clock, observation, termination and reward, and
+    the reward's float32 copy and the episode's return."""
     integral, attached, _, v_d_next, time, steps, noise, dt, max_steps = extra
-    obs, reward, reason = out
+    obs, reward, reason, reward32, episode_return = out
     velocity, force = derived[2], derived[4]
     time[b] += dt
     steps[b] += 1
@@ -269,6 +271,12 @@ def _after_physics(b, clipped, state, derived, extra, task, out):
         b, state[2], velocity, force, v_d_next, clipped, task[0], task[2], code,
         steps_left, reward,
     )  # fmt: skip
+    N = reward.shape[1]
+    first = steps[b] == 1  # the episode's first step: its return starts here
+    for n in range(N):
+        r32 = np.float32(reward[b, n])
+        reward32[b * N + n] = r32
+        episode_return[b, n] = (0.0 if first else episode_return[b, n]) + np.float64(r32)
 
 
 def _make_step(parallel: bool, layout_code: int):
@@ -343,7 +351,9 @@ def step(
             payload, agent, squeeze, action, termination penalty, max_step_cost, limits (3,):
             max_deformation m, max_roll rad, min_separation m, has_noise);
     out = (obs (B, N, obs_dim) float32, reward (B, N), reason (B,) int64: MAX_STEPS when
-           the episode reached max_steps without terminating);
+           the episode reached max_steps without terminating, the reward rounded to float32
+           (B * N,) environment-major, and the episode's return (B, N): the sum of those
+           float32 rewards since its first step, which sets it);
     layout_code = kernel.layout_code(the physics' coordinates and level): which kernel runs
     (one compiled for another layout would move the wrong coordinates; ValueError where the
     physics do not take the angle path a literal code is for, or take it under

@@ -139,7 +139,8 @@ def test_the_kernel_refuses_a_non_finite_action_itself():
     code = task_kernel.step(
         action, config.action_scale, clipped, np.zeros((B, N, 3)), sim.physics_arguments(),
         sim.state_arrays(), sim.derived_arrays(), extra, fused.task.kernel_arguments,
-        (obs, reward, reason), sim.layout_code,
+        (obs, reward, reason, np.full(B * N, 7.0, np.float32), fused.episode_return),
+        sim.layout_code,
     )  # fmt: skip
     assert code == task_kernel.REFUSED
     assert (obs == 7.0).all() and (reward == 7.0).all() and (reason == 7).all()

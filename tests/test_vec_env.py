@@ -490,6 +490,31 @@ def test_episode_statistics_as_a_monitor():
     assert seen == 2 * B * N
 
 
+def test_episode_returns_and_lengths_restart_with_each_environments_episode():
+    """Episodes that end at different steps (torn early, or cut at max_steps): each ended
+    entry reports the float64 sum of exactly the float32 rewards it was handed since its
+    own episode began, and that episode's length; a reset() mid-episode restarts both."""
+    B, N = 4, 2
+    venv = calt_env.make_vec_env("paper-5.1", n_envs=B, seed=0, **CONFIG)
+    venv.reset()
+    rng = np.random.default_rng(5)
+    sums, lengths, ends = np.zeros(B * N), np.zeros(B * N, dtype=int), 0
+    for t in range(3 * CONFIG["max_steps"]):
+        if t == 7:
+            venv.reset()
+            sums[:], lengths[:] = 0.0, 0
+        _, rewards, dones, infos = venv.step(_mixed_actions(rng, B, N, shaky=(0, 2)))
+        assert rewards.dtype == np.float32
+        sums += rewards
+        lengths += 1
+        for k in np.flatnonzero(dones):
+            assert infos[k]["episode"]["r"] == sums[k]  # the same float64 sum, exactly
+            assert infos[k]["episode"]["l"] == lengths[k]
+            ends += 1
+        sums[dones], lengths[dones] = 0.0, 0
+    assert ends > 4 * B * N  # the shaky environments ended several times, the calm ones too
+
+
 def test_evaluate_policy_does_not_warn_and_uses_the_episode_returns():
     venv = calt_env.make_vec_env("paper-5.1", n_envs=2, seed=0, max_steps=20)
     predictor = SB3Predictor(ZeroPolicy(), venv.task_spec, n_envs=2)

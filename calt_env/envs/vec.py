@@ -67,8 +67,6 @@ class TransportVecEnv(VecEnv):
         self._first_seed = seed
         self._actions: np.ndarray | None = None
         self._started = False  # step before the first reset() is an error
-        self._returns = np.zeros(self.num_envs)  # Monitor's return, per entry (its length:
-        # the simulation's step count)
         self._clipped = np.empty((self.n_envs, self.n_agents, 3))  # scratch of batch._advance
         self._reward = np.empty((self.n_envs, self.n_agents))
         self._reason = np.empty(self.n_envs, np.int64)
@@ -86,7 +84,6 @@ class TransportVecEnv(VecEnv):
         if not self._started:
             self._t_start = time.time()
         self._started = True
-        self._returns[:] = 0.0
         return self._entries(obs)
 
     def step_async(self, actions: np.ndarray) -> None:
@@ -104,9 +101,8 @@ class TransportVecEnv(VecEnv):
         reward, reason = self._reward, self._reason  # kept from step to step, never handed out
         actions, self._actions = self._actions.reshape(B, N, 3), None
         # dtype, shape and layout checked by as_action_array; NaN or inf: ValueError here
-        obs, n_ended = self.batch._advance(actions, self._clipped, reward, reason)
-        rewards = reward.astype(np.float32).reshape(-1)  # a new array
-        self._returns += rewards
+        rewards = np.empty(self.num_envs, np.float32)  # the kernel rounds them
+        obs, n_ended = self.batch._advance(actions, self._clipped, reward, reason, rewards)
         infos: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
         if not n_ended:  # most steps: a new all-False dones, no lookups
             return obs.reshape(self.num_envs, -1), rewards, np.zeros(self.num_envs, bool), infos
@@ -114,7 +110,6 @@ class TransportVecEnv(VecEnv):
         ended = out.terminated | out.truncated  # (B,)
         dones = ended[self._env_of_entry]  # (B * N,): an index costs less than np.repeat
         self._fill_ended(infos, out, ended, self._entries(obs))
-        self._returns[dones] = 0.0
         return self._entries(self.batch.autoreset(out, ended)), rewards, dones, infos
 
     def close(self) -> None:
@@ -157,7 +152,7 @@ class TransportVecEnv(VecEnv):
         terminal = obs[entries]  # a copy: fancy indexing
         bootstrap = np.repeat((out.truncated & ~out.terminated)[rows], N).tolist()
         codes = np.repeat(out.reason[rows], N).tolist()
-        returns = self._returns[entries].tolist()
+        returns = self.batch.episode_return.reshape(-1)[entries].tolist()
         lengths = np.repeat(self.batch.sim.steps[rows], N).tolist()
         elapsed = round(time.time() - self._t_start, 6)
         for i, k in enumerate(entries.tolist()):
