@@ -61,9 +61,8 @@ class TransportSim:
         self.time = np.zeros(B)
         self.steps = np.zeros(B, dtype=np.int64)
         # False once an agent has let go. Kept as bytes (no bool array enters the kernels:
-        # task_kernel.step) with a bool view of them, both made once: see `attached`.
+        # task_kernel.step), so that a step needs no view of it: see `attached`.
         self.attached_bytes = np.ones((B, N), dtype=np.uint8)
-        self._attached = self.attached_bytes.view(bool)
         # int_0^t (x_i' - v_d) dt (B, N, 3) m, by the rectangle rule on the control samples:
         # the velocity observed at a step's start is the one held over that step.
         self.velocity_error_integral = np.zeros((B, N, 3))
@@ -207,12 +206,13 @@ class TransportSim:
     @property
     def attached(self) -> np.ndarray:
         """(B, N) bool: whether agent i still holds the payload (False once it has let go).
-        A view of attached_bytes, which the kernels read; assigning writes into it."""
-        return self._attached
+        A view of attached_bytes, which the kernels read, made at each access (a view kept
+        beside it would not survive pickling as a view); assigning writes into it."""
+        return self.attached_bytes.view(bool)
 
     @attached.setter
     def attached(self, value: np.ndarray) -> None:
-        self._attached[...] = value
+        self.attached_bytes[...] = value
 
     @property
     def layout_code(self) -> int:

@@ -2,10 +2,14 @@
 
 from __future__ import annotations
 
+import pickle
+
 import numpy as np
 import pytest
 
 import calt_env
+from calt_env import scenarios
+from calt_env.batch import TransportBatch
 from calt_env.task import REASONS
 
 MODES = ["velocity", "force"]
@@ -371,3 +375,18 @@ def test_termination_penalty_is_charged_once_at_the_terminating_step(penalty):
         rewards[p] = np.array(trace)
     np.testing.assert_allclose(rewards[penalty][:-1], rewards[0.0][:-1])
     np.testing.assert_allclose(rewards[penalty][-1], rewards[0.0][-1] - penalty)
+
+
+def test_a_pickled_batch_lets_its_failing_agent_go_where_its_kernel_sees_it():
+    """`attached` is a view of the bytes the kernels read; after a pickle round trip a
+    write through it (the failure, a reset) must still reach those bytes."""
+    config = scenarios.make("paper-5.1", failure_agent=1, failure_time=0.05)
+    batch = TransportBatch(config, n_envs=2)
+    batch.reset(seed=0)
+    clone = pickle.loads(pickle.dumps(batch))
+    clone.sim.attached[0, 0] = False
+    assert clone.sim.attached_bytes[0, 0] == 0 and batch.sim.attached_bytes[0, 0] == 1
+    for _ in range(8):  # past failure_time: agent 1 lets go in both
+        batch.step(np.zeros((2, 2, 3))), clone.step(np.zeros((2, 2, 3)))
+    assert not clone.sim.attached_bytes[:, 1].any() and not batch.sim.attached[:, 1].any()
+    np.testing.assert_array_equal(clone.sim.params.stiffness[:, 1], 0.0)
