@@ -4,7 +4,8 @@
 
 For the ring (velocity mode, N = 4) at B in (1024, 16384), under a pool of uniformly random
 actions, with every ended environment reset as the API does it:
-  * TransportBatch.step: the fused kernel's own time (task_kernel.step) against the whole
+  * TransportBatch.step: the fused kernel's own time (task_kernel.step, or the compiled
+    kernel a batch too small for threads calls directly) against the whole
     call; the rest is the Python around it (checking and copying the action, allocating the
     outputs, the desired velocity, the noise);
   * TransportBatch.autoreset: its time per step, beside the step's;
@@ -45,6 +46,8 @@ def batch_shares(B: int, steps: int) -> dict[str, float]:
     pool = [rng.uniform(-1.0, 1.0, (B, N_AGENTS, 3)) for _ in range(POOL)]
     batch.step(pool[0])  # warm-up (compiled already, or compiled here)
     kernel = Timer(task_kernel.step)
+    # an unthreaded batch calls its compiled kernel directly (TransportBatch._advance)
+    direct = batch._direct = Timer(batch._direct) if batch._direct is not None else None
     step, reset = Timer(batch.step), Timer(batch.autoreset)
     original = task_kernel.step
     task_kernel.step = kernel  # TransportBatch.step looks it up at call time
@@ -58,7 +61,7 @@ def batch_shares(B: int, steps: int) -> dict[str, float]:
         task_kernel.step = original
     return {
         "step": step.seconds / steps,
-        "kernel": kernel.seconds / steps,
+        "kernel": (kernel.seconds + (direct.seconds if direct else 0.0)) / steps,
         "autoreset": reset.seconds / steps,
     }
 

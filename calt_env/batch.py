@@ -18,6 +18,8 @@ import numpy as np
 from calt_env import task_kernel
 from calt_env.checks import integer
 from calt_env.config import TransportConfig
+from calt_env.kept import KeepsArrays
+from calt_env.physics import kernel
 from calt_env.sim import TransportSim
 from calt_env.task import MAX_STEPS, REASONS, TransportTask
 
@@ -82,8 +84,10 @@ def announce_first_compile(layout_code: int, stream=None) -> bool:
     return True
 
 
-class TransportBatch:
+class TransportBatch(KeepsArrays):
     """B environments of one task, with the Generator that seeds them."""
+
+    kept = frozenset({"episode_return", "_command"})  # the kernels' (kept.py)
 
     def __init__(self, config: TransportConfig, n_envs: int = 1) -> None:
         self.config = config
@@ -103,8 +107,17 @@ class TransportBatch:
         # (B, N): the kernel's; after a reset it holds the last episode's until a step.
         self.episode_return = np.zeros((n_envs, config.n_agents))
         self._reward32 = np.empty(n_envs * config.n_agents, np.float32)  # scratch
+        # The serial step kernel's compiled code for this batch's argument types, called
+        # without numba's dispatch (task_kernel.compiled_step), and what it was found for.
+        self._direct = self._direct_sim = self._direct_task = None
         self._may_fail = config.failure_agent is not None
         self._checks_first = self._may_fail or self.task.has_noise  # see _advance
+
+    def __getstate__(self) -> dict:
+        """Pickles without the compiled kernel (found again at the first step)."""
+        state = self.__dict__.copy()
+        state["_direct"] = state["_direct_sim"] = state["_direct_task"] = None
+        return state
 
     def reset(
         self, seed: int | Sequence[int | None] | None = None, mask: np.ndarray | None = None
@@ -200,19 +213,21 @@ class TransportBatch:
         scale, dt, max_steps = self._scalars
         extra = (sim.velocity_error_integral, sim.attached_bytes, sim.desired_velocity_buffer(),
                  v_d_next, sim.time, sim.steps, noise, dt, max_steps)  # fmt: skip
-        ended = task_kernel.step(
-            action,
-            scale,
-            clipped,
-            self._command,
-            sim.physics_arguments(),
-            sim.state_arrays(),
-            sim.derived_arrays(),
-            extra,
-            self.task.kernel_arguments,
-            (obs, reward, reason, reward32, self.episode_return),
-            sim.layout_code,
-        )
+        args = (action, scale, clipped, self._command, sim.physics_arguments(),
+                sim.state_arrays(), sim.derived_arrays(), extra, self.task.kernel_arguments,
+                (obs, reward, reason, reward32, self.episode_return))  # fmt: skip
+        # Every array here is this batch's, of types that never change (KeptArray, and
+        # the callers' contract above), so the kernel found for them once serves every
+        # step, while the simulation and the task's arguments are the ones it was found for.
+        if self._direct_sim is sim and self._direct_task is args[8]:
+            ended = self._direct(*args)
+        else:
+            ended = task_kernel.step(*args, sim.layout_code)
+            self._direct = self._direct_sim = self._direct_task = None
+            if not kernel.use_threads(*action.shape[:2]):  # else: threads, and dispatch
+                self._direct = task_kernel.compiled_step(sim.layout_code, args)
+                if self._direct is not None:
+                    self._direct_sim, self._direct_task = sim, args[8]
         if ended == task_kernel.REFUSED:
             raise ValueError(NOT_FINITE)
         sim.set_desired_velocity(v_d_next)

@@ -11,6 +11,7 @@ import numpy as np
 
 from calt_env.checks import integer
 from calt_env.config import TransportConfig
+from calt_env.kept import KeepsArrays
 from calt_env.physics import kernel
 from calt_env.physics.contact import CONTACT_MODELS
 from calt_env.physics.dynamics import DynamicsParams
@@ -22,7 +23,7 @@ _NO_START = np.full(3, np.nan)
 _NO_NOISE = np.zeros((0, 3))  # reset_rows: no start noise
 
 
-class TransportSim:
+class TransportSim(KeepsArrays):
     """B environments of the cooperative-transport physics.
 
     State (after `reset` and every `step`):
@@ -33,7 +34,15 @@ class TransportSim:
     Per-episode parameters: payload_mass (B,) kg, stiffness (B, N), offsets (B, N, 3) m,
     schedule_params (B, S, 3) for the desired-velocity schedule.
     Every array is updated in place (time and steps too): copy what is to be kept.
+    Assigning one writes into it (sim.q = x copies x in): the kernels hold these arrays.
     """
+
+    # The arrays the kernels are handed at every step: assigning writes into them (kept.py).
+    kept = frozenset(
+        {"q", "payload_position", "payload_velocity", "ee_position", "ee_velocity",
+         "elbow_position", "deformation", "contact_force", "condition", "time", "steps",
+         "attached_bytes", "velocity_error_integral", "_v_ee"}
+    )  # fmt: skip
 
     def __init__(self, config: TransportConfig, n_envs: int = 1) -> None:
         n_envs = integer("n_envs", n_envs, minimum=1)  # the one check of every front end
@@ -66,6 +75,10 @@ class TransportSim:
         # int_0^t (x_i' - v_d) dt (B, N, 3) m, by the rectangle rule on the control samples:
         # the velocity observed at a step's start is the one held over that step.
         self.velocity_error_integral = np.zeros((B, N, 3))
+        # Built once: the arrays in them are never replaced (KeptArray).
+        self._state = (self.q, self.payload_position, self.payload_velocity, self._v_ee)
+        self._derived = (self.ee_position, self.elbow_position, self.ee_velocity,
+                         self.deformation, self.contact_force, self.condition)  # fmt: skip
         self.params = DynamicsParams(
             contact=CONTACT_MODELS[config.contact_model],
             arm=self.arm,
@@ -221,20 +234,15 @@ class TransportSim:
         return self._layout_code
 
     def state_arrays(self) -> tuple[np.ndarray, ...]:
-        """(q, payload_position, payload_velocity, _v_ee): the state the kernel integrates."""
-        return self.q, self.payload_position, self.payload_velocity, self._v_ee
+        """(q, payload_position, payload_velocity, _v_ee): the state the kernel integrates
+        (one tuple, the same at every call)."""
+        return self._state
 
     def derived_arrays(self) -> tuple[np.ndarray, ...]:
         """(ee_position, elbow_position, ee_velocity, deformation, contact_force, condition):
-        what the kernel derives from the state after each step."""
-        return (
-            self.ee_position,
-            self.elbow_position,
-            self.ee_velocity,
-            self.deformation,
-            self.contact_force,
-            self.condition,
-        )
+        what the kernel derives from the state after each step (one tuple, the same at
+        every call)."""
+        return self._derived
 
     def physics_arguments(self) -> tuple:
         """The kernel's per-episode parameters and constants (physics/kernel.py's `physics`)."""
@@ -249,7 +257,8 @@ class TransportSim:
     def set_desired_velocity(self, v_d: np.ndarray) -> None:
         """Install v_d (B, 3) at the current time, as computed by next_desired_velocity()
         before a step that advanced the clock itself (the fused task kernel)."""
-        self._v_d = v_d
+        if v_d is not self._v_d:  # a constant schedule's is the same array every step
+            self._v_d = v_d
 
     def next_desired_velocity(self) -> np.ndarray:
         """v_d (B, 3) m/s one control step ahead, at t + dt."""

@@ -52,8 +52,12 @@ def test_grid_target_verdicts():
 def test_step_overheads_split_the_step_into_kernel_python_and_adapter():
     from benchmarks.step_overheads import batch_shares, vec_env_shares
 
-    b = batch_shares(8, 3)
+    b = batch_shares(8, 3)  # unthreaded: the batch calls its compiled kernel directly
     assert 0.0 < b["kernel"] <= b["step"] and b["autoreset"] >= 0.0
+    from calt_env.physics.kernel import PARALLEL_MIN_AGENTS
+
+    b = batch_shares(PARALLEL_MIN_AGENTS, 2)  # x 4 agents: threaded, through step
+    assert 0.0 < b["kernel"] <= b["step"]
     v = vec_env_shares(8, 3)
     assert 0.0 <= v["adapter"] < v["step_wait"]  # the batch's own calls were timed
 
