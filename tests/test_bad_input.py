@@ -117,6 +117,13 @@ def test_counts_rejected_in_every_front_end(n):
         TransportVectorEnv(num_envs=n)
 
 
+def test_a_vector_env_whose_init_raised_closes_quietly():
+    """Gymnasium's VectorEnv.__del__ closes the half-built instance a bad num_envs left: it
+    has no renderer yet, and closing it must not raise (an unraisable AttributeError)."""
+    half_built = TransportVectorEnv.__new__(TransportVectorEnv)
+    half_built.close_extras()
+
+
 # --- the sub-step cap ----------------------------------------------------------------------
 @pytest.mark.parametrize(
     "overrides, drivers",

@@ -308,4 +308,8 @@ class TransportVectorEnv(VectorEnv):
         return self._renderer.draw(self.batch.sim, env_index=0)
 
     def close_extras(self, **kwargs: Any) -> None:
-        self._renderer.close()
+        # Gymnasium's VectorEnv.__del__ closes an instance whose __init__ raised (a bad
+        # n_envs) too: it has no renderer then, and nothing to close.
+        renderer = getattr(self, "_renderer", None)
+        if renderer is not None:
+            renderer.close()
