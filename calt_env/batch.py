@@ -201,7 +201,9 @@ class TransportBatch(KeepsArrays):
         not finite: the kernel refuses it before it writes anything, and where a step draws
         sensor noise or lets an agent go before the kernel, it is checked first. For the
         adapters that keep these arrays from step to step (the SB3 VecEnv: fewer calls per
-        step)."""
+        step). The types are a contract, not checked: an unthreaded batch hands them to
+        the compiled kernel it found at its first step without numba's type checks, so an
+        array of another dtype, rank or layout would be misread."""
         if self._checks_first and not task_kernel.all_finite_c64(action):
             raise ValueError(NOT_FINITE)
         sim = self.sim
@@ -216,7 +218,7 @@ class TransportBatch(KeepsArrays):
         args = (action, scale, clipped, self._command, sim.physics_arguments(),
                 sim.state_arrays(), sim.derived_arrays(), extra, self.task.kernel_arguments,
                 (obs, reward, reason, reward32, self.episode_return))  # fmt: skip
-        # Every array here is this batch's, of types that never change (KeptArray, and
+        # Every array here is this batch's, of types that never change (KeepsArrays, and
         # the callers' contract above), so the kernel found for them once serves every
         # step, while the simulation and the task's arguments are the ones it was found for.
         if self._direct_sim is sim and self._direct_task is args[8]:

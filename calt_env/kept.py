@@ -14,10 +14,13 @@ from __future__ import annotations
 
 from typing import Any, ClassVar
 
+import numpy as np
+
 
 class KeepsArrays:
     """A mixin: the attributes named in `kept` are bound once (in __init__), then written
-    into (see the module docstring). Instances pickle and copy as before."""
+    into (see the module docstring), and cannot be deleted. Instances pickle and copy as
+    before (neither goes through __setattr__)."""
 
     kept: ClassVar[frozenset[str]] = frozenset()
 
@@ -25,9 +28,17 @@ class KeepsArrays:
         if name in self.kept and name in self.__dict__:
             array = self.__dict__[name]
             if value is not array:
+                source = np.asarray(value)
+                if source.dtype.kind not in "biuf":  # None would be cast to NaN
+                    raise ValueError(f"{name}: not a numeric array: {value!r}")
                 try:
-                    array[...] = value
+                    array[...] = source
                 except (TypeError, ValueError) as exc:
                     raise ValueError(f"{name}: {exc}") from exc
             return
         object.__setattr__(self, name, value)
+
+    def __delattr__(self, name: str) -> None:
+        if name in self.kept:
+            raise AttributeError(f"{name}: the kernels hold this array; it cannot be deleted")
+        object.__delattr__(self, name)

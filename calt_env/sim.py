@@ -41,7 +41,7 @@ class TransportSim(KeepsArrays):
     kept = frozenset(
         {"q", "payload_position", "payload_velocity", "ee_position", "ee_velocity",
          "elbow_position", "deformation", "contact_force", "condition", "time", "steps",
-         "attached_bytes", "velocity_error_integral", "_v_ee"}
+         "attached_bytes", "velocity_error_integral", "_v_ee", "path_counts"}
     )  # fmt: skip
 
     def __init__(self, config: TransportConfig, n_envs: int = 1) -> None:
@@ -75,7 +75,7 @@ class TransportSim(KeepsArrays):
         # int_0^t (x_i' - v_d) dt (B, N, 3) m, by the rectangle rule on the control samples:
         # the velocity observed at a step's start is the one held over that step.
         self.velocity_error_integral = np.zeros((B, N, 3))
-        # Built once: the arrays in them are never replaced (KeptArray).
+        # Built once: the arrays in them are never replaced (KeepsArrays).
         self._state = (self.q, self.payload_position, self.payload_velocity, self._v_ee)
         self._derived = (self.ee_position, self.elbow_position, self.ee_velocity,
                          self.deformation, self.contact_force, self.condition)  # fmt: skip

@@ -115,6 +115,14 @@ def test_assigning_a_kept_array_writes_into_it():
         sim.payload_velocity = np.zeros(4)
     with pytest.raises(ValueError, match="episode_return"):
         venv.batch.episode_return = np.zeros((3, 3))
+    with pytest.raises(ValueError, match="q: not a numeric array"):
+        sim.q = None  # numpy would cast it to NaN
+    with pytest.raises(AttributeError, match="cannot be deleted"):
+        del sim.q  # a new q bound after it would not be the one the kernels hold
+    counts = sim.path_counts
+    sim.path_counts = np.zeros_like(counts)  # the kernel's counts: written into, too
+    venv.step(actions)
+    assert sim.path_counts is counts and sim.path_counts[:, :3].sum() == 2
     sim.some_new_attribute = np.zeros(2)  # attributes not kept are bound as usual
     sim.some_new_attribute = np.ones(3)
     assert sim.some_new_attribute.shape == (3,)
