@@ -105,7 +105,7 @@ class TransportVecEnv(VecEnv):
         obs, n_ended = self.batch._advance(actions, self._clipped, reward, reason, rewards)
         infos: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
         if not n_ended:  # most steps: a new all-False dones, no lookups
-            return obs.reshape(self.num_envs, -1), rewards, np.zeros(self.num_envs, bool), infos
+            return self._entries(obs), rewards, np.zeros(self.num_envs, bool), infos
         out = BatchStep.of_reasons(obs, reward, reason, self._clipped)
         ended = out.terminated | out.truncated  # (B,)
         dones = ended[self._env_of_entry]  # (B * N,): an index costs less than np.repeat
