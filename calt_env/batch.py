@@ -215,10 +215,9 @@ class TransportBatch(KeepsArrays):
         scale, dt, max_steps = self._scalars
         extra = (sim.velocity_error_integral, sim.attached_bytes, sim.desired_velocity_buffer(),
                  v_d_next, sim.time, sim.steps, noise, dt, max_steps)  # fmt: skip
-        out = (obs, reward, reason, reward32, self.episode_return)  # task_kernel.step's
         args = (action, scale, clipped, self._command, sim.physics_arguments(),
                 sim.state_arrays(), sim.derived_arrays(), extra, self.task.kernel_arguments,
-                out)  # fmt: skip
+                (obs, reward, reason, reward32, self.episode_return))  # fmt: skip
         # Every array here is this batch's, of types that never change (KeepsArrays, and
         # the callers' contract above), so the kernel found for them once serves every
         # step, while the simulation and the task's arguments are the ones it was found for.

@@ -161,12 +161,12 @@ class TransportTask:
         )
         limits = np.array([config.max_deformation, config.max_roll, config.min_separation])
         self.has_noise = config.force_noise > 0.0
-        self.kernel_arguments = task_kernel.TaskArgs(
-            squeeze=np.ascontiguousarray(self.squeeze, dtype=float),
-            obs_offsets=offsets,
-            weights=weights,
-            limits=limits,
-            has_noise=self.has_noise,
+        self.kernel_arguments = (
+            np.ascontiguousarray(self.squeeze, dtype=float),
+            offsets,
+            weights,
+            limits,
+            self.has_noise,
         )
 
     def force_noise(self, rng: np.random.Generator, shape: tuple[int, ...]) -> np.ndarray:

@@ -22,30 +22,11 @@ from __future__ import annotations
 import hashlib
 import math
 from pathlib import Path
-from typing import NamedTuple
 
 import numpy as np
 from numba import prange
 
 from calt_env.physics import kernel
-
-
-# The task's constants for the kernels, by name. numba compiles a NamedTuple as a tuple
-# with attribute access. Built once per task, so its cost is not paid per step: building a
-# NamedTuple costs 0.3-0.5 us more than a tuple, and the per-step tuples of `step` (extra,
-# out) built as NamedTuples made a make_vec_env step inside PPO 3 us slower (paired), so
-# they stay tuples, unpacked by name where the kernel reads them.
-class TaskArgs(NamedTuple):
-    """What the task adds to the physics, constant over a batch's life (TransportTask)."""
-
-    squeeze: np.ndarray  # (N, 2) N: the squeeze setpoints f_i^d (x, y)
-    obs_offsets: np.ndarray  # (8,) int64: where velocity, force, v_d, squeeze, configuration,
-    # time, integral and attitude start in an observation row (-1 when absent)
-    weights: np.ndarray  # (6,): payload, agent, squeeze, action, termination penalty,
-    # max_step_cost
-    limits: np.ndarray  # (3,): max_deformation m, max_roll rad, min_separation m
-    has_noise: bool  # whether the force observation adds the step's noise sample
-
 
 # Every kernel is compiled by kernel.jit: numba with the error model physics/kernel.py explains.
 
@@ -122,10 +103,10 @@ def observe_env(b, row, sim, v_d, noise, task, obs):
 
     sim = (q, velocity, force, time, integral): q (B, N, 8), end-effector velocity and
     contact force (B, N, 3), t (B,) s, velocity-error integral (B, N, 3); v_d (B, 3) m/s;
-    noise[row] (N, 3) N is added to the force when task's has_noise; task: TaskArgs.
+    noise[row] (N, 3) N is added to the force when task's has_noise; task as in `step`.
     """
     q, velocity, force, time, integral = sim
-    squeeze, layout, has_noise = task.squeeze, task.obs_offsets, task.has_noise
+    squeeze, layout, has_noise = task[0], task[1], task[4]
     o_vel, o_force, o_vd, o_sq = layout[0], layout[1], layout[2], layout[3]
     o_q, o_t, o_int, o_att = layout[4], layout[5], layout[6], layout[7]
     for n in range(q.shape[1]):
@@ -283,11 +264,11 @@ def _after_physics(b, clipped, state, derived, extra, task, out):
     steps[b] += 1
     sim = (state[0], velocity, force, time, integral)
     observe_env(b, b, sim, v_d_next, noise, task, obs)
-    code = _reason(b, state, derived, attached, task.limits)
+    code = _reason(b, state, derived, attached, task[3])
     reason[b] = MAX_STEPS if code == 0 and steps[b] >= max_steps else code
     steps_left = max(max_steps - steps[b] + 1, 1)
     _reward_env(
-        b, state[2], velocity, force, v_d_next, clipped, task.squeeze, task.weights, code,
+        b, state[2], velocity, force, v_d_next, clipped, task[0], task[2], code,
         steps_left, reward,
     )  # fmt: skip
     N = reward.shape[1]
@@ -377,12 +358,15 @@ def step(
     action; clipped, command (B, N, 3): outputs, the clipped action and the command it
     scales to;
     physics, state, derived: the tuples of calt_env.physics.kernel;
-    extra = (integral (B, N, 3) m, attached (B, N) uint8 (numba 0.68 mis-writes bool arrays
-             in a tuple inside a parallel loop, so no bool array enters this kernel),
-             v_d(t) (B, 3) m/s, v_d(t + dt) (B, 3), time (B,) s and steps (B,) int64, the
-             integral, time and steps advanced here, force noise (B, N, 3) N, dt s,
-             max_steps);
-    task: TaskArgs;
+    extra = (integral (B, N, 3), attached (B, N) uint8 (numba 0.68 mis-writes bool arrays in
+             a tuple inside a parallel loop, so no bool array enters this kernel),
+             v_d(t) (B, 3), v_d(t + dt) (B, 3),
+             time (B,) s and steps (B,) int64, both advanced here, force noise (B, N, 3),
+             dt s, max_steps);
+    task = (squeeze setpoints (N, 2) N, layout (8,) int64: offsets of velocity, force, v_d,
+            squeeze, configuration, time, integral, attitude (-1 when absent), weights (6,):
+            payload, agent, squeeze, action, termination penalty, max_step_cost, limits (3,):
+            max_deformation m, max_roll rad, min_separation m, has_noise);
     out = (obs (B, N, obs_dim) float32, reward (B, N), reason (B,) int64: MAX_STEPS when
            the episode reached max_steps without terminating, the reward rounded to float32
            (B * N,) environment-major, and the episode's return (B, N): the sum of those

@@ -77,10 +77,11 @@ def test_the_kernel_is_found_again_for_new_task_arguments_and_after_pickling(mon
     for _ in range(3):
         batch.step(np.zeros((3, 2, 3)))
     assert len(calls) == 1
-    twice = batch.task.kernel_arguments.weights.copy()
+    squeeze, offsets, weights, limits, noisy = batch.task.kernel_arguments
+    twice = weights.copy()
     twice[:4] *= 2.0  # every step cost term doubled (the caps stay)
     before = batch.step(np.full((3, 2, 3), 0.3)).reward
-    batch.task.kernel_arguments = batch.task.kernel_arguments._replace(weights=twice)
+    batch.task.kernel_arguments = (squeeze, offsets, twice, limits, noisy)
     after = batch.step(np.full((3, 2, 3), 0.3)).reward
     assert len(calls) == 2  # found again for the new tuple, which the step used
     assert (after < before).all()

@@ -136,10 +136,10 @@ def test_the_kernel_refuses_a_non_finite_action_itself():
     extra = (sim.velocity_error_integral, sim.attached_bytes, sim.desired_velocity_buffer(),
              sim.next_desired_velocity(), sim.time, sim.steps, np.zeros((1, 1, 3)),
              config.dt, config.max_steps)  # fmt: skip
-    out = (obs, reward, reason, np.full(B * N, 7.0, np.float32), fused.episode_return)
     code = task_kernel.step(
         action, config.action_scale, clipped, np.zeros((B, N, 3)), sim.physics_arguments(),
-        sim.state_arrays(), sim.derived_arrays(), extra, fused.task.kernel_arguments, out,
+        sim.state_arrays(), sim.derived_arrays(), extra, fused.task.kernel_arguments,
+        (obs, reward, reason, np.full(B * N, 7.0, np.float32), fused.episode_return),
         sim.layout_code,
     )  # fmt: skip
     assert code == task_kernel.REFUSED
