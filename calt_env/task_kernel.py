@@ -23,6 +23,7 @@ import hashlib
 import math
 from pathlib import Path
 
+import numba
 import numpy as np
 from numba import prange
 
@@ -334,11 +335,9 @@ def compiled_step(layout_code: int, args: tuple):
     of `step` but layout_code), to be called with arguments of exactly these types; None
     where it is not compiled for them, or numba does not expose it. Such a call skips
     numba's dispatch, which types and looks up every argument at each call: inside PPO
-    that was some 15 % of a step of 16 x 2 agents (59.3 -> 50.7 us, paired). A caller that
+    that was some 12 % of a step of 16 x 2 agents (56.6 -> 49.8 us, paired). A caller that
     hands it arguments of other types reads memory wrongly: TransportBatch calls it only
     with its own arrays, which never change type (calt_env/kept.py)."""
-    import numba
-
     serial = kernels(layout_code)[1]
     try:
         return serial.overloads[tuple(numba.typeof(a) for a in args)].entry_point
