@@ -529,9 +529,9 @@ def _run(args: argparse.Namespace, command: str) -> None:
             f"Environment share of PPO wall time on make_vec_env: {share:.1%}, the env's"
             " VecEnv.step (step_async, then step_wait) timed inside the run (the policy's"
             " actions, episodes ending, caches the policy has just used). Its step timed"
-            " alone under zero"
-            f" actions (best of {WINDOWS} windows of 200 steps) times the run's rate gives"
-            f" {share_alone:.1%}: the figure earlier runs reported, which understates it.",
+            f" alone under zero actions (best of {WINDOWS} windows of 200 steps) times the"
+            f" run's rate gives {share_alone:.1%}: the figure earlier runs reported, which"
+            " understates it.",
             "",
         ]
 

@@ -110,8 +110,8 @@ class TransportBatch(KeepsArrays):
         # The serial step kernel's compiled code for this batch's argument types, called
         # without numba's dispatch (task_kernel.compiled_step), and what it was found for.
         self._direct = self._direct_sim = self._direct_task = None
-        self._may_fail = config.failure_agent is not None
-        self._checks_first = self._may_fail or self.task.has_noise  # see _advance
+        # see _advance: the step lets an agent go or draws noise before its kernel
+        self._checks_first = config.failure_agent is not None or self.task.has_noise
 
     def __getstate__(self) -> dict:
         """Pickles without the compiled kernel (found again at the first step)."""
@@ -147,7 +147,7 @@ class TransportBatch(KeepsArrays):
                 integer("seed", s, minimum=0)
         given = [int(s) for s in seeds if s is not None]
         self.rng = np.random.default_rng(given or None)
-        obs = np.empty((self.n_envs, self.config.n_agents, self.spec.obs_dim), np.float32)
+        obs = np.empty(self._obs_shape, np.float32)
         for b, s in enumerate(seeds):
             rng = self.rng if s is None else np.random.default_rng(int(s))
             mask = np.zeros(self.n_envs, dtype=bool)
@@ -207,8 +207,7 @@ class TransportBatch(KeepsArrays):
         if self._checks_first and not task_kernel.all_finite_c64(action):
             raise ValueError(NOT_FINITE)
         sim = self.sim
-        if self._may_fail:  # a call fewer per step where no agent fails
-            sim.apply_failure()
+        sim.apply_failure()
         v_d_next = sim.next_desired_velocity()
         noise = self.task.force_noise(self.rng, action.shape)
         obs = np.empty(self._obs_shape, np.float32)

@@ -262,8 +262,6 @@ class TransportSim(KeepsArrays):
 
     def next_desired_velocity(self) -> np.ndarray:
         """v_d (B, 3) m/s one control step ahead, at t + dt."""
-        if self._constant_v_d is not None:  # a call fewer per step
-            return self._constant_v_d
         return self._desired_velocity_ahead(1)
 
     def apply_failure(self) -> None:

@@ -351,7 +351,7 @@ def step(
     """One task step of every environment, in place; returns how many environments' episodes
     ended (reason != 0), or REFUSED, having changed nothing, where an entry of the action is
     not finite (the caller raises; a caller that draws or changes anything before this call
-    checks first, with all_finite).
+    checks first, with all_finite_c64).
 
     action (B, N, 3) float64 C-contiguous, normalized; scale: physical units per unit of
     action; clipped, command (B, N, 3): outputs, the clipped action and the command it
