@@ -189,3 +189,32 @@ def test_parse_overrides_values():
 def test_parse_overrides_bad_input(item):
     with pytest.raises(ValueError):
         parse_overrides([item])
+
+
+@pytest.mark.parametrize("memory", ["none", "recurrent"])
+def test_learning_rate_never_negative_on_an_overshooting_budget(tmp_path, memory):
+    """A budget that is not a multiple of the rollout (here 4 envs x 2 agents x 32 steps =
+    256 agent-steps; 1,000 asked, 1,024 trained) ends with SB3's progress below 0: the last
+    update's learning rate must be clamped at 0, not negative (Adam would climb the loss)."""
+    from train.ppo import PPOSettings
+
+    torch.set_num_threads(1)
+    hp = PPOSettings(n_envs=4, n_steps=32, batch_size=128, n_epochs=1, lr_schedule="linear")
+    train(
+        "paper-5.1", 1_000, 0, tmp_path, memory, hp=hp, eval_freq=10**6, eval_episodes=1,
+        progress_bar=False,
+    )  # fmt: skip
+    model, _, run = load(tmp_path)
+    assert run["timesteps"] == 1_024  # the overshoot this test is about
+    lrs = [group["lr"] for group in model.policy.optimizer.param_groups]
+    assert all(lr == 0.0 for lr in lrs), lrs  # 3e-4 * (1 - 1024 / 1000) < 0 before the fix
+
+
+def test_linear_decay_clamps_progress():
+    from train.ppo import LinearDecay
+
+    schedule = LinearDecay(3e-4)
+    assert schedule(1.0) == pytest.approx(3e-4)
+    assert schedule(0.5) == pytest.approx(1.5e-4)
+    assert schedule(-0.038) == 0.0
+    assert schedule(1.2) == pytest.approx(3e-4)

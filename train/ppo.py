@@ -107,10 +107,30 @@ def env_overrides(overrides: dict[str, Any], memory: str) -> dict[str, Any]:
     return out
 
 
+class LinearDecay:
+    """A learning rate decaying linearly from `initial` to 0 over the budget, never below 0.
+
+    SB3 calls it with progress_remaining = 1 - num_timesteps / total_timesteps, computed after
+    each rollout. A budget that is not a multiple of the rollout ends with num_timesteps above
+    the total, so the raw `initial * progress` turns negative on the last update (Adam would
+    then climb the loss); the progress is clamped to [0, 1] here. A class, not a lambda, so a
+    saved model.zip names what it ran.
+    """
+
+    def __init__(self, initial: float) -> None:
+        self.initial = float(initial)
+
+    def __call__(self, progress_remaining: float) -> float:
+        return self.initial * min(1.0, max(0.0, float(progress_remaining)))
+
+    def __repr__(self) -> str:
+        return f"LinearDecay({self.initial:g})"
+
+
 def build_model(memory: str, venv, seed: int, tb_log: str | None, hp: PPOSettings):
     """PPO (MlpPolicy) or RecurrentPPO (an LSTM policy) with the settings hp."""
     lr = hp.learning_rate
-    schedule = (lambda progress: lr * progress) if hp.lr_schedule == "linear" else lr
+    schedule = LinearDecay(lr) if hp.lr_schedule == "linear" else lr
     layers = [hp.net_width] * hp.net_depth
     policy_kwargs: dict[str, Any] = dict(
         log_std_init=hp.log_std_init, net_arch=dict(pi=layers, vf=layers)
