@@ -89,6 +89,11 @@ class AdaptiveController:
         )
         self._initial = _per_agent("initial_estimate", self.initial_estimate, N)
         self.mass_estimates = np.tile(self._initial, (n_envs, 1))  # (B, N) kg
+        # Warns if the loop sampled at dt grows while the continuous one decays; needs the
+        # plant (spec.config), which a bare TaskSpec does not hold: then nothing is checked.
+        from calt_env.baselines.stability import check_sampled_loop  # (it imports this module)
+
+        check_sampled_loop(spec, self.gain, self.gamma, self.sign)
 
     def reset_envs(self, mask: np.ndarray) -> None:
         """Restart the estimates of the environments where mask (B,) is True."""

@@ -6,7 +6,7 @@ public description of the task that a controller may read; nothing in it is priv
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -75,6 +75,9 @@ class TaskSpec:
     n_agents N; dt control period (s); action_mode "velocity" or "force"; action_scale:
     physical units per unit of action (m/s or N); obs_layout: field name -> slice of the
     per-agent observation; squeeze_setpoints (N, 2) N; gravity (m/s^2); max_steps.
+    config: the whole TransportConfig, for diagnostics that need the plant (the adaptive
+    law's warning of a sampled loop that grows, calt_env.baselines.stability). It is not
+    knowledge a controller may use: one that reads its masses or stiffness is an oracle.
     """
 
     n_agents: int
@@ -87,6 +90,7 @@ class TaskSpec:
     squeeze_setpoints: np.ndarray
     gravity: float
     max_steps: int
+    config: TransportConfig | None = field(default=None, compare=False, repr=False)
 
     @classmethod
     def from_config(cls, config: TransportConfig) -> TaskSpec:
@@ -102,6 +106,7 @@ class TaskSpec:
             squeeze_setpoints=np.asarray(config.squeeze_setpoints, dtype=float),
             gravity=config.gravity,
             max_steps=config.max_steps,
+            config=config,
         )
 
 
