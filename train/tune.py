@@ -8,7 +8,16 @@ benchmark's training seeds) and is scored by its mean return on the validation e
 (train.protocol.VALIDATION_SEED), never on the held-out test episodes. The best parameters
 are merged into train/hyperparameters.json under [setting][learner] after every trial (a
 stopped study keeps its best so far, with the number of trials done), which train.ppo
-(--setting) and train.benchmark read.
+(--setting) and the RL benchmark (python -m benchmarks.rl) read.
+
+    python -m train.tune --setting b --learner adaptive
+
+    python -m train.tune --setting b --learner residual --trials 2 --timesteps 1200000
+
+tunes the adaptive law instead (Mhat_i(0), gamma, K: calt_env.baselines.tuning, on the same
+validation episodes), for its row of the table and for the residual learner built on it;
+the second picks the residual's gate (RESIDUAL_SHAPES) by the validation return of --trials
+seeds each, after the adaptive law is tuned.
 """
 
 from __future__ import annotations
@@ -21,7 +30,15 @@ import time
 from pathlib import Path
 from typing import Any
 
-from train.protocol import HYPERPARAMETERS, LEARNERS, SETTINGS, setting
+from train.protocol import (
+    ADAPTIVE_ENTRY,
+    HYPERPARAMETERS,
+    LEARNERS,
+    RESIDUAL_ENTRY,
+    SETTINGS,
+    VALIDATION_SEED,
+    setting,
+)
 
 TUNING_SEED = 1_000  # trial k trains with seed TUNING_SEED + k
 
@@ -126,6 +143,123 @@ def tune(
     return save(study, len(study.trials))
 
 
+def tune_adaptive(key: str, episodes: int = 32, out: Path = HYPERPARAMETERS) -> dict[str, Any]:
+    """Tune the adaptive law's Mhat_i(0), gamma and gain on setting `key`'s validation
+    episodes (calt_env.baselines.tuning) and merge them into `out` under
+    [key][ADAPTIVE_ENTRY]; returns what was written. Deterministic: the same episodes and
+    grid give the same gains."""
+    import numpy as np
+
+    from calt_env.baselines.tuning import tune_adaptive_on_reward
+    from calt_env.evaluation import metrics, rollout
+
+    chosen = setting(key)
+    start = time.perf_counter()
+    best, returns = tune_adaptive_on_reward(
+        chosen.scenario, VALIDATION_SEED, episodes, **chosen.overrides
+    )
+    n_agents = chosen.overrides.get("n_agents", 2)
+    record = rollout(
+        best.controller(n_agents), chosen.scenario, seed=VALIDATION_SEED, n_envs=episodes,
+        **chosen.overrides,
+    )  # fmt: skip
+    m = metrics(record)
+    settle = m["velocity_settling_time"]
+    entry = {
+        "params": best.as_dict(),
+        "validation_return": round(returns[best], 4),
+        "validation_success": float(m["success"].mean()),
+        "validation_settled": float(np.isfinite(settle).mean()),
+        "longest_settling_time_s": float(np.max(settle)),
+        "horizon_s": float(record.time[-1]),
+        "candidates": len(returns),
+        "episodes": episodes,
+        "wall_clock_s": round(time.perf_counter() - start, 1),
+        "command": f"python -m train.tune --setting {key} --learner adaptive",
+    }
+    table = json.loads(out.read_text()) if out.exists() else {}
+    table.setdefault(key, {})[ADAPTIVE_ENTRY] = entry
+    out.write_text(json.dumps(table, indent=2, sort_keys=True) + "\n")
+    return entry
+
+
+# The residual shapes compared by tune_residual_shape: the force gate (zero at the law's
+# equilibrium) and the time gate (zero once the transient is over), each bounded at 0.3.
+RESIDUAL_SHAPES = (
+    {"bound": 0.3, "gate": "force", "force_scale": 1.0},
+    {"bound": 0.3, "gate": "time", "time_constant": 0.25},
+)
+
+
+def tune_residual_shape(
+    key: str, timesteps: int, seeds: int = 2, workers: int = 2, out: Path = HYPERPARAMETERS,
+    log=print,
+) -> dict[str, Any]:  # fmt: skip
+    """Train the residual learner with each of RESIDUAL_SHAPES on `seeds` tuning seeds
+    (TUNING_SEED + k) for `timesteps` agent-steps, score each final policy by its mean return
+    on the validation episodes, and merge the shape with the best mean into `out` under
+    [key][RESIDUAL_ENTRY]. The test episodes are never seen."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    from train.protocol import residual_settings, tuned_hyperparameters
+
+    base = residual_settings(key, out)
+    jobs = [
+        (key, {**base, **shape}, tuned_hyperparameters(key, "residual", out), TUNING_SEED + k,
+         timesteps)
+        for shape in RESIDUAL_SHAPES for k in range(seeds)
+    ]  # fmt: skip
+    start = time.perf_counter()
+    context = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
+        scores = list(pool.map(_residual_trial, jobs))
+    table = []
+    for i, shape in enumerate(RESIDUAL_SHAPES):
+        values = scores[i * seeds : (i + 1) * seeds]
+        table.append({"params": shape, "validation_returns": values, "mean": sum(values) / seeds})
+        log(f"residual {shape}: validation returns {values}")
+    best = max(table, key=lambda row: row["mean"])
+    entry = {
+        "params": best["params"],
+        "compared": table,
+        "seeds": [TUNING_SEED + k for k in range(seeds)],
+        "timesteps_per_run": timesteps,
+        "wall_clock_s": round(time.perf_counter() - start, 1),
+        "command": f"python -m train.tune --setting {key} --learner residual --timesteps "
+        f"{timesteps} --trials {seeds}",
+    }
+    data = json.loads(out.read_text()) if out.exists() else {}
+    data.setdefault(key, {})[RESIDUAL_ENTRY] = entry
+    out.write_text(json.dumps(data, indent=2, sort_keys=True) + "\n")
+    return entry
+
+
+def _residual_trial(job) -> float:
+    """One residual run of tune_residual_shape; its final policy's mean validation return."""
+    import numba
+    import torch
+
+    from train.ppo import evaluate_policy, load_policy, train
+
+    key, residual, hp, seed, timesteps = job
+    torch.set_num_threads(1)
+    numba.set_num_threads(1)
+    chosen = setting(key)
+    work = Path(tempfile.mkdtemp(prefix=f"tune_residual_{key}_"))
+    try:
+        train(
+            chosen.scenario, timesteps, seed, work, "none", chosen.overrides, hp,
+            eval_freq=timesteps, eval_episodes=4, progress_bar=False, residual=residual,
+        )  # fmt: skip
+        policy = load_policy(work)
+        summary = evaluate_policy(policy, chosen.scenario, policy.env_overrides, 32,
+                                  VALIDATION_SEED)  # fmt: skip
+        return round(summary["return"], 4)
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(
         prog="python -m train.tune",
@@ -133,7 +267,11 @@ def main(argv: list[str] | None = None) -> None:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     parser.add_argument("--setting", required=True, help=f"one of {','.join(SETTINGS)}")
-    parser.add_argument("--learner", default="integral", help=f"one of {','.join(LEARNERS)}")
+    parser.add_argument(
+        "--learner",
+        default="integral",
+        help=f"one of {','.join(LEARNERS)}, or 'adaptive' (the adaptive law's gains)",
+    )
     parser.add_argument("--trials", type=int, default=12, help="Optuna trials")
     parser.add_argument("--timesteps", type=int, default=400_000, help="agent-steps per trial")
     parser.add_argument("--evaluations", type=int, default=5, help="evaluations per trial")
@@ -141,6 +279,13 @@ def main(argv: list[str] | None = None) -> None:
     args = parser.parse_args(argv)
     if args.setting not in SETTINGS:
         parser.error(f"--setting: unknown {args.setting!r}; known: {','.join(SETTINGS)}")
+    if args.learner == "adaptive":
+        print(json.dumps(tune_adaptive(args.setting, out=args.out), indent=2))
+        return
+    if args.learner == "residual":  # the residual's shape (its PPO part is tuned as PPO's)
+        entry = tune_residual_shape(args.setting, args.timesteps, args.trials, out=args.out)
+        print(json.dumps(entry, indent=2))
+        return
     if args.learner not in LEARNERS:
         parser.error(f"--learner: unknown {args.learner!r}; known: {','.join(LEARNERS)}")
     if args.trials < 1 or args.timesteps < 1:
