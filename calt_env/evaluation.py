@@ -161,6 +161,7 @@ VELOCITY_BAND = 0.05
 VELOCITY_FLOOR = 0.01  # m/s
 MASS_BAND = 0.01  # settling band: 1 % of M_c
 STEADY_STATE_SHARE = 0.25  # the steady-state error averages the last quarter of the horizon
+TRANSIENT_TIME = 1.0  # s: the transient's cost is the return of the first second
 
 
 def metrics(
@@ -179,7 +180,10 @@ def metrics(
     0.01 m/s; inf if never); mass_settling_time (s): the same for |sum Mhat - M_c| within 1 %
     of M_c; final_mass_error: |sum Mhat - M_c| / M_c at the end (NaN without estimates);
     success: 1 if the episode was not terminated; return: sum over time of the agents' mean
-    reward.
+    reward; first_second_return: the same over the samples of 0 < t <= TRANSIENT_TIME (1 s);
+    steady_state_cost_rate (1/s): minus the mean reward per second over the last quarter of the
+    horizon (NaN for an episode that ended before it), the cost a policy keeps paying once it
+    has settled.
     """
     r = record
     live = r.alive  # (T, B)
@@ -206,6 +210,11 @@ def metrics(
             [reason in (None, "max_steps") for reason in r.termination_reason], dtype=float
         ),
         "return": np.where(live, r.reward.mean(axis=-1), 0.0).sum(axis=0),
+        "first_second_return": np.where(
+            live & (r.time <= TRANSIENT_TIME + 1e-9)[:, None], r.reward.mean(axis=-1), 0.0
+        ).sum(axis=0),
+        "steady_state_cost_rate": -_tail_mean(r.time, r.reward.mean(axis=-1), live)
+        / (r.time[1] - r.time[0] if r.time.size > 1 else 1.0),
     }
     if r.mass_estimates is not None:
         m_err = np.abs(r.mass_estimates.sum(axis=-1) - r.payload_mass)  # (T, B)

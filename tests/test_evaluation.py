@@ -380,3 +380,17 @@ def test_metrics_of_a_real_rollout_are_consistent():
     assert m["mass_settling_time"][0] < 2.0 and m["velocity_settling_time"][0] < 2.0
     assert m["weight_error"][0] < 0.01 * 4.905
     assert m["return"][0] == pytest.approx(rec.reward.mean(axis=-1).sum())
+
+
+def test_transient_and_steady_state_cost():
+    """first_second_return sums the samples of 0 < t <= 1 s; steady_state_cost_rate is minus
+    the mean reward per second over the last quarter of the horizon, NaN for an episode that
+    ended before it."""
+    rec = synthetic_record()
+    rec.time = 0.2 * np.arange(rec.time.size)  # 0 ... 2 s in steps of 0.2 s
+    m = metrics(rec, **PAPER_BAND)
+    # env 0: -2 per step; t = 0.2 ... 1.0 is five steps. env 1: -0.5 on its steps 1 ... 5
+    np.testing.assert_allclose(m["first_second_return"], [-10.0, -2.5])
+    # env 0: t >= 1.5 holds samples 1.6, 1.8, 2.0, each -2: 2 / 0.2 s = 10 per second
+    assert m["steady_state_cost_rate"][0] == pytest.approx(10.0)
+    assert math.isnan(m["steady_state_cost_rate"][1])
