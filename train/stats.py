@@ -1,14 +1,20 @@
 """Interval statistics of the RL benchmark, with rliable (Agarwal et al., NeurIPS 2021).
 
-Scores are normalized returns, 0 for the zero policy and 1 for the tuned reference, so
-settings with very different return scales can be read (and aggregated) side by side:
+Scores are normalized returns between two references, so settings with very different
+return scales can be read (and aggregated) side by side:
 
-    score = (R - R_zero) / (R_reference - R_zero),
+    score = (R - R_low) / (R_high - R_low),
 
-each R the mean return over the same held-out episodes. A score matrix is shaped
-(runs, settings): a run is one training seed; a scripted controller is one run. Intervals are
-rliable's stratified-bootstrap percentile intervals over runs, so they say how much the
-result depends on the training seed; the held-out episodes are fixed.
+each R the mean return over the same held-out episodes; the RL benchmark puts 0 at the tuned
+adaptive law and 1 at the tuned true-mass law, so a score above 0 beats the adaptive law. A
+score matrix is shaped (runs, settings): a run is one training seed; a scripted controller is
+one run. rliable's intervals (iqm_with_ci) are stratified-bootstrap percentile intervals over
+runs: they say how much the result depends on the training seed, with the episodes fixed.
+
+A comparison with a deterministic controller on the same episodes is paired: the per-episode
+differences d[s, e] = R_learner[s, e] - R_law[e] (seed s, episode e) vary with the seed and
+with the episode, and `paired_difference_ci` resamples both (a two-level bootstrap), so its
+interval also covers which episodes were drawn.
 """
 
 from __future__ import annotations
@@ -110,3 +116,31 @@ def iqm_curve_with_ci(
         random_state=_random_state(seed),
     )
     return point["curve"], interval["curve"][0], interval["curve"][1]
+
+
+def paired_difference_ci(
+    differences: np.ndarray, reps: int = REPS, seed: int = BOOTSTRAP_SEED
+) -> tuple[float, float, float]:
+    """(mean, CI low, CI high) of the mean paired difference d (seeds, episodes), by a
+    two-level percentile bootstrap: each replication draws seeds with replacement and, shared
+    by them (the episodes are the same for every seed), episodes with replacement. NaN
+    entries are refused (ValueError): a comparison must cover every episode."""
+    d = np.asarray(differences, dtype=float)
+    if d.ndim != 2 or d.size == 0:
+        raise ValueError(
+            f"differences: expected a non-empty (seeds, episodes) array, got {d.shape}"
+        )
+    if not np.all(np.isfinite(d)):
+        raise ValueError("differences: every entry must be finite")
+    rng = np.random.default_rng(seed)
+    n_seeds, n_episodes = d.shape
+    means = np.empty(reps)
+    chunk = max(1, 2_000_000 // max(1, n_seeds * n_episodes))
+    for start in range(0, reps, chunk):  # bounded memory: chunk x seeds x episodes entries
+        n = min(chunk, reps - start)
+        s_idx = rng.integers(0, n_seeds, (n, n_seeds, 1))
+        e_idx = rng.integers(0, n_episodes, (n, 1, n_episodes))
+        means[start : start + n] = d[s_idx, e_idx].mean(axis=(1, 2))
+    tail = 100.0 * (1.0 - CONFIDENCE) / 2.0
+    low, high = np.percentile(means, [tail, 100.0 - tail])
+    return float(d.mean()), float(low), float(high)
