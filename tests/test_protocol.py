@@ -18,8 +18,9 @@ from train import protocol, stats
 
 @pytest.mark.parametrize("key", list(protocol.SETTINGS))
 def test_test_episodes_all_differ(key):
-    """Every setting draws each episode's initial state (and in (b) its mass): no two of the
-    held-out episodes are alike, and none equals a validation or a training episode."""
+    """Every setting draws each episode's initial state and payload mass (and a
+    stiffness factor on (a) and (c)): no two of the held-out episodes are alike, none equals a validation or
+    a training episode, and each has a mass (and stiffness) of its own."""
     s = protocol.SETTINGS[key]
     config = scenarios.make(s.scenario, **s.overrides)
 
@@ -36,10 +37,13 @@ def test_test_episodes_all_differ(key):
     for seed in (protocol.VALIDATION_SEED, *protocol.TRAIN_SEEDS):
         other = starts(seed, 16)
         assert np.min(np.linalg.norm(test[:, None] - other[None], axis=-1)) > 1e-6
-    if key == "b":
-        batch = TransportBatch(config, n_envs=protocol.TEST_EPISODES)
-        batch.reset(protocol.TEST_SEED)
-        assert np.unique(batch.sim.params.payload_mass).size == protocol.TEST_EPISODES
+    batch = TransportBatch(config, n_envs=protocol.TEST_EPISODES)
+    batch.reset(protocol.TEST_SEED)
+    assert np.unique(batch.sim.params.payload_mass).size == protocol.TEST_EPISODES
+    stiffness = batch.sim.params.stiffness[:, 0]
+    varied = "stiffness_scale_range" in s.overrides
+    assert np.unique(stiffness).size == (protocol.TEST_EPISODES if varied else 1)
+    assert varied == (key in ("a", "c"))
 
 
 def test_seeds_are_disjoint():
@@ -111,92 +115,120 @@ def test_lstm_fast_path_equals_the_loop():
 
 @pytest.mark.timeout(900)
 def test_benchmark_quick_pipeline(tmp_path):
-    """The whole pipeline, tiny: training runs on spawned workers, held-out evaluation,
-    the intervals, the curves and the doc section."""
-    from train import benchmark
+    """The whole pipeline, tiny: training runs on spawned workers, held-out evaluation at
+    both horizons, the paired statistics, the mass bins, the curves and the doc section;
+    a second invocation with --reuse takes every run again."""
+    from benchmarks import rl, rl_report
 
     doc = tmp_path / "doc.md"
     doc.write_text("# title\n")
-    benchmark.main(
-        [
-            "--quick",
-            "--only",
-            "b",
-            "--learners",
-            "integral,recurrent",
-            "--workers",
-            "1",
-            "--runs",
-            str(tmp_path / "runs"),
-            "--models",
-            str(tmp_path / "models"),
-            "--doc",
-            str(doc),
-        ]
-    )
+    argv = [
+        "--quick", "--only", "b", "--learners", "integral,residual", "--workers", "1",
+        "--runs", str(tmp_path / "runs"), "--models", str(tmp_path / "models"),
+        "--doc", str(doc),
+    ]  # fmt: skip
+    rl.main(argv)
     text = doc.read_text()
     assert text.startswith("# title")
-    assert benchmark.START in text and benchmark.END in text
-    for label in ("PPO + error integral", "RecurrentPPO (LSTM)", "adaptive law", "tuned on reward"):
-        assert label in text
+    assert rl_report.START in text and rl_report.END in text
+    for label in ("PPO + error integral", "PPO residual", "tuned on validation",
+                  "paired vs tuned law", "worst bin", "at twice the horizon"):  # fmt: skip
+        assert label in text, label
     assert (tmp_path / "learning_curve_b.png").stat().st_size > 0
     kept = sorted(p.name for p in (tmp_path / "models").iterdir())
-    assert kept == ["b_integral_s0", "b_integral_s1", "b_recurrent_s0", "b_recurrent_s1"]
-    result = json.loads((tmp_path / "models" / "b_integral_s1" / "result.json").read_text())
+    assert kept == ["b_integral_s0", "b_integral_s1", "b_residual_s0", "b_residual_s1"]
+    result = json.loads((tmp_path / "models" / "b_residual_s1" / "result.json").read_text())
     assert result["run"]["seed"] == 1 and result["run"]["test_seed"] == protocol.TEST_SEED
-    assert len(result["episodes"]["return"]) == benchmark.QUICK["episodes"]
+    assert result["run"]["residual"]["initial_estimate"] == pytest.approx(
+        protocol.adaptive_gains("b").initial_estimate
+    )
+    assert len(result["episodes"]["return"]) == rl.QUICK["episodes"]
+    assert len(result["long_episodes"]["return"]) == rl.QUICK["episodes"]
+    origin = result["run"]["provenance"]
+    assert set(origin) == {"commit", "versions", "env_fingerprint", "training_code"}
+    before = (tmp_path / "runs" / "b_residual_s0" / "model.zip").stat().st_mtime_ns
+    rl.main([*argv, "--reuse"])
+    assert (tmp_path / "runs" / "b_residual_s0" / "model.zip").stat().st_mtime_ns == before
+    assert "2 runs reused" not in doc.read_text() and "4 runs reused" in doc.read_text()
 
 
-def test_benchmark_names_the_missing_extra_for_rllib_learners(capsys):
-    """Without Ray, asking for an RLlib learner is a one-line error naming the extra and the
-    learners that would run; the SB3 learners alone still parse."""
-    try:
-        import ray  # noqa: F401
-    except ImportError:
-        pass
-    else:
-        pytest.skip("Ray is installed here (the error path needs its absence)")
-    from train import benchmark
+def test_every_learner_of_a_setting_trains_the_same_whole_rollouts():
+    """Equal footing: one budget per setting, a whole number of rollouts of every learner
+    (so no last rollout overshoots), at least the setting's budget."""
+    from benchmarks import rl
 
-    with pytest.raises(SystemExit):
-        benchmark.parse_args(["--only", "b", "--learners", "none,mappo"])
-    err = capsys.readouterr().err
-    assert "rllib" in err and "--learners none" in err
-    args = benchmark.parse_args(["--only", "b,d", "--learners", "none"])
-    assert args.learners == ["none"]
-
-
-def test_rllib_learners_run_on_their_settings_only():
-    from train import benchmark
-
-    outside = next(k for k in protocol.SETTINGS if k not in protocol.RLLIB_SETTINGS)
-    assert benchmark.learners_of(outside, ["none", "ippo"]) == ["none"]
-    inside = protocol.RLLIB_SETTINGS[0]
-    assert benchmark.learners_of(inside, ["none", "ippo"]) == ["none", "ippo"]
-
-
-def test_each_learner_trains_for_its_share_of_the_setting_budget():
-    from train import benchmark
-
-    args = benchmark.parse_args(["--only", "b,d", "--seeds", "1", "--learners", "none,recurrent"])
-    steps = {(job.setting, job.learner): job.timesteps for job in benchmark.plan(args)}
+    args = rl.parse_args(["--only", "b,d", "--seeds", "1"])
+    jobs = rl.plan(args)
     for key in ("b", "d"):
-        budget = protocol.SETTINGS[key].timesteps
-        assert steps[key, "none"] == budget
-        assert steps[key, "recurrent"] == int(budget * protocol.RECURRENT_SHARE)
-        for learner in protocol.RLLIB_LEARNERS:
-            assert benchmark.budget_share(key, learner) == protocol.RLLIB_SHARE[key]
-    assert protocol.RLLIB_SHARE["d"] > protocol.RLLIB_SHARE["b"]
-    assert set(protocol.RLLIB_SETTINGS) == set(protocol.RLLIB_SHARE) <= set(protocol.SETTINGS)
+        n_agents = protocol.SETTINGS[key].overrides.get("n_agents", 2)
+        mine = [j for j in jobs if j.setting == key]
+        assert {j.learner for j in mine} == set(protocol.LEARNERS)
+        assert len({j.timesteps for j in mine}) == 1
+        steps = mine[0].timesteps
+        assert steps >= protocol.SETTINGS[key].timesteps
+        for job in mine:
+            assert steps % rl.rollout_size(job.hyperparameters, n_agents) == 0
+        (residual,) = [j for j in mine if j.learner == "residual"]
+        assert residual.residual == protocol.residual_settings(key)
+    assert rl.budget(1000, [256, 384]) == 1536 and rl.budget(100, [256]) == 256
 
 
-def test_benchmark_refuses_a_learner_that_would_run_nowhere(capsys):
-    from train import benchmark
+def test_reuse_takes_only_a_run_of_heads_env_and_training_code():
+    """--reuse takes a stored run trained as the job asks on an env with HEAD's fingerprint
+    by HEAD's training code; another budget, hyperparameter, setting definition, env
+    fingerprint or training-code hash is trained again."""
+    from dataclasses import asdict, replace
 
-    outside = next(k for k in protocol.SETTINGS if k not in protocol.RLLIB_SETTINGS)
-    with pytest.raises(SystemExit):
-        benchmark.parse_args(["--only", outside, "--learners", "none,ippo"])
-    assert "ippo run on settings" in capsys.readouterr().err
+    from benchmarks import rl
+    from train import provenance
+    from train.ppo import env_overrides
+
+    job = rl.Job(
+        setting="b", learner="integral", seed=1, timesteps=1000, run_dir="runs/x",
+        hyperparameters={"learning_rate": 1e-3, "net_width": 128}, residual=None,
+        eval_freq=100, eval_episodes=4, test_episodes=10, reuse=True,
+    )  # fmt: skip
+    setting = protocol.SETTINGS["b"]
+    env_kw = env_overrides(setting.overrides, "integral")
+    origin = {
+        "env_fingerprint": provenance.env_fingerprint(setting.scenario, env_kw),
+        "training_code": provenance.training_code_hash(),
+    }
+    run = {"scenario": setting.scenario, "overrides": dict(setting.overrides),
+           "provenance": origin}  # fmt: skip
+    stored = json.loads(json.dumps({"job": asdict(job), "run": run}))
+    assert rl.reusable(stored, replace(job, test_episodes=50, reuse=False), setting)
+    assert not rl.reusable(stored, replace(job, timesteps=2000), setting)
+    other = replace(job, hyperparameters={"learning_rate": 3e-4, "net_width": 128})
+    assert not rl.reusable(stored, other, setting)
+    changed = replace(setting, overrides={**setting.overrides, "observe_attitude": True})
+    assert not rl.reusable(stored, job, changed)
+    stale = json.loads(json.dumps(stored))
+    stale["run"]["provenance"]["env_fingerprint"] = "0" * 16
+    assert not rl.reusable(stale, job, setting)
+    stale = json.loads(json.dumps(stored))
+    stale["run"]["provenance"]["training_code"] = "0" * 16
+    assert not rl.reusable(stale, job, setting)
+    assert not rl.reusable({"job": stored["job"]}, job, setting)  # no run.json
+
+
+def test_fingerprints_see_behaviour_not_formatting(tmp_path, monkeypatch):
+    """The env fingerprint changes with the env's behaviour and not otherwise; the code hash
+    ignores docstrings and comments and sees a changed statement."""
+    from train import provenance
+
+    s = protocol.SETTINGS["b"]
+    fp = provenance.env_fingerprint(s.scenario, s.overrides)
+    assert provenance.env_fingerprint(s.scenario, dict(s.overrides)) == fp
+    assert provenance.env_fingerprint(s.scenario, {**s.overrides, "w_action": 0.02}) != fp
+    code = tmp_path / "m.py"
+    code.write_text('def f(x):\n    """Doc."""\n    return x + 1  # one\n')
+    monkeypatch.setattr(provenance, "ROOT", tmp_path)
+    first = provenance.training_code_hash(("m.py",))
+    code.write_text('def f(x):\n    """Another doc."""\n\n    return x + 1  # two\n')
+    assert provenance.training_code_hash(("m.py",)) == first
+    code.write_text('def f(x):\n    """Doc."""\n    return x + 2\n')
+    assert provenance.training_code_hash(("m.py",)) != first
 
 
 def test_same_as_entries_resolve_and_broken_links_are_named(tmp_path):
@@ -221,31 +253,26 @@ def test_same_as_entries_resolve_and_broken_links_are_named(tmp_path):
 
 def test_the_shipped_hyperparameter_file_resolves_for_every_setting_and_learner():
     for key in protocol.SETTINGS:
-        for learner in protocol.ALL_LEARNERS:
+        for learner in protocol.LEARNERS:
             assert isinstance(protocol.tuned_hyperparameters(key, learner), dict)
 
 
-def test_reuse_takes_only_a_run_trained_as_the_job_asks():
-    """A job compared with its own JSON round trip is the same (test episodes aside: a
-    reused run is scored again); another budget, hyperparameter, scenario or config override
-    of the setting (its definition changed since the run) is not."""
-    from dataclasses import asdict, replace
-
-    from train import benchmark
-
-    job = benchmark.Job(
-        setting="b", learner="integral", seed=1, timesteps=1000, run_dir="runs/x",
-        hyperparameters={"learning_rate": 1e-3, "net_width": 128}, eval_freq=100,
-        eval_episodes=4, test_episodes=10, reuse=True,
-    )  # fmt: skip
-    setting = protocol.SETTINGS["b"]
-    run = {"scenario": setting.scenario, "overrides": dict(setting.overrides)}
-    stored = json.loads(json.dumps({"job": asdict(job), "run": run}))
-    assert benchmark._same_job(stored, asdict(replace(job, test_episodes=50, reuse=False)), setting)
-    assert not benchmark._same_job(stored, asdict(replace(job, timesteps=2000)), setting)
-    other = replace(job, hyperparameters={"learning_rate": 3e-4, "net_width": 128})
-    assert not benchmark._same_job(stored, asdict(other), setting)
-    changed = replace(setting, overrides={**setting.overrides, "observe_attitude": True})
-    assert not benchmark._same_job(stored, asdict(job), changed)
-    assert not benchmark._same_job(stored, asdict(job), replace(setting, scenario="ring"))
-    assert not benchmark._same_job({"job": stored["job"]}, asdict(job), setting)  # no run.json
+def test_paired_difference_ci_resamples_seeds_and_episodes():
+    """The two-level bootstrap: its point is the mean; a difference that is the same for
+    every seed and episode has a zero-width interval; episode spread alone (one seed) or
+    seed spread alone widens it; it covers 0 for symmetric noise and excludes 0 for a clear
+    shift; NaN is refused."""
+    rng = np.random.default_rng(0)
+    same = np.full((5, 100), 0.3)
+    assert stats.paired_difference_ci(same, reps=500) == pytest.approx((0.3, 0.3, 0.3))
+    noisy = rng.normal(0.0, 1.0, (5, 100))
+    mean, low, high = stats.paired_difference_ci(noisy, reps=2000)
+    assert low < mean < high and low < 0.0 < high
+    assert 0.1 < high - low < 0.6  # about 4 x 1 / sqrt(500)
+    seeds_only = np.repeat(np.array([[-1.0], [0.0], [1.0], [2.0], [3.0]]), 100, axis=1)
+    _, low, high = stats.paired_difference_ci(seeds_only, reps=2000)
+    assert high - low > 1.0  # the seed level alone spreads it
+    shifted = noisy + 1.0
+    assert stats.paired_difference_ci(shifted, reps=2000)[1] > 0.5
+    with pytest.raises(ValueError, match="finite"):
+        stats.paired_difference_ci(np.array([[0.0, np.nan]]))

@@ -163,11 +163,26 @@ def build_model(memory: str, venv, seed: int, tb_log: str | None, hp: PPOSetting
     return PPO("MlpPolicy", venv, policy_kwargs=policy_kwargs, **common)
 
 
-def evaluate_model(model, normalizer, scenario: str, overrides: dict, episodes: int, seed: int):
-    """calt_env.evaluation metrics of the model's deterministic policy on seeded episodes."""
+def evaluate_model(
+    model, normalizer, scenario: str, overrides: dict, episodes: int, seed: int, residual=None
+):
+    """calt_env.evaluation metrics of the model's deterministic policy on seeded episodes;
+    residual: the run's train.residual.ResidualSettings (the model acts as a residual)."""
+    return evaluate_policy(
+        policy_of(model, normalizer, residual), scenario, overrides, episodes, seed
+    )
+
+
+def policy_of(model, normalizer, residual=None):
+    """The calt_env Policy of an SB3 model: ModelPolicy, or ResidualPolicy on the adaptive law
+    when residual (ResidualSettings) is given."""
+    if residual is not None:
+        from train.residual import ResidualPolicy
+
+        return ResidualPolicy(model, normalizer, residual)
     from train.policies import ModelPolicy
 
-    return evaluate_policy(ModelPolicy(model, normalizer), scenario, overrides, episodes, seed)
+    return ModelPolicy(model, normalizer)
 
 
 def evaluate_policy(policy, scenario: str, overrides: dict, episodes: int, seed: int):
@@ -181,7 +196,7 @@ def evaluate_policy(policy, scenario: str, overrides: dict, episodes: int, seed:
 
 def make_eval_callback(
     scenario, overrides, eval_freq, episodes, csv_path: Path, seed: int, total: int, log,
-    on_eval=None,
+    on_eval=None, residual=None,
 ):  # fmt: skip
     """An SB3 callback that logs calt_env.evaluation metrics to TensorBoard and eval.csv,
     evaluating every eval_freq agent-steps on the episodes of `seed`, and prints a progress
@@ -209,7 +224,9 @@ def make_eval_callback(
         def evaluate(self) -> bool:
             self.last_eval = self.num_timesteps
             normalizer = self.model.get_vec_normalize_env()
-            summary = evaluate_model(self.model, normalizer, scenario, overrides, episodes, seed)
+            summary = evaluate_model(
+                self.model, normalizer, scenario, overrides, episodes, seed, residual
+            )
             for key, value in summary.items():
                 self.logger.record(f"eval/{key}", value)
             wall = time.perf_counter() - self.start
@@ -264,10 +281,13 @@ def train(
     on_eval=None,
     n_envs: int | None = None,
     n_steps: int | None = None,
+    residual: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     """Train one model and write the run folder; returns the contents of run.json.
 
     hp: PPOSettings (or a dict of its fields); n_envs / n_steps override its fields.
+    residual: train.residual.ResidualSettings fields: the policy learns a residual on the
+    adaptive law (train/residual.py) instead of the whole action; None: the whole action.
     The learning curve (eval.csv) is evaluated on the `eval_seed` episodes (the validation
     set), never on the held-out TEST_SEED ones. log: a callable taking a progress line;
     on_eval(timesteps, summary) -> False stops training early.
@@ -287,12 +307,26 @@ def train(
     if seed in (eval_seed, TEST_SEED):
         raise ValueError(f"seed: {seed} is an evaluation seed; training seeds must differ")
     env_kw = check_run_inputs(scenario, memory, overrides or {})
+    from train.provenance import provenance
+
+    origin = provenance(scenario, env_kw)  # before training: the code that trains
+    residual_settings = None
+    if residual is not None:
+        from train.residual import ResidualSettings
+
+        residual_settings = ResidualSettings.from_dict(dict(residual))
+        if memory == "recurrent":
+            raise ValueError("residual: a residual on the adaptive law is trained with PPO")
     torch.set_num_threads(threads)
     numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))  # the env kernel too
     out = Path(out)  # docs/training.md passes a str
     out.mkdir(parents=True, exist_ok=True)
     (out / "eval.csv").unlink(missing_ok=True)
     venv = calt_env.make_vec_env(scenario, n_envs=hp.n_envs, seed=seed, **env_kw)
+    if residual_settings is not None:
+        from train.residual import make_residual_vec_env
+
+        venv = make_residual_vec_env(venv, residual_settings)
     # Rewards are not clipped after normalizing: a termination costs the rest of the
     # episode at the reward floor, and clipping it would make ending early look cheap.
     # make_vec_env reports Monitor's episode statistics itself (no VecMonitor needed).
@@ -307,7 +341,7 @@ def train(
             ),
             make_eval_callback(
                 scenario, env_kw, eval_freq, eval_episodes, out / "eval.csv", eval_seed,
-                timesteps, log, on_eval,
+                timesteps, log, on_eval, residual_settings,
             ),
         ]
     )  # fmt: skip
@@ -331,7 +365,9 @@ def train(
         "n_envs": hp.n_envs,
         "n_steps": hp.n_steps,
         "hyperparameters": asdict(hp),
+        "residual": None if residual_settings is None else residual_settings.as_dict(),
         "threads": threads,
+        "provenance": origin,
         "wall_clock_s": round(wall, 2),
         "fps": round(model.num_timesteps / wall, 1),
     }
@@ -359,6 +395,10 @@ def load(run_dir: Path):
 
         model = PPO.load(run_dir / "model.zip", device="cpu")
     venv = calt_env.make_vec_env(run["scenario"], n_envs=1, **env_kw)
+    if run.get("residual") is not None:
+        from train.residual import ResidualSettings, make_residual_vec_env
+
+        venv = make_residual_vec_env(venv, ResidualSettings.from_dict(run["residual"]))
     normalizer = VecNormalize.load(str(run_dir / "vecnormalize.pkl"), venv)
     normalizer.training, normalizer.norm_reward = False, False
     return model, normalizer, run
@@ -373,10 +413,13 @@ def load_policy(run_dir: Path):
         record = rollout(policy, policy.run["scenario"], seed=0, n_envs=10,
                          **policy.env_overrides)
     """
-    from train.policies import ModelPolicy
-
     model, normalizer, run = load(run_dir)
-    policy = ModelPolicy(model, normalizer)
+    residual = run.get("residual")
+    if residual is not None:
+        from train.residual import ResidualSettings
+
+        residual = ResidualSettings.from_dict(residual)
+    policy = policy_of(model, normalizer, residual)
     policy.run = run
     policy.env_overrides = env_overrides(as_tuples(run["overrides"]), run["memory"])
     return policy

@@ -22,44 +22,15 @@ VARIETY = {
     "initial_deformation_noise": 0.005,
 }
 
-LEARNERS = {  # SB3 learners, named by train.ppo's --memory option
+LEARNERS = {  # SB3 learners: train.ppo's --memory option, and the residual on the law
     "none": "PPO, memoryless",
     "integral": "PPO + error integral",
     "recurrent": "RecurrentPPO (LSTM)",
+    "residual": "PPO residual on the tuned adaptive law",
 }
-# RLlib learners (train.rllib, the `rllib` extra), named by its --algo option; they run on
-# the settings of RLLIB_SHARE only, with that share of the setting's budget and
-# RLLIB_HYPERPARAMETERS.
-RLLIB_LEARNERS = {
-    "ippo": "RLlib IPPO (local critic)",
-    "mappo": "RLlib MAPPO (critic: local obs + env.state())",
-}
-ALL_LEARNERS = {**LEARNERS, **RLLIB_LEARNERS}
-# RecurrentPPO trains at about a third of PPO's agent-steps/s here (docs/benchmarks.md); in
-# the benchmark it gets this share of each setting's budget, so that the whole protocol runs
-# in the time stated there. The table says so.
-RECURRENT_SHARE = 0.5
-# RLlib's PPO trains at a fraction of SB3's agent-steps/s on one machine (its per-step env
-# runner overhead; docs/benchmarks.md, "RLlib beside SB3"); it gets this share of the budget
-# of each setting it runs on: 100k agent-steps on (b), 200k on (d). On (d) a tenth (60k)
-# left IPPO at 80 % success and MAPPO at 24 %; one IPPO seed trained for 200k with the
-# attitude observed reached 98 % on the test episodes.
-RLLIB_SHARE = {"b": 0.1, "d": 1 / 3}
-RLLIB_SETTINGS = tuple(RLLIB_SHARE)
-# train.rllib.train_rllib's PPO settings for the benchmark: sampling in the learner's own
-# process (0 env runners, one core per run, as the SB3 runs have), 8 envs stepped together;
-# rewards x 0.01, since RLlib has no reward normalization and a termination costs thousands
-# (on (b), 50k agent-steps: IPPO's validation return -81 with it, about -340 without it and
-# with RLlib's log std starting at 0).
-RLLIB_HYPERPARAMETERS = {
-    "reward_scale": 0.01,
-    "env_runners": 0,
-    "envs_per_runner": 8,
-    "train_batch": 2048,
-    "minibatch": 256,
-    "epochs": 10,
-    "lr": 3e-4,
-}
+# The memory option (train.ppo --memory) each learner trains with; the residual learner's
+# policy is memoryless, its adaptive law below it keeps the estimate.
+MEMORY_OF = {"none": "none", "integral": "integral", "recurrent": "recurrent", "residual": "none"}
 TRAIN_SEEDS = (0, 1, 2, 3, 4)
 TEST_SEED = 10_000  # the held-out episodes of the table
 VALIDATION_SEED = 20_000  # learning curves, tuning, the tuned reference's gain
@@ -82,32 +53,62 @@ class Setting:
     timesteps: int = 500_000
 
 
+# Every setting varies, per episode, something a controller must adapt to (the payload mass
+# and, on (a) and (c), the contact stiffness), beside the initial condition: no test episode is
+# another's copy up to noise. Horizons are long enough that the tuned adaptive law settles in
+# the first half of every validation episode (python -m train.tune --learner adaptive prints
+# its longest settling time): 4 s where it settled by 1.4 s ((a)) and 1.8 s ((b)), 10 s for
+# the 5.2 turn (4.1 s), 5 s on the ring (1.8 s). A learner that only wins the transient then
+# pays for any steady-state bias over the second half.
+#
 # The settings on the paper's (x, y, roll) inverse let each agent observe its own angles
 # (observe_attitude: psi, theta, phi and the two joints, what an IMU and joint encoders
 # measure). There a steady vertical end-effector velocity turns the roll without bound, and
 # the episode ends at max_roll: without the roll in the observation that end cannot be seen
-# coming. On (d) with the local observation alone, PPO + integral seed 1 and RecurrentPPO
-# seed 4 lifted the payload until every test episode ended at the roll limit, between steps
-# 372 and 501 of 500 (success 0 % and 20 %); with the angles observed, the same seeds ended
-# training at 100 % on the validation episodes (returns -41 and -118).
+# coming (on (d) with the local observation alone, two seeds lifted the payload until every
+# test episode ended at the roll limit).
 # (b) uses the quadrotor-altitude inverse, which moves positions only, so its angles stay at
 # their initial values and observing them would add nothing. It does so because with the
 # paper's (x, y, roll) the arm cannot reach far enough down for heavy payloads, for any
 # controller (docs/paper.md, "A limit of the kinematic level").
 ATTITUDE = {"observe_attitude": True}
+STIFFNESS = {"stiffness_scale_range": (0.5, 2.0)}
 SETTINGS = {
     s.key: s
     for s in (
-        Setting("a", "paper-5.1, fixed mass 0.5 kg", "paper-5.1", {**VARIETY, **ATTITUDE}, 300_000),
+        Setting(
+            "a",
+            "paper-5.1, payload 0.25-0.75 kg, stiffness x0.5-2",
+            "paper-5.1",
+            {"payload_mass": (0.25, 0.75), **STIFFNESS, "max_steps": 400, **VARIETY, **ATTITUDE},
+            500_000,
+        ),
         Setting(
             "b",
             "unknown mass 0.2-2 kg (paper-5.1, altitude inverse)",
             "paper-5.1",
-            {"payload_mass": (0.2, 2.0), "inverse_coordinates": (0, 1, 2), **VARIETY},
+            {
+                "payload_mass": (0.2, 2.0),
+                "inverse_coordinates": (0, 1, 2),
+                "max_steps": 400,
+                **VARIETY,
+            },
+            1_200_000,
+        ),
+        Setting(
+            "c",
+            "the 5.2 turn, payload 0.25-0.75 kg, stiffness x0.5-2",
+            "paper-5.2",
+            {"payload_mass": (0.25, 0.75), **STIFFNESS, "max_steps": 1000, **VARIETY, **ATTITUDE},
             1_000_000,
         ),
-        Setting("c", "the 5.2 turn", "paper-5.2", {**VARIETY, **ATTITUDE}, 600_000),
-        Setting("d", "N = 4 ring", "ring", {"n_agents": 4, **VARIETY, **ATTITUDE}, 600_000),
+        Setting(
+            "d",
+            "N = 4 ring, payload 0.5-2 kg",
+            "ring",
+            {"n_agents": 4, "payload_mass": (0.5, 2.0), **VARIETY, **ATTITUDE},
+            1_000_000,
+        ),
     )
 }
 
@@ -122,10 +123,7 @@ def setting(key: str) -> Setting:
 def tuned_hyperparameters(key: str, learner: str, path: Path = HYPERPARAMETERS) -> dict:
     """The PPO hyperparameters `python -m train.tune` found for the setting: those tuned for
     this learner, else those tuned for another SB3 learner on the same setting (the PPO part
-    of the search space is the same), else {} (train.ppo.PPOSettings' defaults). An RLlib
-    learner gets RLLIB_HYPERPARAMETERS (train.tune tunes SB3 only)."""
-    if learner in RLLIB_LEARNERS:
-        return dict(RLLIB_HYPERPARAMETERS)
+    of the search space is the same), else {} (train.ppo.PPOSettings' defaults)."""
     found = _sb3_entry(key, learner, path)
     if found is None:
         return {}
@@ -163,8 +161,6 @@ def _resolve(table: dict, key: str, learner: str) -> dict:
 
 def hyperparameter_source(key: str, learner: str, path: Path = HYPERPARAMETERS) -> str:
     """Where tuned_hyperparameters(key, learner) comes from, in words, for the tables."""
-    if learner in RLLIB_LEARNERS:
-        return "train.protocol.RLLIB_HYPERPARAMETERS (untuned)"
     found = _sb3_entry(key, learner, path)
     if found is None:
         return "train.ppo.PPOSettings' defaults (untuned)"
@@ -175,3 +171,30 @@ def hyperparameter_source(key: str, learner: str, path: Path = HYPERPARAMETERS) 
     _resolve(table, key, name)  # a broken link is named here too
     other_key, other_learner = same_as
     return f"tuned on ({other_key}) for {LEARNERS[other_learner]}, not on this setting"
+
+
+ADAPTIVE_ENTRY = "adaptive_law"  # hyperparameters.json [setting][...]: the tuned law's gains
+RESIDUAL_ENTRY = "residual_shape"  # [setting][...]: the residual's bound and gate
+
+
+def adaptive_gains(key: str, path: Path = HYPERPARAMETERS):
+    """The adaptive law's AdaptiveGains tuned on setting `key`'s validation episodes
+    (python -m train.tune --setting KEY --learner adaptive); ValueError if never tuned."""
+    from calt_env.baselines.tuning import AdaptiveGains
+
+    table = json.loads(path.read_text()) if path.exists() else {}
+    entry = table.get(key, {}).get(ADAPTIVE_ENTRY)
+    if entry is None:
+        raise ValueError(
+            f"setting {key!r}: the adaptive law is not tuned in {path.name}; run "
+            f"python -m train.tune --setting {key} --learner adaptive"
+        )
+    return AdaptiveGains(**entry["params"])
+
+
+def residual_settings(key: str, path: Path = HYPERPARAMETERS) -> dict[str, Any]:
+    """train.residual.ResidualSettings fields of setting `key`: the tuned law's gains and the
+    residual's shape chosen on validation ([key][RESIDUAL_ENTRY], else the defaults)."""
+    table = json.loads(path.read_text()) if path.exists() else {}
+    shape = dict(table.get(key, {}).get(RESIDUAL_ENTRY, {}).get("params", {}))
+    return {**shape, **adaptive_gains(key, path).as_dict()}

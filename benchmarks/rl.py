@@ -1,0 +1,365 @@
+"""The RL benchmark: learners against the tuned adaptive law, over seeds, paired per episode.
+
+    python -m benchmarks.rl [--workers 2] [--only a,b] [--learners none,residual]
+        [--seeds 5] [--scale 1.0] [--reuse] [--quick]
+
+This module plans and runs the training jobs; benchmarks/rl_report.py turns their results
+into docs/benchmarks.md's section. The protocol (train/protocol.py):
+  * settings (a)-(d), each drawing every episode's payload mass, initial condition and (but
+    for (b)) contact stiffness, with horizons long enough for the tuned law to settle in
+    the first half;
+  * learners (SB3): PPO memoryless, PPO with the velocity-error integral, RecurrentPPO, and
+    PPO as a gated residual on the tuned adaptive law (train/residual.py), every learner of
+    a setting on the same agent-step budget, a whole number of rollouts of every learner;
+  * TRAIN_SEEDS training runs per (setting, learner); the final policy of each is scored on
+    the TEST_SEED held-out episodes at the training horizon and at twice it, the same
+    episodes every scripted row is scored on; curves, tuning and every choice use the
+    VALIDATION_SEED episodes.
+A run is kept in --runs and, with --reuse, taken again only if its job, its env fingerprint
+and its training code equal HEAD's (train/provenance.py); it is then scored again. Completed
+runs stay on disk, so an interrupted invocation resumes with --reuse.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import shutil
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+from train.protocol import (
+    LEARNERS,
+    MEMORY_OF,
+    SETTINGS,
+    TEST_EPISODES,
+    TEST_SEED,
+    TRAIN_SEEDS,
+    Setting,
+    residual_settings,
+    tuned_hyperparameters,
+)
+
+# Per-episode metrics kept for every policy (calt_env.evaluation.metrics), and the mass.
+KEPT = (
+    "return",
+    "first_second_return",
+    "steady_state_cost_rate",
+    "success",
+    "steady_state_velocity_error",
+    "velocity_settling_time",
+    "final_mass_error",
+)
+QUICK = dict(
+    seeds=2, episodes=4, eval_episodes=2, timesteps=1024, n_envs=2, n_steps=32, reps=200,
+    tune_episodes=4, tune_grid=None,
+)  # fmt: skip
+FULL = dict(reps=5_000, tune_episodes=32, tune_grid=None)
+# The relative cost of each learner's agent-step, by which the longest jobs start first.
+STEP_COST = {"recurrent": 3.0, "residual": 1.2}
+LONG_HORIZON = 2.0  # the second evaluation's horizon, in training horizons
+
+
+@dataclass(frozen=True)
+class Job:
+    """One training run and its held-out evaluation.
+
+    hyperparameters: train.ppo.PPOSettings fields; residual: train.residual.ResidualSettings
+    fields for the residual learner, else None.
+    """
+
+    setting: str
+    learner: str
+    seed: int
+    timesteps: int
+    run_dir: str
+    hyperparameters: dict
+    residual: dict | None
+    eval_freq: int
+    eval_episodes: int
+    test_episodes: int
+    reuse: bool
+
+
+def horizon(setting: Setting) -> float:
+    """The setting's training horizon, s."""
+    from calt_env import scenarios
+
+    config = scenarios.make(setting.scenario, **setting.overrides)
+    return config.max_steps * config.dt
+
+
+def run_job(job: Job) -> dict[str, Any]:
+    """Train one run (or, with --reuse, take a finished run that `reusable` accepts) and score
+    its final policy on the held-out episodes at the training horizon and at LONG_HORIZON
+    times it. Runs in a worker process with one torch and one numba thread."""
+    import numba
+    import torch
+
+    torch.set_num_threads(1)
+    numba.set_num_threads(1)
+    run_dir = Path(job.run_dir)
+    result_path = run_dir / "result.json"
+    setting = SETTINGS[job.setting]
+    stored = None
+    if job.reuse and result_path.exists():
+        stored = json.loads(result_path.read_text())
+        if not reusable(stored, job, setting):
+            stored = None
+    start = time.perf_counter()
+    if stored is None:
+        result_path.unlink(missing_ok=True)  # an interrupted retrain must not look finished
+        policy = train_job(job, setting)
+        wall = round(time.perf_counter() - start, 1)
+    else:
+        from train.ppo import load_policy
+
+        policy = load_policy(job.run_dir)
+        wall = stored["wall_clock_s"]  # the training run's own time
+    result = {
+        "job": asdict(job),
+        "run": policy.run,
+        "wall_clock_s": wall,
+        "episodes": score_policy(policy, setting, job.test_episodes, policy.env_overrides),
+        "long_episodes": score_policy(
+            policy, setting, job.test_episodes, policy.env_overrides, LONG_HORIZON
+        ),
+    }
+    result_path.write_text(json.dumps(result))
+    return {**result, "reused": stored is not None}
+
+
+def score_policy(
+    policy, setting: Setting, episodes: int, overrides: dict, horizons: float = 1.0,
+    seed: int = TEST_SEED,
+) -> dict[str, list]:  # fmt: skip
+    """Per-episode KEPT metrics and payload masses of `policy` on the `seed` episodes (the
+    held-out test episodes by default), at `horizons` times the setting's horizon (None for a
+    non-finite value)."""
+    from calt_env.evaluation import metrics, rollout
+
+    record = rollout(
+        policy, setting.scenario, seed=seed, n_envs=episodes,
+        duration=horizons * horizon(setting), **overrides,
+    )  # fmt: skip
+    m = metrics(record)
+    out = {k: [_finite_or_none(v) for v in m[k]] for k in KEPT}
+    out["payload_mass"] = [float(v) for v in record.payload_mass]
+    return out
+
+
+def reusable(stored: dict, job: Job, setting: Setting) -> bool:
+    """True when a stored result was trained as `job` asks (the same setting, learner, seed,
+    budget, hyperparameters, residual and curve evaluations; the test episodes do not matter,
+    a reused run is scored again) on an env with HEAD's fingerprint and by HEAD's training
+    code (train/provenance.py): only then may it stand for a run trained now."""
+    from train.ppo import env_overrides
+    from train.provenance import env_fingerprint, training_code_hash
+
+    ignore = ("reuse", "run_dir", "test_episodes")
+
+    def as_json(value) -> str:  # tuples as lists, keys sorted: as result.json holds them
+        return json.dumps(json.loads(json.dumps(value)), sort_keys=True)
+
+    def key(values: dict) -> str:
+        return as_json({k: v for k, v in values.items() if k not in ignore})
+
+    run = stored.get("run", {})
+    origin = run.get("provenance", {})
+    if key(stored.get("job", {})) != key(asdict(job)) or run.get("scenario") != setting.scenario:
+        return False
+    if as_json(run.get("overrides")) != as_json(setting.overrides):
+        return False
+    env_kw = env_overrides(setting.overrides, MEMORY_OF[job.learner])
+    return (
+        origin.get("env_fingerprint") == env_fingerprint(setting.scenario, env_kw)
+        and origin.get("training_code") == training_code_hash()
+    )
+
+
+def train_job(job: Job, setting: Setting):
+    """Train one SB3 run (train.ppo); its final policy."""
+    from train.ppo import load_policy, train
+
+    train(
+        setting.scenario,
+        job.timesteps,
+        job.seed,
+        job.run_dir,
+        MEMORY_OF[job.learner],
+        setting.overrides,
+        job.hyperparameters,
+        eval_freq=job.eval_freq,
+        eval_episodes=job.eval_episodes,
+        progress_bar=False,
+        residual=job.residual,
+    )
+    return load_policy(job.run_dir)
+
+
+def _finite_or_none(value: float) -> float | None:
+    return float(value) if math.isfinite(value) else None
+
+
+def rollout_size(hyperparameters: dict, n_agents: int) -> int:
+    """Agent-steps per PPO rollout: n_steps x n_envs x N (train.ppo.PPOSettings' defaults
+    where the hyperparameters do not say)."""
+    from train.ppo import PPOSettings
+
+    hp = PPOSettings.from_dict(hyperparameters)
+    return hp.n_steps * hp.n_envs * n_agents
+
+
+def budget(timesteps: int, rollouts: list[int]) -> int:
+    """The setting's budget rounded up to a whole number of rollouts of every learner (their
+    least common multiple), so that every learner trains exactly the same agent-steps and no
+    last rollout overshoots."""
+    step = math.lcm(*rollouts)
+    return max(step, math.ceil(timesteps / step) * step)
+
+
+def plan(args) -> list[Job]:
+    """Every (setting, learner, seed) job of this invocation, the longest first."""
+    jobs = []
+    for key in args.only:
+        setting = SETTINGS[key]
+        n_agents = setting.overrides.get("n_agents", 2)
+        params = {}
+        for learner in args.learners:
+            hp = tuned_hyperparameters(key, learner)
+            if args.quick:
+                hp.update(n_envs=QUICK["n_envs"], n_steps=QUICK["n_steps"])
+            params[learner] = hp
+        asked = args.timesteps or max(1, int(setting.timesteps * args.scale))
+        timesteps = budget(asked, [rollout_size(hp, n_agents) for hp in params.values()])
+        for learner in args.learners:
+            residual = residual_settings(key) if learner == "residual" else None
+            for seed in TRAIN_SEEDS[: args.seeds]:
+                jobs.append(
+                    Job(
+                        setting=key,
+                        learner=learner,
+                        seed=seed,
+                        timesteps=timesteps,
+                        run_dir=str(args.runs / f"{key}_{learner}_s{seed}"),
+                        hyperparameters=params[learner],
+                        residual=residual,
+                        eval_freq=max(1, timesteps // args.curve_points),
+                        eval_episodes=args.eval_episodes,
+                        test_episodes=args.episodes,
+                        reuse=args.reuse,
+                    )
+                )
+    return sorted(jobs, key=lambda j: -j.timesteps * STEP_COST.get(j.learner, 1.0))
+
+
+def run_jobs(jobs: list[Job], workers: int) -> tuple[list[dict], list[float]]:
+    """Run the jobs on `workers` spawned processes (fork is avoided on purpose: torch's
+    OpenMP state must not be inherited); print a line per finished job. Returns the results
+    and the 1-minute load average seen at each finished job (how busy the machine was)."""
+    import multiprocessing
+
+    done, loads, failed = [], [], []
+    start = time.perf_counter()
+    context = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
+        futures = {pool.submit(run_job, job): job for job in jobs}
+        for future in as_completed(futures):
+            job = futures[future]
+            try:
+                result = future.result()
+            except Exception as exc:  # say so now; the other runs go on, the doc is not written
+                failed.append(f"({job.setting}) {job.learner} seed {job.seed}: {exc!r}")
+                print(f"[FAILED] {failed[-1]}", flush=True)
+                continue
+            done.append(result)
+            if not result["reused"]:
+                loads.append(os.getloadavg()[0])
+            returns = [v for v in result["episodes"]["return"] if v is not None]
+            success = sum(result["episodes"]["success"]) / len(result["episodes"]["success"])
+            print(
+                f"[{len(done)}/{len(jobs)} {time.perf_counter() - start:7.0f} s] "
+                f"({job.setting}) {job.learner:9s} seed {job.seed}: test return "
+                f"{sum(returns) / max(1, len(returns)):9.2f}, success {success:.0%}, "
+                f"{result['wall_clock_s']:.0f} s{' (reused)' if result['reused'] else ''}",
+                flush=True,
+            )
+    if failed:
+        raise RuntimeError(f"{len(failed)} training run(s) failed: " + "; ".join(failed))
+    return done, loads
+
+
+def keep_models(results: list[dict], models: Path) -> None:
+    """Copy each run's model, statistics, run.json, eval.csv and result.json to `models`."""
+    for result in results:
+        src = Path(result["job"]["run_dir"])
+        dst = models / src.name
+        dst.mkdir(parents=True, exist_ok=True)
+        for name in ("model.zip", "vecnormalize.pkl", "run.json", "eval.csv", "result.json"):
+            shutil.copy(src / name, dst / name)
+
+
+def parse_args(argv: list[str] | None) -> argparse.Namespace:
+    from calt_env.cli import CliParser
+
+    parser = CliParser(
+        prog="python -m benchmarks.rl",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    parser.add_argument("--only", default="a,b,c,d", help="settings (default %(default)s)")
+    parser.add_argument(
+        "--learners", default=",".join(LEARNERS), help="learners (default %(default)s)"
+    )
+    parser.add_argument("--seeds", type=int, default=len(TRAIN_SEEDS), help="training seeds")
+    parser.add_argument("--scale", type=float, default=1.0, help="factor on every budget")
+    parser.add_argument("--timesteps", type=int, default=0, help="one budget for every run")
+    parser.add_argument("--workers", type=int, default=2, help="training processes")
+    parser.add_argument("--episodes", type=int, default=TEST_EPISODES, help="test episodes")
+    parser.add_argument("--eval-episodes", type=int, default=32, help="validation episodes")
+    parser.add_argument("--curve-points", type=int, default=10, help="evaluations per run")
+    parser.add_argument("--runs", type=Path, default=Path("runs/benchmark"))
+    parser.add_argument("--models", type=Path, default=Path("benchmarks/models"))
+    parser.add_argument("--doc", type=Path, default=Path("docs/benchmarks.md"))
+    parser.add_argument("--reuse", action="store_true", help="reuse finished runs in --runs")
+    parser.add_argument("--quick", action="store_true", help="the same pipeline, tiny")
+    args = parser.parse_args(argv)
+    args.only = [k for k in args.only.split(",") if k]
+    args.learners = [k for k in args.learners.split(",") if k]
+    for key in args.only:
+        if key not in SETTINGS:
+            parser.error(f"--only: unknown setting {key!r}; known: {','.join(SETTINGS)}")
+    for learner in args.learners:
+        if learner not in LEARNERS:
+            parser.error(f"--learners: unknown learner {learner!r}; known: {','.join(LEARNERS)}")
+    if not 1 <= args.seeds <= len(TRAIN_SEEDS):
+        parser.error(f"--seeds: must lie in 1..{len(TRAIN_SEEDS)}, got {args.seeds}")
+    if not (math.isfinite(args.scale) and args.scale > 0.0):
+        parser.error(f"--scale: must be finite and > 0, got {args.scale}")
+    if args.quick:
+        args.seeds = min(args.seeds, QUICK["seeds"])
+        args.episodes, args.eval_episodes = QUICK["episodes"], QUICK["eval_episodes"]
+        args.timesteps = args.timesteps or QUICK["timesteps"]
+        args.curve_points = 2
+    return args
+
+
+def main(argv: list[str] | None = None) -> None:
+    from benchmarks import rl_report
+
+    args = parse_args(argv)
+    start = time.perf_counter()
+    jobs = plan(args)
+    print(f"benchmarks.rl: {len(jobs)} training runs on {args.workers} processes", flush=True)
+    results, loads = run_jobs(jobs, args.workers)
+    keep_models(results, args.models)
+    rl_report.write(args, results, loads, time.perf_counter() - start)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,388 @@
+"""The RL benchmark's report: scripted rows, scores, paired statistics, mass bins, curves,
+and docs/benchmarks.md's section (its prose in benchmarks/rl_template.md).
+
+Scores put 0 at the adaptive law tuned on validation and 1 at the true-mass law with its gain
+tuned on validation, each the mean return over the same test episodes, so a score above 0
+beats the tuned adaptive law (train/stats.py). Beside rliable's IQM over seeds, every learner
+is compared with the tuned law per episode: d[s, e] = R[s, e] - R_law[e], with a two-level
+bootstrap interval (seeds x episodes), in score units.
+"""
+
+from __future__ import annotations
+
+import csv
+import functools
+import math
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from benchmarks.report import write_section
+from benchmarks.rl import FULL, LONG_HORIZON, QUICK, horizon, score_policy
+from train.protocol import (
+    LEARNERS,
+    SETTINGS,
+    TEST_SEED,
+    TRAIN_SEEDS,
+    VALIDATION_SEED,
+    Setting,
+    adaptive_gains,
+    hyperparameter_source,
+)
+
+START, END = "<!-- rl-benchmark:start -->", "<!-- rl-benchmark:end -->"
+TEMPLATE = Path(__file__).with_name("rl_template.md")
+ZERO, PAPER_LAW, LAW = "zero", "adaptive", "adaptive_tuned"
+PAPER_REF, REF = "known_mass", "known_mass_tuned"
+MASS_BINS = 4
+
+
+@functools.cache
+def tuned_gain(key: str, episodes: int = 32, grid: tuple[float, ...] | None = None) -> float:
+    """The true-mass law's gain with the best mean return on `episodes` validation episodes
+    (grid: gains to try; None: known_mass.GAIN_GRID)."""
+    from calt_env.baselines.known_mass import tune_gain_on_reward
+
+    s = SETTINGS[key]
+    return tune_gain_on_reward(s.scenario, VALIDATION_SEED, episodes, grid, **s.overrides)[0]
+
+
+def baseline_rows(
+    setting: Setting, seed: int, episodes: int, tuning: dict[str, Any] = FULL,
+    long: bool = True,
+) -> dict[str, dict[str, Any]]:  # fmt: skip
+    """Per-episode metrics of the scripted policies on the `seed` episodes (and, with long,
+    at LONG_HORIZON times the horizon): the zero action, the adaptive law with the paper's
+    gains and tuned on validation, the true-mass law with the paper's gain and tuned."""
+    from calt_env import scenarios
+    from calt_env.baselines import KnownMassController, ZeroPolicy
+    from calt_env.baselines.tuning import AdaptiveGains
+    from calt_env.evaluation import episode_masses
+
+    config = scenarios.make(setting.scenario, **setting.overrides)
+    gain = tuned_gain(setting.key, tuning["tune_episodes"], tuning["tune_grid"])
+    paper = AdaptiveGains.paper(config.action_mode)
+    tuned = adaptive_gains(setting.key)
+    masses = episode_masses(config, seed, episodes)
+    policies = {
+        ZERO: (lambda m: ZeroPolicy(), "zero action"),
+        PAPER_LAW: (
+            lambda m: paper.controller(config.n_agents),
+            f"adaptive law, paper's gains (Mhat(0) = {paper.initial_estimate:g} kg, "
+            f"K = {paper.gain:g})",
+        ),
+        LAW: (
+            lambda m: tuned.controller(config.n_agents),
+            f"adaptive law, tuned on validation (Mhat(0) = {tuned.initial_estimate:.3g} kg, "
+            f"gamma x{tuned.gamma_scale:g}, K = {tuned.gain:.3g})",
+        ),
+        PAPER_REF: (
+            lambda m: KnownMassController(m),
+            f"true-mass law, paper gain K = {paper.gain:g}",
+        ),
+        REF: (
+            lambda m: KnownMassController(m, gain=gain),
+            f"true-mass law, gain tuned on validation (K = {gain:.3g})",
+        ),
+    }
+    rows = {}
+    for name, (make, label) in policies.items():
+        row = {
+            "label": label,
+            "episodes": score_policy(make(masses), setting, episodes, setting.overrides, seed=seed),
+        }
+        if long:  # the same episodes (the same draws), twice as long
+            row["long_episodes"] = score_policy(
+                make(masses), setting, episodes, setting.overrides, LONG_HORIZON, seed
+            )
+        rows[name] = row
+    return rows
+
+
+def _values(episodes: dict[str, list], key: str) -> np.ndarray:
+    return np.array([np.nan if v is None else v for v in episodes[key]], dtype=float)
+
+
+def _nanmean(values: np.ndarray) -> float:
+    finite = values[np.isfinite(values)]
+    return float(finite.mean()) if finite.size else float("nan")
+
+
+def summarize(runs: list[dict[str, list]]) -> dict[str, float]:
+    """Means over the pooled episodes of runs (settling time over the settled ones)."""
+    pooled = {k: np.concatenate([_values(r, k) for r in runs]) for k in runs[0]}
+    out = {k: _nanmean(v) for k, v in pooled.items()}
+    out["settled_fraction"] = float(np.isfinite(pooled["velocity_settling_time"]).mean())
+    out["worst_success"] = min(_nanmean(_values(r, "success")) for r in runs)
+    return out
+
+
+def compare(runs: list[dict[str, list]], law: dict, ref: dict, reps: int) -> dict[str, Any]:
+    """Scores of each run (runs,), their IQM with rliable's CI, and the paired comparison
+    with the tuned law in score units (mean, CI) and the share of episodes won."""
+    from train.stats import iqm_with_ci, normalized_score, paired_difference_ci
+
+    law_r, ref_r = _values(law, "return"), _values(ref, "return")
+    returns = np.stack([_values(r, "return") for r in runs])  # (runs, episodes)
+    span = ref_r.mean() - law_r.mean()
+    scores = normalized_score(returns.mean(axis=1), law_r.mean(), ref_r.mean())
+    out: dict[str, Any] = {"scores": scores, "iqm": iqm_with_ci({"x": scores[:, None]}, reps)["x"]}
+    diff = returns - law_r[None]
+    mean, low, high = paired_difference_ci(diff, reps=reps)
+    out["paired"] = (mean / span, low / span, high / span)
+    out["won"] = float((diff > 0).mean())
+    out["seeds_above"] = int((diff.mean(axis=1) > 0).sum())
+    return out
+
+
+def mass_bins(setting: Setting) -> np.ndarray | None:
+    """Edges (MASS_BINS + 1,) of equal-width payload-mass bins, or None for a fixed mass."""
+    low, high = setting.overrides.get("payload_mass", (None, None))
+    return None if low is None else np.linspace(low, high, MASS_BINS + 1)
+
+
+def bin_differences(runs: list[dict], law: dict, edges: np.ndarray) -> np.ndarray:
+    """Mean paired return difference with the tuned law per mass bin (MASS_BINS,), pooled
+    over seeds."""
+    mass = np.array(law["payload_mass"])
+    which = np.clip(np.searchsorted(edges, mass, side="right") - 1, 0, len(edges) - 2)
+    diff = np.stack([_values(r, "return") for r in runs]) - _values(law, "return")[None]
+    return np.array([diff[:, which == k].mean() if np.any(which == k) else np.nan
+                     for k in range(len(edges) - 1)])  # fmt: skip
+
+
+def _ci(values: tuple[float, float, float], digits: int = 2) -> str:
+    point, low, high = values
+    return f"{point:.{digits}f} [{low:.{digits}f}, {high:.{digits}f}]"
+
+
+def _num(value: float, digits: int = 2) -> str:
+    return "-" if not math.isfinite(value) else f"{value:.{digits}f}"
+
+
+def setting_section(
+    setting: Setting, baselines: dict, results: dict[str, list[dict]], curve_png: str, reps: int
+) -> tuple[str, dict[str, np.ndarray]]:
+    """The markdown of one setting and its score columns {policy: (runs,)} at the training
+    horizon."""
+    h = horizon(setting)
+    law, ref = baselines[LAW], baselines[REF]
+    rows = [(name, row["label"], [row], 1) for name, row in baselines.items()]
+    rows += [(k, LEARNERS[k], runs, len(runs)) for k, runs in results.items()]
+    steps = {k: runs[0]["run"]["timesteps"] for k, runs in results.items()}
+    same = len(set(steps.values())) == 1
+    lines = [
+        f"### ({setting.key}) {setting.title}",
+        "",
+        f"`{setting.scenario}` with `{_overrides_text(setting.overrides)}`; horizon {h:g} s. "
+        + (
+            f"Every learner trained for {next(iter(steps.values())):,} agent-steps per run. "
+            if same
+            else "Agent-steps per run: "
+            + ", ".join(f"{LEARNERS[k]} {v:,}" for k, v in steps.items())
+            + ". "
+        )
+        + "PPO hyperparameters: "
+        + "; ".join(f"{LEARNERS[k]}: {hyperparameter_source(setting.key, k)}" for k in results)
+        + ".",
+        "",
+        f"At the training horizon ({h:g} s):",
+        "",
+        "| policy | runs | score IQM [95 % CI] | paired vs tuned law [95 % CI] | episodes won "
+        "| seeds above | return | first 1 s | cost rate after settling (1/s) | success "
+        "(worst run) |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    scores: dict[str, np.ndarray] = {}
+    for name, label, runs, n in rows:
+        episodes = [r["episodes"] for r in runs]
+        c = compare(episodes, law["episodes"], ref["episodes"], reps)
+        scores[name] = c["scores"]
+        s = summarize(episodes)
+        learner = name in results
+        lines.append(
+            f"| {label} | {n} | {_ci(c['iqm'])} | "
+            + (f"{_ci(c['paired'], 3)} | {c['won']:.0%} | {c['seeds_above']}/{n}" if learner
+               else "- | - | -")
+            + f" | {s['return']:.2f} | {s['first_second_return']:.2f} | "
+            f"{_num(s['steady_state_cost_rate'], 3)} | {s['success']:.0%}"
+            + (f" ({s['worst_success']:.0%})" if learner else "")
+            + " |"
+        )  # fmt: skip
+    lines += [
+        "",
+        f"Steady state, and at twice the horizon ({LONG_HORIZON * h:g} s, the same episodes "
+        "run on):",
+        "",
+        "| policy | steady-state error (m/s) | settled | settling (s) | final mass error | "
+        f"score at {LONG_HORIZON * h:g} s IQM [95 % CI] | paired vs tuned law at "
+        f"{LONG_HORIZON * h:g} s [95 % CI] | success at {LONG_HORIZON * h:g} s |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    for name, label, runs, _ in rows:
+        s = summarize([r["episodes"] for r in runs])
+        long = [r["long_episodes"] for r in runs]
+        c = compare(long, law["long_episodes"], ref["long_episodes"], reps)
+        sl = summarize(long)
+        lines.append(
+            f"| {label} | {s['steady_state_velocity_error']:.4f} | {s['settled_fraction']:.0%} "
+            f"| {_num(s['velocity_settling_time'])} | {_num(s['final_mass_error'], 4)} | "
+            f"{_ci(c['iqm'])} | "
+            + (_ci(c["paired"], 3) if name in results else "-")
+            + f" | {sl['success']:.0%} |"
+        )
+    edges = mass_bins(setting)
+    if edges is not None and results:
+        heads = [f"{lo:.2f}-{hi:.2f} kg" for lo, hi in zip(edges[:-1], edges[1:], strict=True)]
+        lines += [
+            "",
+            "Mean return difference with the tuned adaptive law per payload-mass bin (test "
+            "episodes, pooled over seeds; above 0: the learner does better):",
+            "",
+            "| policy | " + " | ".join(heads) + " | worst bin |",
+            "| --- | " + " | ".join("---" for _ in heads) + " | --- |",
+        ]
+        for name, runs in results.items():
+            d = bin_differences([r["episodes"] for r in runs], law["episodes"], edges)
+            worst = int(np.nanargmin(d))
+            lines.append(
+                f"| {LEARNERS[name]} | " + " | ".join(_num(v) for v in d)
+                + f" | {heads[worst]} ({d[worst]:.2f}) |"
+            )  # fmt: skip
+    lines += ["", f"![learning curves]({curve_png})", ""]
+    return "\n".join(lines), scores
+
+
+def _overrides_text(overrides: dict) -> str:
+    return ", ".join(f"{k}={v}" for k, v in overrides.items()) or "no overrides"
+
+
+def aggregate_section(all_scores: dict[str, dict[str, np.ndarray]], learners: list[str],
+                      reps: int) -> str:  # fmt: skip
+    """IQM over every (seed, setting) score of the learners that ran on every setting."""
+    from train.stats import iqm_with_ci
+
+    keys = sorted(all_scores)
+    matrices = {}
+    for name in [*learners, PAPER_LAW, PAPER_REF]:
+        columns = [all_scores[k][name] for k in keys]
+        runs = min(len(c) for c in columns)
+        matrices[name] = np.stack([c[:runs] for c in columns], axis=1)  # (runs, settings)
+    iqm = iqm_with_ci(matrices, reps=reps)
+    names = {PAPER_LAW: "adaptive law, paper's gains", PAPER_REF: "true-mass law, paper gain"}
+    lines = [
+        f"### All settings ({', '.join(keys)})",
+        "",
+        "IQM over every (seed, setting) score; 0 is the tuned adaptive law of each setting, 1 "
+        "its tuned true-mass law.",
+        "",
+        "| policy | score IQM [95 % CI] |",
+        "| --- | --- |",
+    ]
+    for name, value in iqm.items():
+        lines.append(f"| {LEARNERS.get(name, names.get(name, name))} | {_ci(value)} |")
+    return "\n".join(lines) + "\n"
+
+
+def plot_curves(setting: Setting, results: dict[str, list[dict]], scale: tuple[float, float],
+                path: Path, reps: int = 1_000) -> None:  # fmt: skip
+    """Validation score against agent-steps: IQM over seeds with its 95 % CI band; scale is
+    the (tuned law, tuned true-mass law) mean validation returns."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    from train.stats import iqm_curve_with_ci, normalized_score
+
+    fig = Figure(figsize=(6.4, 4.0), dpi=100, layout="constrained")
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot()
+    for learner, runs in results.items():
+        curves = [_read_curve(Path(r["job"]["run_dir"]) / "eval.csv") for r in runs]
+        grid = np.unique(np.concatenate([c[0] for c in curves]))
+        values = np.stack([np.interp(grid, steps, ret) for steps, ret in curves])
+        mid, low, high = iqm_curve_with_ci(normalized_score(values, *scale), reps=reps)
+        (line,) = ax.plot(grid, mid, label=f"{LEARNERS[learner]} ({len(runs)} seeds)")
+        ax.fill_between(grid, low, high, color=line.get_color(), alpha=0.25)
+    ax.axhline(0.0, color="tab:red", ls=":", lw=1.5, label="adaptive law, tuned (0)")
+    ax.axhline(1.0, color="k", ls="--", lw=1, label="true-mass law, tuned gain (1)")
+    ax.set_xlabel("agent-steps")
+    ax.set_ylabel("validation score (IQM, 95 % CI)")
+    ax.set_ylim(-3.0, 1.5)
+    ax.set_title(f"({setting.key}) {setting.title}")
+    ax.legend(fontsize=7)
+    fig.savefig(path)
+
+
+def _read_curve(path: Path) -> tuple[np.ndarray, np.ndarray]:
+    with path.open() as f:
+        rows = list(csv.DictReader(f))
+    return (
+        np.array([float(r["timesteps"]) for r in rows]),
+        np.array([float(r["return"]) for r in rows]),
+    )
+
+
+def write(args, results: list[dict], loads: list[float], wall: float) -> None:
+    """Build every setting's section from the results and write --doc's section."""
+    tuning = QUICK if args.quick else FULL
+    sections, all_scores = [], {}
+    for key in args.only:
+        setting = SETTINGS[key]
+        by_learner = {
+            learner: sorted(
+                (r for r in results
+                 if r["job"]["setting"] == key and r["job"]["learner"] == learner),
+                key=lambda r: r["job"]["seed"],
+            )
+            for learner in args.learners
+        }  # fmt: skip
+        baselines = baseline_rows(setting, TEST_SEED, args.episodes, tuning)
+        validation = baseline_rows(setting, VALIDATION_SEED, args.eval_episodes, tuning, False)
+        scale = tuple(float(np.mean(_values(validation[k]["episodes"], "return")))
+                      for k in (LAW, REF))  # fmt: skip
+        curve = args.doc.parent / f"learning_curve_{key}.png"
+        plot_curves(setting, by_learner, scale, curve, reps=max(100, tuning["reps"] // 5))
+        text, all_scores[key] = setting_section(
+            setting, baselines, by_learner, curve.name, tuning["reps"]
+        )
+        print(text, flush=True)
+        sections.append(text)
+    if len(args.only) > 1:
+        sections.append(aggregate_section(all_scores, args.learners, tuning["reps"]))
+    total_steps = sum(r["run"]["timesteps"] for r in results)
+    run_hours = sum(r["wall_clock_s"] for r in results) / 3600.0
+    reused = sum(r.get("reused", False) for r in results)
+    quick = " --quick" if args.quick else ""
+    commits = sorted({r["run"].get("provenance", {}).get("commit", "unknown") for r in results})
+    body = TEMPLATE.read_text().format(
+        command=(
+            f"python -m benchmarks.rl --workers {args.workers} --only {','.join(args.only)} "
+            f"--learners {','.join(args.learners)} --seeds {args.seeds} --scale {args.scale:g}"
+            f"{quick}"
+        ),
+        cores=os.cpu_count(),
+        workers=args.workers,
+        runs=len(results),
+        agent_steps=f"{total_steps:,}",
+        process_hours=f"{run_hours:.1f}",
+        wall_minutes=f"{run_hours * 60 / args.workers:.0f}",
+        invocation_minutes=f"{wall / 60:.0f}",
+        reused=f" ({reused} runs reused, with --reuse)" if reused else "",
+        load=(
+            f"{min(loads, default=0):.1f} to {max(loads, default=0):.1f}"
+            if loads
+            else "not read (every run reused)"
+        ),
+        commits=", ".join(c[:12] + ("+dirty" if c.endswith("+dirty") else "") for c in commits),
+        seeds=list(TRAIN_SEEDS[: args.seeds]),
+        validation_seed=VALIDATION_SEED,
+        eval_episodes=args.eval_episodes,
+        test_seed=TEST_SEED,
+        episodes=args.episodes,
+        long=f"{LONG_HORIZON:g}",
+        models=args.models,
+        sections="\n".join(sections),
+    )
+    write_section(args.doc, START, END, f"{START}\n{body.rstrip()}\n{END}")
