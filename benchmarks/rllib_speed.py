@@ -85,8 +85,9 @@ def rllib_rates(algo: str, runners: int, envs: int, batched: bool, iterations: i
     init_ray(None, runners + 1, {"NUMBA_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"})
     try:
         config = build_config(
-            algo, SCENARIO, {}, 0, runners, envs, TRAIN_BATCH, MINIBATCH, EPOCHS, batched=batched
-        )
+            algo, SCENARIO, {}, 0, env_runners=runners, envs_per_runner=envs,
+            train_batch=TRAIN_BATCH, minibatch=MINIBATCH, epochs=EPOCHS, batched=batched,
+        )  # fmt: skip
         algorithm = config.build_algo()
         algorithm.train()  # warm-up iteration
         first = _agent_steps(algorithm.train())

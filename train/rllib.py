@@ -2,7 +2,8 @@
 
     python -m train.rllib --algo mappo --scenario paper-5.1 --iterations 50 \
         --env-runners 2 --envs-per-runner 1 --seed 0 --out runs/rllib-mappo \
-        [--timesteps 400000] [--set payload_mass=(0.2,2.0)] [--address 127.0.0.1:6379]
+        [--timesteps 400000] [--set payload_mass=(0.2,2.0)] [--address 127.0.0.1:6379] \
+        [--lr 3e-4 --minibatch 256 ...: any field of train.rllib_settings.RLlibSettings]
 
 Algorithms (one RLModule "shared" acts for every agent, from its local observation):
   ippo   RLlib's default PPO RLModule; actor and critic see the agent's local observation.
@@ -12,8 +13,15 @@ Algorithms (one RLModule "shared" acts for every agent, from its local observati
          observations of all agents and needs one module per agent. Here the env wrapper
          appends env.state() to each agent's observation and the RLModule's actor reads only
          the local slice, so RLlib's own PPO learner, GAE connector and env runners do the rest.
-Observations pass through RLlib's MeanStdFilter connector (per agent), the counterpart of
-train.ppo's VecNormalize.
+Observations pass through train.rllib_module.SharedMeanStdFilter: one running mean and std
+over all agents' observations (RLlib's MeanStdFilter(multi_agent=True) keeps one per agent,
+which normalized each agent's constant squeeze setpoint to 0), the counterpart of train.ppo's
+VecNormalize; the evaluation policy (load_rllib_policy, policy_from_algorithm) applies the
+same statistics, frozen.
+
+Hyperparameters (the sampling layout included) are one train.rllib_settings.RLlibSettings:
+train_rllib(settings=...), or its fields as keywords, or --FIELD on the command line; run.json
+stores all of them under "settings".
 
 Writes into --out: run.json, metrics.csv (one row per iteration), checkpoint/ (the last
 RLlib checkpoint; checkpoints/iter_K every --checkpoint-every iterations) and tb/ (RLlib's
@@ -37,11 +45,15 @@ from typing import Any
 import numpy as np
 
 from train.ppo import add_overrides_argument, append_csv
+from train.rllib_settings import RLlibSettings, resolve_settings
 
 ALGOS = ("ippo", "mappo")
 MODULE_ID = "shared"
-HIDDENS = (64, 64)  # SB3's MlpPolicy default, as train.ppo uses
 ENV_NAME = "calt_env_rllib"
+# The connector directories of the observation statistics in a checkpoint's
+# env_runner/env_to_module_connector/: this module's, and RLlib's per-agent MeanStdFilter of
+# runs written before issue 27's fix (they still load, with their per-agent statistics).
+FILTER_DIR, LEGACY_FILTER_DIR = "SharedMeanStdFilter", "MeanStdFilter"
 
 
 class ClusterUnreachableError(ConnectionError):
@@ -104,17 +116,43 @@ def make_multi_agent_env(env_config: dict[str, Any]):
     return CaltMultiAgentEnv(env_config)
 
 
-# --- the MAPPO RLModule -------------------------------------------------------------------
-def central_critic_module_spec(local_dim: int):
-    """RLModuleSpec of MAPPO's module (train.rllib_module.CentralCriticRLModule)."""
+# --- the RLModules -----------------------------------------------------------------------
+def module_spec(algo: str, local_dim: int, settings: RLlibSettings):
+    """RLModuleSpec of the shared module: IPPO's train.rllib_module.LocalCriticRLModule (actor
+    and critic apart, as SB3's MlpPolicy has them) or MAPPO's CentralCriticRLModule; hidden
+    layers settings.hiddens (tanh), log std starting at settings.log_std_init."""
+    from dataclasses import asdict
+
+    from ray.rllib.core.rl_module.default_model_config import DefaultModelConfig
     from ray.rllib.core.rl_module.rl_module import RLModuleSpec
 
-    from train.rllib_module import CentralCriticRLModule
+    from train.rllib_module import CentralCriticRLModule, LocalCriticRLModule
 
-    return RLModuleSpec(
-        module_class=CentralCriticRLModule,
-        model_config={"local_dim": local_dim, "hiddens": list(HIDDENS)},
+    if algo == "mappo":
+        return RLModuleSpec(
+            module_class=CentralCriticRLModule,
+            model_config={
+                "local_dim": local_dim,
+                "hiddens": list(settings.hiddens),
+                "log_std_init": settings.log_std_init,
+            },
+        )
+    default = DefaultModelConfig(
+        fcnet_hiddens=list(settings.hiddens), fcnet_activation="tanh", vf_share_layers=False
     )
+    return RLModuleSpec(
+        module_class=LocalCriticRLModule,
+        model_config={**asdict(default), "log_std_init": settings.log_std_init},
+    )
+
+
+def observation_filter(env=None, spaces=None, device=None):
+    """The env-to-module connector of every run: one observation normalization for all
+    agents (train.rllib_module.SharedMeanStdFilter). The signature is RLlib's
+    env_to_module_connector factory's; its arguments are not needed."""
+    from train.rllib_module import SharedMeanStdFilter
+
+    return SharedMeanStdFilter()
 
 
 # --- Ray ----------------------------------------------------------------------------------
@@ -168,78 +206,61 @@ def build_config(
     scenario: str,
     overrides: dict[str, Any],
     seed: int,
-    env_runners: int,
-    envs_per_runner: int,
-    train_batch: int,
-    minibatch: int,
-    epochs: int,
-    lr: float = 3e-4,
-    reward_scale: float = 1.0,
-    batched: bool = False,
+    settings: RLlibSettings | dict[str, Any] | None = None,
+    **hyperparameters: Any,
 ):
-    """RLlib PPOConfig of one run; batched: each env runner steps its environments as one
-    TransportBatch (train.rllib_batched) instead of RLlib's loop over env copies."""
+    """RLlib PPOConfig of one run, its hyperparameters from `settings` (RLlibSettings, a dict
+    of its fields, or None: the defaults) with any of its fields given as keywords on top,
+    as train_rllib takes them. Fixed here, as train.ppo has them: no KL penalty, no
+    value-loss clipping (SB3 has none), gradients clipped by their global norm."""
     from ray.rllib.algorithms.ppo import PPOConfig
-    from ray.rllib.connectors.env_to_module import MeanStdFilter
-    from ray.rllib.core.rl_module.default_model_config import DefaultModelConfig
     from ray.rllib.core.rl_module.multi_rl_module import MultiRLModuleSpec
-    from ray.rllib.core.rl_module.rl_module import RLModuleSpec
     from ray.tune.registry import register_env
 
     import calt_env
 
     if algo not in ALGOS:
         raise ValueError(f"algo: must be one of {ALGOS}, got {algo!r}")
+    hp = resolve_settings(settings, **hyperparameters)
     register_env(ENV_NAME, make_multi_agent_env)
     env_config = {
         "scenario": scenario,
         "overrides": dict(overrides),
         "critic": "state" if algo == "mappo" else "local",
-        "reward_scale": reward_scale,
+        "reward_scale": hp.reward_scale,
     }
     local_dim = calt_env.parallel_env(scenario, **overrides).task_spec.obs_dim
-    if algo == "mappo":
-        spec = central_critic_module_spec(local_dim)
-    else:
-        from train.rllib_module import LocalCriticRLModule
-
-        spec = RLModuleSpec(  # actor and critic apart, as SB3's MlpPolicy has them
-            module_class=LocalCriticRLModule,
-            model_config=DefaultModelConfig(
-                fcnet_hiddens=list(HIDDENS), fcnet_activation="tanh", vf_share_layers=False
-            ),
-        )
+    spec = module_spec(algo, local_dim, hp)
     return (
         PPOConfig()
         .environment(ENV_NAME, env_config=env_config)
         .framework("torch")
         .env_runners(
-            env_runner_cls=_batched_runner() if batched else None,
-            num_env_runners=env_runners,
-            num_envs_per_env_runner=envs_per_runner,
+            env_runner_cls=_batched_runner() if hp.batched else None,
+            num_env_runners=hp.env_runners,
+            num_envs_per_env_runner=hp.envs_per_runner,
             num_cpus_per_env_runner=1,
-            env_to_module_connector=lambda env, spaces=None, device=None: MeanStdFilter(
-                multi_agent=True
-            ),
+            env_to_module_connector=observation_filter,
         )
         .multi_agent(
             policies={MODULE_ID},
             policy_mapping_fn=lambda agent_id, episode, **kw: MODULE_ID,
         )
         .rl_module(rl_module_spec=MultiRLModuleSpec(rl_module_specs={MODULE_ID: spec}))
-        .training(  # train.ppo's PPO (SB3's defaults) where RLlib's differ
-            train_batch_size_per_learner=train_batch,
-            minibatch_size=minibatch,
-            num_epochs=epochs,
-            lr=lr,
-            gamma=0.99,
-            lambda_=0.95,
-            clip_param=0.2,
-            use_kl_loss=False,
-            vf_loss_coeff=0.5,
-            vf_clip_param=float("inf"),  # SB3 does not clip the value loss
-            grad_clip=0.5,
+        .training(
+            train_batch_size_per_learner=hp.train_batch,
+            minibatch_size=hp.minibatch,
+            num_epochs=hp.epochs,
+            lr=hp.lr,
+            gamma=hp.gamma,
+            lambda_=hp.lambda_,
+            clip_param=hp.clip_param,
+            vf_loss_coeff=hp.vf_loss_coeff,
+            entropy_coeff=hp.entropy_coeff,
+            grad_clip=hp.grad_clip,
             grad_clip_by="global_norm",
+            use_kl_loss=False,
+            vf_clip_param=float("inf"),  # SB3 does not clip the value loss
         )
         .debugging(seed=seed, log_level="ERROR")
     )
@@ -288,14 +309,7 @@ def train_rllib(
     overrides: dict[str, Any] | None = None,
     iterations: int | None = None,
     timesteps: int | None = None,
-    env_runners: int = 1,
-    envs_per_runner: int = 1,
-    batched: bool = False,
-    train_batch: int = 2000,
-    minibatch: int = 256,
-    epochs: int = 10,
-    lr: float = 3e-4,
-    reward_scale: float = 1.0,
+    settings: RLlibSettings | dict[str, Any] | None = None,
     address: str | None = None,
     num_cpus: int | None = None,
     threads: int = 1,
@@ -303,19 +317,25 @@ def train_rllib(
     verbose: bool = True,
     callback=None,
     on_iteration=None,
+    **hyperparameters: Any,
 ) -> dict[str, Any]:
     """Train one RLlib run and write its folder; returns the contents of run.json.
 
-    Stops after `iterations`, or once `timesteps` agent-steps were sampled (one of them, or
-    10 iterations when neither is given). The returned dict is run.json's contents plus
-    "run_dir" and "checkpoint" (absolute paths). `callback(algorithm)`, if given, runs after
-    the last checkpoint is saved, before the algorithm stops; `on_iteration(algorithm,
-    row)` after every iteration, row being that iteration's metrics.csv row (a learning
-    curve's evaluation, say). Ray is shut down at the end only if this call started it.
+    settings: the run's hyperparameters (train.rllib_settings.RLlibSettings, a dict of its
+    fields, or None: its defaults); `hyperparameters`, any of its fields as keywords
+    (train_batch=2048, lr=3e-4, ...: the call form of train.benchmark), override those. An
+    unknown keyword raises ValueError listing the fields. Stops after `iterations`, or once
+    `timesteps` agent-steps were sampled (one of them, or 10 iterations when neither is
+    given). The returned dict is run.json's contents plus "run_dir" and "checkpoint"
+    (absolute paths). `callback(algorithm)`, if given, runs after the last checkpoint is
+    saved, before the algorithm stops; `on_iteration(algorithm, row)` after every iteration,
+    row being that iteration's metrics.csv row (a learning curve's evaluation, say). Ray is
+    shut down at the end only if this call started it; `threads` is torch's in the driver.
     """
     import ray
     import torch
 
+    hp = resolve_settings(settings, **hyperparameters)  # before anything is written
     if iterations is None and timesteps is None:
         iterations = 10
     out = Path(out)
@@ -326,11 +346,8 @@ def train_rllib(
     out.mkdir(parents=True, exist_ok=True)
     (out / "metrics.csv").unlink(missing_ok=True)
     env_vars = {"NUMBA_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
-    started = init_ray(address, num_cpus or max(1, env_runners) + 1, env_vars)
-    config = build_config(
-        algo, scenario, overrides, seed, env_runners, envs_per_runner, train_batch,
-        minibatch, epochs, lr, reward_scale, batched,
-    )  # fmt: skip
+    started = init_ray(address, num_cpus or max(1, hp.env_runners) + 1, env_vars)
+    config = build_config(algo, scenario, overrides, seed, hp)
     from torch.utils.tensorboard import SummaryWriter
 
     writer = SummaryWriter(str(out / "tb"))
@@ -367,14 +384,8 @@ def train_rllib(
             "iterations": iteration,
             "timesteps": row.get("agent_steps", 0),
             "env_steps": row.get("env_steps", 0),
-            "env_runners": env_runners,
-            "envs_per_runner": envs_per_runner,
-            "batched": batched,
-            "train_batch": train_batch,
-            "minibatch": minibatch,
-            "epochs": epochs,
-            "lr": lr,
-            "reward_scale": reward_scale,
+            "settings": hp.as_dict(),
+            "observation_filter": "one mean and std over all agents (SharedMeanStdFilter)",
             "critic_input": "local observation + env.state()" if algo == "mappo" else "local",
             "wall_clock_s": round(wall, 2),
             "agent_steps_per_s": round(row.get("agent_steps", 0) / max(wall, 1e-9), 1),
@@ -423,24 +434,29 @@ class RLlibPolicy:
     """The shared RLModule of an RLlib run acting for all B x N agents (deterministic: the
     mean of its Gaussian, clipped to [-1, 1]).
 
-    Each agent's observation goes through that agent's frozen MeanStdFilter statistics, as
-    in training; the actor reads only the local observation, so the policy runs from
-    calt_env.evaluation.rollout's (B, N, obs_dim) arrays (decentralized execution).
+    Observations go through the run's frozen observation statistics, as in training: mean
+    and std (obs_dim,), one normalization for every agent (SharedMeanStdFilter), or
+    (N, obs_dim), one per agent, for a run written before issue 27's fix. The actor reads
+    only the local observation, so the policy runs from calt_env.evaluation.rollout's
+    (B, N, obs_dim) arrays (decentralized execution).
     """
 
-    def __init__(self, module, mean: np.ndarray, std: np.ndarray, clip: float | None) -> None:
+    def __init__(
+        self, module, mean: np.ndarray, std: np.ndarray, clip: float | None, n_agents: int
+    ) -> None:
         import torch
 
         self.module, self.torch = module, torch
-        self.mean, self.std, self.clip = mean, std, clip  # (N, obs_dim) each
-        self.local_dim = mean.shape[1]
+        self.mean, self.std, self.clip = mean, std, clip  # (obs_dim,) or (N, obs_dim) each
+        self.n_agents = n_agents
+        self.local_dim = mean.shape[-1]
         self.full_dim = int(module.observation_space.shape[0])
         self.spec = None
 
     def reset(self, spec, n_envs: int, seed: int | None = None) -> None:
-        if spec.obs_dim != self.local_dim or spec.n_agents != self.mean.shape[0]:
+        if spec.obs_dim != self.local_dim or spec.n_agents != self.n_agents:
             raise ValueError(
-                f"policy trained on N = {self.mean.shape[0]}, obs_dim = {self.local_dim}; "
+                f"policy trained on N = {self.n_agents}, obs_dim = {self.local_dim}; "
                 f"got N = {spec.n_agents}, obs_dim = {spec.obs_dim}"
             )
         self.spec, self.n_envs = spec, n_envs
@@ -448,12 +464,16 @@ class RLlibPolicy:
     def reset_envs(self, mask: np.ndarray) -> None:  # memoryless
         pass
 
+    def normalize(self, obs: np.ndarray) -> np.ndarray:
+        """(B, N, obs_dim) local observations as the module saw them in training:
+        clip((obs - mean) / std, -clip, clip)."""
+        x = (np.asarray(obs, dtype=np.float64) - self.mean) / self.std
+        return np.clip(x, -self.clip, self.clip) if self.clip else x
+
     def act(self, obs: np.ndarray) -> np.ndarray:
         from ray.rllib.core.columns import Columns
 
-        x = (np.asarray(obs, dtype=np.float64) - self.mean) / self.std
-        if self.clip:
-            x = np.clip(x, -self.clip, self.clip)
+        x = self.normalize(obs)
         B, N, _ = x.shape
         flat = np.zeros((B * N, self.full_dim), dtype=np.float32)
         flat[:, : self.local_dim] = x.reshape(B * N, -1)  # the actor reads only this slice
@@ -465,18 +485,27 @@ class RLlibPolicy:
 
 
 def _filter_stats(filter_state: dict, agents: list[str], local_dim: int):
-    """(mean, std, clip) of a per-agent MeanStdFilter state, the local slice only; std has
-    RLlib's SMALL_NUMBER added, as the filter divides by it."""
+    """(mean, std, clip) of an observation filter's state, the local slice only: (obs_dim,)
+    each for SharedMeanStdFilter's single entry, (N, obs_dim) for a per-agent MeanStdFilter's
+    (runs written before issue 27's fix). std has RLlib's SMALL_NUMBER added, as the filter
+    divides by it."""
     from ray.rllib.utils.filter import RunningStat
     from ray.rllib.utils.numpy import SMALL_NUMBER
 
+    from train.rllib_module import SharedMeanStdFilter
+
+    shared = SharedMeanStdFilter.KEY in filter_state
+    keys = [SharedMeanStdFilter.KEY] if shared else agents
     means, stds = [], []
-    for agent in agents:
-        (stats,) = filter_state[agent]["running_stats"]
+    for key in keys:
+        (stats,) = filter_state[key]["running_stats"]
         rs = RunningStat.from_state(stats)
         means.append(np.asarray(rs.mean, dtype=np.float64)[:local_dim])
         stds.append(np.asarray(rs.std, dtype=np.float64)[:local_dim] + SMALL_NUMBER)
-    return np.stack(means), np.stack(stds), filter_state[agents[0]]["clip_by_value"]
+    mean, std = np.stack(means), np.stack(stds)
+    if shared:
+        mean, std = mean[0], std[0]
+    return mean, std, filter_state[keys[0]]["clip_by_value"]
 
 
 def _policy(module, filter_state: dict, env_config: dict) -> RLlibPolicy:
@@ -485,7 +514,7 @@ def _policy(module, filter_state: dict, env_config: dict) -> RLlibPolicy:
 
     par = calt_env.parallel_env(env_config["scenario"], **as_tuples(env_config["overrides"]))
     mean, std, clip = _filter_stats(filter_state, par.possible_agents, par.task_spec.obs_dim)
-    return RLlibPolicy(module, mean, std, clip)
+    return RLlibPolicy(module, mean, std, clip, len(par.possible_agents))
 
 
 def policy_from_algorithm(algorithm) -> RLlibPolicy:
@@ -503,7 +532,8 @@ def policy_from_algorithm(algorithm) -> RLlibPolicy:
 
 def load_rllib_policy(run_dir: Path | str) -> RLlibPolicy:
     """The calt_env Policy of a run folder written by train_rllib (no Ray cluster needed):
-    the shared RLModule and the MeanStdFilter restored from the run's last checkpoint.
+    the shared RLModule and the observation statistics restored from the run's last
+    checkpoint (a run written before issue 27's fix: its per-agent MeanStdFilter's).
     `policy.run` holds run.json and `policy.env_overrides` the config overrides its
     observations need, as train.ppo's load_policy gives them.
 
@@ -517,6 +547,7 @@ def load_rllib_policy(run_dir: Path | str) -> RLlibPolicy:
 
     import calt_env
     from train.ppo import as_tuples
+    from train.rllib_module import SharedMeanStdFilter
 
     run_dir = Path(run_dir).resolve()  # RLlib reads a relative checkpoint path as a bad URI
     run = json.loads((run_dir / "run.json").read_text())
@@ -525,18 +556,48 @@ def load_rllib_policy(run_dir: Path | str) -> RLlibPolicy:
     module.eval()
     agents = calt_env.parallel_env(run["scenario"], **as_tuples(run["overrides"])).possible_agents
     space = spaces.Dict({a: module.observation_space for a in agents})
-    # (MeanStdFilter(input_observation_space=...) fails in RLlib 2.61: the space is set
-    # before clip_by_value; setting it afterwards works.)
-    stats = MeanStdFilter(multi_agent=True)
-    stats.input_observation_space = space
-    stats.restore_from_path(ckpt / "env_runner" / "env_to_module_connector" / "MeanStdFilter")
+    connectors = ckpt / "env_runner" / "env_to_module_connector"
+    if (connectors / FILTER_DIR).is_dir():
+        stats = SharedMeanStdFilter(input_observation_space=space)
+        stats.restore_from_path(connectors / FILTER_DIR)
+    else:
+        # (MeanStdFilter(input_observation_space=...) fails in RLlib 2.61: the space is set
+        # before clip_by_value; setting it afterwards works.)
+        stats = MeanStdFilter(multi_agent=True)
+        stats.input_observation_space = space
+        stats.restore_from_path(connectors / LEGACY_FILTER_DIR)
     policy = _policy(module, stats.get_state(), run)
     policy.run, policy.env_overrides = run, as_tuples(run["overrides"])
     return policy
 
 
 # --- command line -------------------------------------------------------------------------
+def add_settings_arguments(parser: argparse.ArgumentParser) -> None:
+    """One --FIELD option per RLlibSettings field (its help and default), as CleanRL builds
+    its CLI from its Args dataclass: --train-batch, --lambda, --hiddens 64,64, --batched."""
+    from dataclasses import fields
+
+    defaults = RLlibSettings()
+    group = parser.add_argument_group("hyperparameters (train.rllib_settings.RLlibSettings)")
+    for f in fields(RLlibSettings):
+        flag = "--" + f.name.rstrip("_").replace("_", "-")
+        default = getattr(defaults, f.name)
+        help_ = f"{f.metadata['help']} (default {default})"
+        if isinstance(default, bool):
+            group.add_argument(flag, dest=f.name, action="store_true", help=help_)
+        elif isinstance(default, tuple):
+            group.add_argument(flag, dest=f.name, type=_int_tuple, default=default, help=help_)
+        else:
+            group.add_argument(flag, dest=f.name, type=type(default), default=default, help=help_)
+
+
+def _int_tuple(text: str) -> tuple[int, ...]:
+    return tuple(int(part) for part in text.split(",") if part.strip())
+
+
 def main(argv: list[str] | None = None) -> None:
+    from dataclasses import fields
+
     from train.ppo import parse_overrides
 
     parser = argparse.ArgumentParser(
@@ -547,32 +608,20 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--algo", choices=ALGOS, default="mappo")
     parser.add_argument("--scenario", default="paper-5.1")
     add_overrides_argument(parser)
-    parser.add_argument("--env-runners", type=int, default=1, help="0: sample in the driver")
-    parser.add_argument("--envs-per-runner", type=int, default=1)
-    parser.add_argument(
-        "--batched",
-        action="store_true",
-        help="step each runner's envs as one TransportBatch (train.rllib_batched), not copies",
-    )
     parser.add_argument("--iterations", type=int, default=None)
     parser.add_argument("--timesteps", type=int, default=None, help="agent-steps")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", type=Path, required=True)
-    parser.add_argument("--train-batch", type=int, default=2000, help="env-steps per iteration")
-    parser.add_argument("--minibatch", type=int, default=256)
-    parser.add_argument("--epochs", type=int, default=10)
-    parser.add_argument("--lr", type=float, default=3e-4)
-    parser.add_argument(
-        "--reward-scale", type=float, default=1.0, help="multiplies every reward (default 1)"
-    )
     parser.add_argument(
         "--address", default=None, help="HOST:PORT of a running Ray cluster (default: local)"
     )
     parser.add_argument("--num-cpus", type=int, default=None, help="local Ray's logical CPUs")
     parser.add_argument("--threads", type=int, default=1, help="torch threads of the learner")
     parser.add_argument("--checkpoint-every", type=int, default=0, help="iterations (0: last)")
+    add_settings_arguments(parser)
     args = parser.parse_args(argv)
     try:
+        settings = RLlibSettings(**{f.name: getattr(args, f.name) for f in fields(RLlibSettings)})
         run = train_rllib(
             algo=args.algo,
             scenario=args.scenario,
@@ -581,14 +630,7 @@ def main(argv: list[str] | None = None) -> None:
             overrides=parse_overrides(args.overrides),
             iterations=args.iterations,
             timesteps=args.timesteps,
-            env_runners=args.env_runners,
-            envs_per_runner=args.envs_per_runner,
-            batched=args.batched,
-            train_batch=args.train_batch,
-            minibatch=args.minibatch,
-            epochs=args.epochs,
-            lr=args.lr,
-            reward_scale=args.reward_scale,
+            settings=settings,
             address=args.address,
             num_cpus=args.num_cpus,
             threads=args.threads,
