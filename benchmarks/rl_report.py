@@ -30,6 +30,7 @@ from train.protocol import (
     Setting,
     adaptive_gains,
     hyperparameter_source,
+    residual_source,
 )
 
 START, END = "<!-- rl-benchmark:start -->", "<!-- rl-benchmark:end -->"
@@ -186,7 +187,8 @@ def setting_section(
         )
         + "PPO hyperparameters: "
         + "; ".join(f"{LEARNERS[k]}: {hyperparameter_source(setting.key, k)}" for k in results)
-        + ".",
+        + "."
+        + (f" Residual's gate: {residual_source(setting.key)}." if "residual" in results else ""),
         "",
         f"At the training horizon ({h:g} s):",
         "",

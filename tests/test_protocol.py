@@ -1,5 +1,5 @@
 """The RL benchmark's protocol (train/protocol.py), statistics (train/stats.py), the tuned
-reference, the LSTM fast path, and `python -m train.benchmark --quick` end to end."""
+reference, the LSTM fast path, and `python -m benchmarks.rl --quick` end to end."""
 
 from __future__ import annotations
 
@@ -18,9 +18,9 @@ from train import protocol, stats
 
 @pytest.mark.parametrize("key", list(protocol.SETTINGS))
 def test_test_episodes_all_differ(key):
-    """Every setting draws each episode's initial state and payload mass (and a
-    stiffness factor on (a) and (c)): no two of the held-out episodes are alike, none equals a validation or
-    a training episode, and each has a mass (and stiffness) of its own."""
+    """Every setting draws each episode's initial state and payload mass (and a stiffness
+    factor on (a) and (c)): no two of the held-out episodes are alike, none equals a
+    validation or a training episode, and each has a mass (and stiffness) of its own."""
     s = protocol.SETTINGS[key]
     config = scenarios.make(s.scenario, **s.overrides)
 

@@ -187,7 +187,7 @@ def policy_of(model, normalizer, residual=None):
 
 def evaluate_policy(policy, scenario: str, overrides: dict, episodes: int, seed: int):
     """Mean calt_env.evaluation metrics of a calt_env Policy on the `seed` episodes: the
-    learning curves' evaluation, shared by train.ppo and the RLlib runs of train.benchmark."""
+    learning curves' evaluation, shared by train.ppo and the RLlib runs."""
     from calt_env.evaluation import metrics, rollout, summarize
 
     record = rollout(policy, scenario, seed=seed, n_envs=episodes, **overrides)

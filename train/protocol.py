@@ -60,6 +60,10 @@ class Setting:
 # its longest settling time): 4 s where it settled by 1.4 s ((a)) and 1.8 s ((b)), 10 s for
 # the 5.2 turn (4.1 s), 5 s on the ring (1.8 s). A learner that only wins the transient then
 # pays for any steady-state bias over the second half.
+# Budgets (agent-steps per run, the same for every learner of a setting, rounded up to whole
+# rollouts): (b), the setting of the comparison, 1.2M; (a) 400k, (c) and (d) 600k, so that
+# the whole table (RecurrentPPO trains at about a third of PPO's rate) takes about 3 hours of
+# this 2-core machine.
 #
 # The settings on the paper's (x, y, roll) inverse let each agent observe its own angles
 # (observe_attitude: psi, theta, phi and the two joints, what an IMU and joint encoders
@@ -81,7 +85,7 @@ SETTINGS = {
             "paper-5.1, payload 0.25-0.75 kg, stiffness x0.5-2",
             "paper-5.1",
             {"payload_mass": (0.25, 0.75), **STIFFNESS, "max_steps": 400, **VARIETY, **ATTITUDE},
-            500_000,
+            400_000,
         ),
         Setting(
             "b",
@@ -100,14 +104,14 @@ SETTINGS = {
             "the 5.2 turn, payload 0.25-0.75 kg, stiffness x0.5-2",
             "paper-5.2",
             {"payload_mass": (0.25, 0.75), **STIFFNESS, "max_steps": 1000, **VARIETY, **ATTITUDE},
-            1_000_000,
+            600_000,
         ),
         Setting(
             "d",
             "N = 4 ring, payload 0.5-2 kg",
             "ring",
             {"n_agents": 4, "payload_mass": (0.5, 2.0), **VARIETY, **ATTITUDE},
-            1_000_000,
+            600_000,
         ),
     )
 }
@@ -193,8 +197,24 @@ def adaptive_gains(key: str, path: Path = HYPERPARAMETERS):
 
 
 def residual_settings(key: str, path: Path = HYPERPARAMETERS) -> dict[str, Any]:
-    """train.residual.ResidualSettings fields of setting `key`: the tuned law's gains and the
-    residual's shape chosen on validation ([key][RESIDUAL_ENTRY], else the defaults)."""
+    """train.residual.ResidualSettings fields of setting `key`: the law's gains tuned on this
+    setting and the residual's shape chosen on validation ([key][RESIDUAL_ENTRY], which may
+    name another setting's with `same_as`; none: ResidualSettings' defaults)."""
     table = json.loads(path.read_text()) if path.exists() else {}
-    shape = dict(table.get(key, {}).get(RESIDUAL_ENTRY, {}).get("params", {}))
+    shape = (
+        dict(_resolve(table, key, RESIDUAL_ENTRY)["params"])
+        if RESIDUAL_ENTRY in table.get(key, {})
+        else {}
+    )
     return {**shape, **adaptive_gains(key, path).as_dict()}
+
+
+def residual_source(key: str, path: Path = HYPERPARAMETERS) -> str:
+    """Where residual_settings(key)'s shape comes from, in words, for the tables."""
+    table = json.loads(path.read_text()) if path.exists() else {}
+    entry = table.get(key, {}).get(RESIDUAL_ENTRY)
+    if entry is None:
+        return "train.residual.ResidualSettings' defaults (not chosen on validation)"
+    if "same_as" in entry:
+        return f"chosen on ({entry['same_as'][0]})'s validation episodes, not on this setting"
+    return "chosen on this setting's validation episodes"
