@@ -198,10 +198,12 @@ def setting_section(
         "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     scores: dict[str, np.ndarray] = {}
+    found: dict[str, dict[str, Any]] = {}  # each learner's figures, for the verdicts
     for name, label, runs, n in rows:
         episodes = [r["episodes"] for r in runs]
         c = compare(episodes, law["episodes"], ref["episodes"], reps)
         scores[name] = c["scores"]
+        found[name] = {"short": c, "summary": summarize(episodes)}
         s = summarize(episodes)
         learner = name in results
         lines.append(
@@ -228,6 +230,7 @@ def setting_section(
         long = [r["long_episodes"] for r in runs]
         c = compare(long, law["long_episodes"], ref["long_episodes"], reps)
         sl = summarize(long)
+        found[name].update(long=c, long_summary=sl)
         lines.append(
             f"| {label} | {s['steady_state_velocity_error']:.4f} | {s['settled_fraction']:.0%} "
             f"| {_num(s['velocity_settling_time'])} | {_num(s['final_mass_error'], 4)} | "
@@ -253,8 +256,32 @@ def setting_section(
                 f"| {LEARNERS[name]} | " + " | ".join(_num(v) for v in d)
                 + f" | {heads[worst]} ({d[worst]:.2f}) |"
             )  # fmt: skip
-    lines += ["", f"![learning curves]({curve_png})", ""]
+    lines += ["", *verdicts(found, results, h), "", f"![learning curves]({curve_png})", ""]
     return "\n".join(lines), scores
+
+
+def verdicts(found: dict[str, dict[str, Any]], results: dict, h: float) -> list[str]:
+    """Where each learner stands against the tuned law, read off the tables: the worst
+    seed's success, seeds above the law at both horizons, the paired intervals, and its
+    steady-state error and settled share against the law's."""
+    law = found[LAW]["summary"]
+    lines = ["Read off the tables above:", ""]
+    for name in results:
+        f = found[name]
+        s, c, cl = f["summary"], f["short"], f["long"]
+        n = len(c["scores"])
+        beats = c["paired"][1] > 0 and cl["paired"][1] > 0
+        ratio = s["steady_state_velocity_error"] / max(law["steady_state_velocity_error"], 1e-12)
+        lines.append(
+            f"- {LEARNERS[name]}: worst seed's success {s['worst_success']:.0%}; above the tuned "
+            f"law on {c['seeds_above']}/{n} seeds at {h:g} s and {cl['seeds_above']}/{n} at "
+            f"{LONG_HORIZON * h:g} s; paired 95 % CI "
+            + ("above 0 at both horizons" if beats else "not above 0 at both horizons")
+            + f" ({_ci(c['paired'], 3)} and {_ci(cl['paired'], 3)}); steady-state error "
+            f"{ratio:.2g}x the tuned law's, settled {s['settled_fraction']:.0%} (the law "
+            f"{law['settled_fraction']:.0%})."
+        )
+    return lines
 
 
 def _overrides_text(overrides: dict) -> str:

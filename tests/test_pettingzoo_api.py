@@ -300,3 +300,17 @@ def test_render_none_mode_returns_none():
 def test_bad_render_mode_rejected():
     with pytest.raises(ValueError, match="render_mode"):
         calt_env.parallel_env("paper-5.1", render_mode="ansi")
+
+
+@pytest.mark.parametrize("n_agents", [2, 4, 7])
+def test_state_width_is_the_documented_one(n_agents):
+    """env.state() and batch_state are 10 + 17 N wide (payload position and velocity, v_d, t;
+    per agent q (8), end-effector position, velocity and contact force), as batch_state's
+    docstring says."""
+    from calt_env.envs.parallel import batch_state
+
+    assert "(B, 10 + 17 N)" in batch_state.__doc__
+    env = calt_env.parallel_env("ring", n_agents=n_agents)
+    env.reset(seed=0)
+    assert env.state().shape == (10 + 17 * n_agents,)
+    assert env.state_space.shape == (10 + 17 * n_agents,)

@@ -217,7 +217,7 @@ class TransportParallelEnv(ParallelEnv):
 
 
 def batch_state(sim) -> np.ndarray:
-    """The global state of every environment of a TransportSim, (B, 13 + 17 N) float32: what
+    """The global state of every environment of a TransportSim, (B, 10 + 17 N) float32: what
     ParallelEnv.state() returns for one (payload position and velocity, v_d, t, then every
     agent's q, end-effector position, velocity and contact force), saturated at +-OBS_LIMIT
     like the observation, a non-finite entry reading 0."""
