@@ -227,11 +227,13 @@ def check_sampled_loop(
     the continuous one decays. AdaptiveController.reset calls it.
 
     The plant is `plant`, else spec.config if the spec has one; without either (a TaskSpec
-    holds no stiffness) or with the stiffening spring nothing is checked and None returned.
+    holds no stiffness), with the stiffening spring, or for a spec of fewer agents than the
+    plant's (a controller of some agents only, beside others it cannot model) nothing is
+    checked and None returned.
     Returns the LoopGrowth checked. stacklevel: as warnings.warn's (3 names reset's caller).
     """
     config = plant if plant is not None else getattr(spec, "config", None)
-    if config is None or config.contact_model != "linear":
+    if config is None or config.contact_model != "linear" or config.n_agents != spec.n_agents:
         return None
     growth = loop_growth(config, gain, gamma, sign=sign)
     if growth.only_sampled_grows:

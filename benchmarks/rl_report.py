@@ -112,7 +112,8 @@ def _nanmean(values: np.ndarray) -> float:
 
 
 def summarize(runs: list[dict[str, list]]) -> dict[str, float]:
-    """Means over the pooled episodes of runs (settling time over the settled ones)."""
+    """Means over the pooled episodes of runs (steady-state figures over the episodes that
+    were not terminated, settling time over the settled ones)."""
     pooled = {k: np.concatenate([_values(r, k) for r in runs]) for k in runs[0]}
     out = {k: _nanmean(v) for k, v in pooled.items()}
     out["settled_fraction"] = float(np.isfinite(pooled["velocity_settling_time"]).mean())
@@ -121,18 +122,25 @@ def summarize(runs: list[dict[str, list]]) -> dict[str, float]:
 
 
 def compare(runs: list[dict[str, list]], law: dict, ref: dict, reps: int) -> dict[str, Any]:
-    """Scores of each run (runs,), their IQM with rliable's CI, and the paired comparison
-    with the tuned law in score units (mean, CI) and the share of episodes won."""
-    from train.stats import iqm_with_ci, normalized_score, paired_difference_ci
+    """Each run's score (runs,) and their IQM with rliable's CI; the paired comparison with
+    the tuned law: the mean per-episode return difference with its two-level CI, in return
+    units and in score units (over the span R_ref - R_law, taken as fixed), the share of
+    (seed, episode) pairs won and the seeds whose mean difference is above 0. Where the
+    reference does not beat the law (span <= 0) scores are NaN: the scale means nothing."""
+    from train.stats import iqm_with_ci, paired_difference_ci
 
     law_r, ref_r = _values(law, "return"), _values(ref, "return")
     returns = np.stack([_values(r, "return") for r in runs])  # (runs, episodes)
-    span = ref_r.mean() - law_r.mean()
-    scores = normalized_score(returns.mean(axis=1), law_r.mean(), ref_r.mean())
-    out: dict[str, Any] = {"scores": scores, "iqm": iqm_with_ci({"x": scores[:, None]}, reps)["x"]}
+    span = float(ref_r.mean() - law_r.mean())
     diff = returns - law_r[None]
-    mean, low, high = paired_difference_ci(diff, reps=reps)
-    out["paired"] = (mean / span, low / span, high / span)
+    out: dict[str, Any] = {"span": span, "returns": paired_difference_ci(diff, reps=reps)}
+    if span > 0.0:
+        out["scores"] = (returns.mean(axis=1) - law_r.mean()) / span
+        out["iqm"] = iqm_with_ci({"x": out["scores"][:, None]}, reps)["x"]
+        out["paired"] = tuple(v / span for v in out["returns"])
+    else:
+        out["scores"] = np.full(len(runs), np.nan)
+        out["iqm"] = out["paired"] = (np.nan, np.nan, np.nan)
     out["won"] = float((diff > 0).mean())
     out["seeds_above"] = int((diff.mean(axis=1) > 0).sum())
     return out
@@ -144,18 +152,32 @@ def mass_bins(setting: Setting) -> np.ndarray | None:
     return None if low is None else np.linspace(low, high, MASS_BINS + 1)
 
 
-def bin_differences(runs: list[dict], law: dict, edges: np.ndarray) -> np.ndarray:
-    """Mean paired return difference with the tuned law per mass bin (MASS_BINS,), pooled
-    over seeds."""
+def bin_comparisons(
+    runs: list[dict], law: dict, ref: dict, edges: np.ndarray, reps: int
+) -> list[tuple[float, float, float]]:
+    """The paired difference with the tuned law per mass bin, in score units of the whole
+    setting's span, with its two-level CI (bins without an episode: NaN)."""
+    from train.stats import paired_difference_ci
+
     mass = np.array(law["payload_mass"])
     which = np.clip(np.searchsorted(edges, mass, side="right") - 1, 0, len(edges) - 2)
-    diff = np.stack([_values(r, "return") for r in runs]) - _values(law, "return")[None]
-    return np.array([diff[:, which == k].mean() if np.any(which == k) else np.nan
-                     for k in range(len(edges) - 1)])  # fmt: skip
+    law_r = _values(law, "return")
+    span = float(_values(ref, "return").mean() - law_r.mean())
+    diff = np.stack([_values(r, "return") for r in runs]) - law_r[None]
+    out = []
+    for k in range(len(edges) - 1):
+        inside = which == k
+        if not inside.any() or span <= 0.0:
+            out.append((np.nan, np.nan, np.nan))
+            continue
+        out.append(tuple(v / span for v in paired_difference_ci(diff[:, inside], reps=reps)))
+    return out
 
 
 def _ci(values: tuple[float, float, float], digits: int = 2) -> str:
     point, low, high = values
+    if not math.isfinite(point):
+        return "-"
     return f"{point:.{digits}f} [{low:.{digits}f}, {high:.{digits}f}]"
 
 
@@ -190,12 +212,16 @@ def setting_section(
         + "."
         + (f" Residual's gate: {residual_source(setting.key)}." if "residual" in results else ""),
         "",
+        "Score span (the tuned true-mass law's mean test return above the tuned adaptive law's, "
+        f"what a score of 1 is worth): {_span(law, ref, 'episodes')} at {h:g} s, "
+        f"{_span(law, ref, 'long_episodes')} at {LONG_HORIZON * h:g} s.",
+        "",
         f"At the training horizon ({h:g} s):",
         "",
-        "| policy | runs | score IQM [95 % CI] | paired vs tuned law [95 % CI] | episodes won "
-        "| seeds above | return | first 1 s | cost rate after settling (1/s) | success "
-        "(worst run) |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+        "| policy | runs | score IQM [95 % CI] | paired vs tuned law, score [95 % CI] | "
+        "paired, return [95 % CI] | episodes won | seeds above | return | first 1 s | "
+        "cost rate after settling (1/s) | success (worst run) |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     scores: dict[str, np.ndarray] = {}
     found: dict[str, dict[str, Any]] = {}  # each learner's figures, for the verdicts
@@ -208,8 +234,8 @@ def setting_section(
         learner = name in results
         lines.append(
             f"| {label} | {n} | {_ci(c['iqm'])} | "
-            + (f"{_ci(c['paired'], 3)} | {c['won']:.0%} | {c['seeds_above']}/{n}" if learner
-               else "- | - | -")
+            + (f"{_ci(c['paired'], 3)} | {_ci(c['returns'])} | {c['won']:.0%} | "
+               f"{c['seeds_above']}/{n}" if learner else "- | - | - | -")
             + f" | {s['return']:.2f} | {s['first_second_return']:.2f} | "
             f"{_num(s['steady_state_cost_rate'], 3)} | {s['success']:.0%}"
             + (f" ({s['worst_success']:.0%})" if learner else "")
@@ -243,45 +269,70 @@ def setting_section(
         heads = [f"{lo:.2f}-{hi:.2f} kg" for lo, hi in zip(edges[:-1], edges[1:], strict=True)]
         lines += [
             "",
-            "Mean return difference with the tuned adaptive law per payload-mass bin (test "
-            "episodes, pooled over seeds; above 0: the learner does better):",
+            "Paired difference with the tuned adaptive law per payload-mass bin, in score units "
+            "of the whole setting's span, with its two-level 95 % CI (about "
+            f"{len(law['episodes']['return']) // MASS_BINS} test episodes per bin; above 0: the "
+            "learner does better):",
             "",
-            "| policy | " + " | ".join(heads) + " | worst bin |",
-            "| --- | " + " | ".join("---" for _ in heads) + " | --- |",
+            "| policy | horizon | " + " | ".join(heads) + " | worst bin |",
+            "| --- | --- | " + " | ".join("---" for _ in heads) + " | --- |",
         ]
         for name, runs in results.items():
-            d = bin_differences([r["episodes"] for r in runs], law["episodes"], edges)
-            worst = int(np.nanargmin(d))
-            lines.append(
-                f"| {LEARNERS[name]} | " + " | ".join(_num(v) for v in d)
-                + f" | {heads[worst]} ({d[worst]:.2f}) |"
-            )  # fmt: skip
+            for key, length in (("episodes", h), ("long_episodes", LONG_HORIZON * h)):
+                bins = bin_comparisons([r[key] for r in runs], law[key], ref[key], edges, reps)
+                points = [b[0] for b in bins]
+                worst = (
+                    f"{heads[int(np.nanargmin(points))]} ({np.nanmin(points):.3f})"
+                    if np.isfinite(points).any()
+                    else "-"
+                )
+                lines.append(
+                    f"| {LEARNERS[name]} | {length:g} s | "
+                    + " | ".join(_ci(b, 3) for b in bins)
+                    + f" | {worst} |"
+                )
     lines += ["", *verdicts(found, results, h), "", f"![learning curves]({curve_png})", ""]
     return "\n".join(lines), scores
 
 
 def verdicts(found: dict[str, dict[str, Any]], results: dict, h: float) -> list[str]:
-    """Where each learner stands against the tuned law, read off the tables: the worst
-    seed's success, seeds above the law at both horizons, the paired intervals, and its
-    steady-state error and settled share against the law's."""
+    """Each learner against the issue's bar, read off the tables: every learner's worst seed
+    succeeds on >= 95 % of the episodes; a learner that beats the tuned law does so on every
+    seed and with its paired CI above 0 at both horizons, with a steady-state error at most
+    2x the law's and >= 95 % of its episodes settled."""
     law = found[LAW]["summary"]
-    lines = ["Read off the tables above:", ""]
+
+    def mark(ok: bool) -> str:
+        return "meets" if ok else "misses"
+
+    lines = [
+        "Against the bar (worst seed's success >= 95 %; beating the tuned law: above it on every "
+        "seed and paired CI above 0 at both horizons, steady-state error <= 2x the law's, "
+        ">= 95 % settled):",
+        "",
+    ]
     for name in results:
         f = found[name]
         s, c, cl = f["summary"], f["short"], f["long"]
         n = len(c["scores"])
-        beats = c["paired"][1] > 0 and cl["paired"][1] > 0
-        ratio = s["steady_state_velocity_error"] / max(law["steady_state_velocity_error"], 1e-12)
+        every = c["seeds_above"] == n and cl["seeds_above"] == n
+        above = c["returns"][1] > 0 and cl["returns"][1] > 0
+        error, law_error = s["steady_state_velocity_error"], law["steady_state_velocity_error"]
         lines.append(
-            f"- {LEARNERS[name]}: worst seed's success {s['worst_success']:.0%}; above the tuned "
-            f"law on {c['seeds_above']}/{n} seeds at {h:g} s and {cl['seeds_above']}/{n} at "
-            f"{LONG_HORIZON * h:g} s; paired 95 % CI "
-            + ("above 0 at both horizons" if beats else "not above 0 at both horizons")
-            + f" ({_ci(c['paired'], 3)} and {_ci(cl['paired'], 3)}); steady-state error "
-            f"{ratio:.2g}x the tuned law's, settled {s['settled_fraction']:.0%} (the law "
-            f"{law['settled_fraction']:.0%})."
+            f"- {LEARNERS[name]}: success {mark(s['worst_success'] >= 0.95)} (worst seed "
+            f"{s['worst_success']:.0%}); every seed above the law {mark(every)} "
+            f"({c['seeds_above']}/{n} at {h:g} s, {cl['seeds_above']}/{n} at "
+            f"{LONG_HORIZON * h:g} s); paired CI above 0 {mark(above)} ({_ci(c['returns'])} and "
+            f"{_ci(cl['returns'])} in return); steady-state error {mark(error <= 2 * law_error)} "
+            f"({error:.2g} m/s against the law's {law_error:.2g}); settled "
+            f"{mark(s['settled_fraction'] >= 0.95)} ({s['settled_fraction']:.0%})."
         )
     return lines
+
+
+def _span(law: dict, ref: dict, key: str) -> str:
+    span = float(np.mean(_values(ref[key], "return")) - np.mean(_values(law[key], "return")))
+    return f"{span:.3g} per agent and episode" if span > 0 else f"{span:.3g} (no scale: scores -)"
 
 
 def _overrides_text(overrides: dict) -> str:
@@ -322,8 +373,10 @@ def plot_curves(setting: Setting, results: dict[str, list[dict]], scale: tuple[f
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    from train.stats import iqm_curve_with_ci, normalized_score
+    from train.stats import iqm_curve_with_ci
 
+    if not scale[1] > scale[0]:
+        return  # the true-mass law does not beat the tuned law on validation: no scale
     fig = Figure(figsize=(6.4, 4.0), dpi=100, layout="constrained")
     FigureCanvasAgg(fig)
     ax = fig.add_subplot()
@@ -331,14 +384,14 @@ def plot_curves(setting: Setting, results: dict[str, list[dict]], scale: tuple[f
         curves = [_read_curve(Path(r["job"]["run_dir"]) / "eval.csv") for r in runs]
         grid = np.unique(np.concatenate([c[0] for c in curves]))
         values = np.stack([np.interp(grid, steps, ret) for steps, ret in curves])
-        mid, low, high = iqm_curve_with_ci(normalized_score(values, *scale), reps=reps)
+        mid, low, high = iqm_curve_with_ci((values - scale[0]) / (scale[1] - scale[0]), reps=reps)
         (line,) = ax.plot(grid, mid, label=f"{LEARNERS[learner]} ({len(runs)} seeds)")
         ax.fill_between(grid, low, high, color=line.get_color(), alpha=0.25)
     ax.axhline(0.0, color="tab:red", ls=":", lw=1.5, label="adaptive law, tuned (0)")
     ax.axhline(1.0, color="k", ls="--", lw=1, label="true-mass law, tuned gain (1)")
     ax.set_xlabel("agent-steps")
     ax.set_ylabel("validation score (IQM, 95 % CI)")
-    ax.set_ylim(-3.0, 1.5)
+    ax.set_ylim(max(ax.get_ylim()[0], -10.0), max(1.5, ax.get_ylim()[1]))
     ax.set_title(f"({setting.key}) {setting.title}")
     ax.legend(fontsize=7)
     fig.savefig(path)

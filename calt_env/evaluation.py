@@ -172,8 +172,9 @@ def metrics(
     """Per-environment metrics (B,), over the samples where the episode was running.
 
     payload_velocity_rmse, agent_velocity_rmse (m/s): RMS of |x' - v_d|;
-    steady_state_velocity_error (m/s): mean |x_c' - v_d| over the live samples of the last
-    quarter of the horizon (NaN for an episode that ended before it);
+    steady_state_velocity_error (m/s): mean |x_c' - v_d| over the last quarter of the horizon
+    (NaN for a terminated episode: it has no steady state, and its last steps carry the
+    termination's lump cost);
     squeeze_force_rmse (N): RMS of |f_i,xy - f_i,xy^d|; weight_error (N): |sum_i f_iz - M_c g|
     at the last live sample; velocity_settling_time (s): the first time after which
     |x_c' - v_d| stays within max(velocity_band |v_d|, velocity_floor) (default 5 % and
@@ -182,8 +183,8 @@ def metrics(
     success: 1 if the episode was not terminated; return: sum over time of the agents' mean
     reward; first_second_return: the same over the samples of 0 < t <= TRANSIENT_TIME (1 s);
     steady_state_cost_rate (1/s): minus the mean reward per second over the last quarter of the
-    horizon (NaN for an episode that ended before it), the cost a policy keeps paying once it
-    has settled.
+    horizon (NaN for a terminated episode), the cost a policy keeps paying once it has
+    settled.
     """
     r = record
     live = r.alive  # (T, B)
@@ -194,6 +195,8 @@ def metrics(
     last = np.maximum(count - 1, 0)
     cols = np.arange(live.shape[1])
     weight = r.payload_mass * r.gravity
+    success = np.array([reason in (None, "max_steps") for reason in r.termination_reason])
+    dt = r.time[1] - r.time[0] if r.time.size > 1 else 1.0
     out = {
         "payload_velocity_rmse": _rms(v_err, live),
         "agent_velocity_rmse": _rms(a_err, live[..., None]),
@@ -205,16 +208,15 @@ def metrics(
             np.maximum(velocity_band * np.linalg.norm(r.desired_velocity, axis=-1), velocity_floor),
             live,
         ),
-        "steady_state_velocity_error": _tail_mean(r.time, v_err, live),
-        "success": np.array(
-            [reason in (None, "max_steps") for reason in r.termination_reason], dtype=float
-        ),
+        "steady_state_velocity_error": np.where(success, _tail_mean(r.time, v_err, live), np.nan),
+        "success": success.astype(float),
         "return": np.where(live, r.reward.mean(axis=-1), 0.0).sum(axis=0),
         "first_second_return": np.where(
             live & (r.time <= TRANSIENT_TIME + 1e-9)[:, None], r.reward.mean(axis=-1), 0.0
         ).sum(axis=0),
-        "steady_state_cost_rate": -_tail_mean(r.time, r.reward.mean(axis=-1), live)
-        / (r.time[1] - r.time[0] if r.time.size > 1 else 1.0),
+        "steady_state_cost_rate": np.where(
+            success, -_tail_mean(r.time, r.reward.mean(axis=-1), live) / dt, np.nan
+        ),
     }
     if r.mass_estimates is not None:
         m_err = np.abs(r.mass_estimates.sum(axis=-1) - r.payload_mass)  # (T, B)

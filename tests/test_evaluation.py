@@ -394,3 +394,14 @@ def test_transient_and_steady_state_cost():
     # env 0: t >= 1.5 holds samples 1.6, 1.8, 2.0, each -2: 2 / 0.2 s = 10 per second
     assert m["steady_state_cost_rate"][0] == pytest.approx(10.0)
     assert math.isnan(m["steady_state_cost_rate"][1])
+    # an episode terminated inside the last quarter has no steady state either (its last
+    # steps would carry the termination's lump cost)
+    rec.alive[:, 1] = True
+    rec.alive[10:, 1] = False
+    rec.reward[1:10, 1] = -0.5
+    rec.reward[9, 1] = -500.0  # the lump
+    late = metrics(rec, **PAPER_BAND)
+    assert math.isnan(late["steady_state_cost_rate"][1])
+    assert math.isnan(late["steady_state_velocity_error"][1])
+    rec.termination_reason = [None, "max_steps"]  # the same samples, reaching the horizon
+    assert metrics(rec, **PAPER_BAND)["steady_state_cost_rate"][1] > 100.0

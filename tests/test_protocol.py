@@ -274,5 +274,15 @@ def test_paired_difference_ci_resamples_seeds_and_episodes():
     assert high - low > 1.0  # the seed level alone spreads it
     shifted = noisy + 1.0
     assert stats.paired_difference_ci(shifted, reps=2000)[1] > 0.5
+    # shared episode effects (the episodes are the same for every seed): the interval must
+    # reflect the spread over episodes, 3.92 sd / sqrt(100) = 0.39 wide; resampling seeds
+    # only gives about 0.02, episodes drawn anew per seed about 0.16
+    episodes = rng.normal(0.0, 1.0, 100)
+    shared = episodes[None] + 0.1 * rng.normal(0.0, 1.0, (5, 100))
+    _, low, high = stats.paired_difference_ci(shared, reps=4000)
+    assert 0.3 < high - low < 0.5, high - low
+    one_seed = rng.normal(0.0, 1.0, (1, 100))  # the episode level alone
+    _, low, high = stats.paired_difference_ci(one_seed, reps=4000)
+    assert 0.3 < high - low < 0.5, high - low
     with pytest.raises(ValueError, match="finite"):
         stats.paired_difference_ci(np.array([[0.0, np.nan]]))

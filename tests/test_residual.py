@@ -109,12 +109,22 @@ def test_training_wrapper_composes_what_the_policy_does():
     assert obs.shape == (6, venv.venv.task_spec.obs_dim + 2)
     rng = np.random.default_rng(0)
     residuals = rng.uniform(-1, 1, (70, 6, 3)).astype(np.float32)
-    rewards = []
+    rewards, ends = [], 0
+    dim = venv.venv.task_spec.obs_dim
     for r in residuals:
+        estimates = venv.law.mass_estimates.copy()  # after the last step's law update
         obs, reward, dones, infos = venv.step(r)
         rewards.append(reward)
         for k in np.flatnonzero(dones):
-            assert infos[k]["terminal_observation"].shape == obs.shape[1:]
+            ends += 1
+            terminal = infos[k]["terminal_observation"]
+            assert terminal.shape == obs.shape[1:]
+            # the terminal observation carries the estimate the episode ended with ...
+            assert terminal[dim] == pytest.approx(estimates.reshape(-1)[k], rel=1e-6)
+            # ... and the next episode starts from Mhat(0) with its clock restarted
+            assert obs[k, dim] == pytest.approx(settings.initial_estimate, rel=1e-6)
+            assert venv.law.steps[k // 2] == 1.0
+    assert ends == 12  # every env ended twice (30-step episodes) in 70 steps
 
     class Replay:
         def __init__(self) -> None:

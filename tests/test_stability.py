@@ -34,17 +34,11 @@ ROOT = Path(__file__).resolve().parents[1]
 STIFF = {"action_mode": "force", "stiffness": 2.5e5}  # the authors' spring, force level
 
 
-@dataclasses.dataclass(frozen=True)
-class SpecWithPlant(TaskSpec):
-    """A TaskSpec that carries its config, as the check in AdaptiveController.reset reads."""
-
-    config: TransportConfig | None = None
-
-
-def spec_with_plant(config: TransportConfig) -> SpecWithPlant:
+def spec_with_plant(config: TransportConfig) -> TaskSpec:
+    """The env's TaskSpec, which carries its config (TaskSpec.config) for the check."""
     spec = TaskSpec.from_config(config)
-    fields = {f.name: getattr(spec, f.name) for f in dataclasses.fields(spec)}
-    return SpecWithPlant(**fields, config=config)
+    assert spec.config is config
+    return spec
 
 
 def bounce_rate(signal: np.ndarray, dt: float, rel: float = 1e-5) -> float:
@@ -223,8 +217,10 @@ def test_no_warning_at_the_benchmark_settings(scenario, overrides):
 
 
 def test_no_check_without_the_plant():
-    """A bare TaskSpec holds no stiffness: reset cannot check it, and says nothing."""
-    spec = TaskSpec.from_config(scenarios.make("paper-5.1", **STIFF))
+    """A TaskSpec without its config holds no stiffness: reset cannot check it, and says
+    nothing."""
+    spec = dataclasses.replace(TaskSpec.from_config(scenarios.make("paper-5.1", **STIFF)),
+                               config=None)  # fmt: skip
     with warnings.catch_warnings():
         warnings.simplefilter("error", SampledLoopUnstableWarning)
         AdaptiveController().reset(spec, n_envs=1)
@@ -273,3 +269,17 @@ def test_the_figures_in_docs_are_the_report():
     for figure in quoted:
         digits = len(figure.split(".")[1])
         assert any(round(x, digits) == float(figure) for x in printed), figure
+
+
+def test_a_controller_of_some_agents_only_is_not_checked():
+    """A one-agent view of a two-agent plant (the partner env's am_0 controller) cannot be
+    analysed alone: reset neither warns nor fails."""
+    import calt_env
+    from calt_env.baselines import AdaptiveController
+
+    spec = calt_env.make_vec_env("paper-5.1", n_envs=1, action_mode="force",
+                                 stiffness=2.5e5).task_spec  # fmt: skip
+    one = dataclasses.replace(spec, n_agents=1, squeeze_setpoints=spec.squeeze_setpoints[:1])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        AdaptiveController().reset(one, n_envs=1)

@@ -170,11 +170,20 @@ def hyperparameter_source(key: str, learner: str, path: Path = HYPERPARAMETERS) 
         return "train.ppo.PPOSettings' defaults (untuned)"
     table, name = found
     same_as = table[key][name].get("same_as")
+    target = _resolve(table, key, name)  # a broken link is named here too
+    horizon = target.get("horizon_s")
+    when = ""
+    if horizon is not None:
+        from calt_env import scenarios
+
+        other = SETTINGS[same_as[0] if same_as else key]
+        config = scenarios.make(other.scenario, **other.overrides)
+        if abs(config.max_steps * config.dt - horizon) > 1e-9:
+            when = f" (at a {horizon:g} s horizon, before that setting's horizon changed)"
     if same_as is None:
-        return f"tuned on this setting for {LEARNERS[name]}"
-    _resolve(table, key, name)  # a broken link is named here too
+        return f"tuned on this setting for {LEARNERS[name]}{when}"
     other_key, other_learner = same_as
-    return f"tuned on ({other_key}) for {LEARNERS[other_learner]}, not on this setting"
+    return f"tuned on ({other_key}) for {LEARNERS[other_learner]}{when}, not on this setting"
 
 
 ADAPTIVE_ENTRY = "adaptive_law"  # hyperparameters.json [setting][...]: the tuned law's gains

@@ -13,9 +13,16 @@ where the gate g_i in [0, 1] is, by construction, zero at the law's equilibrium:
   * "force": g_i = min(1, |fhat_i^d - f_i| / force_scale), the law's own force error
     (fhat_i^d = (f_ix^d, f_iy^d, Mhat_i g), eq. (15)). At the law's equilibrium the agent
     moves at v_d, so its command v_d + K (fhat_i^d - f_i) says f_i = fhat_i^d: g_i = 0 there,
-    and the residual cannot move that equilibrium.
-  * "time": g_i = exp(-t / time_constant): the residual shapes the transient only; from a
-    few time constants on the closed loop is the law's.
+    so the law's equilibrium stays one. It is not the only one: the gate grows linearly in
+    the force error, with slope bound / force_scale (0.3 per N by default) above the law's
+    own K / action_scale (0.1 per N on (b)), so a residual opposing the law's force feedback
+    can cancel it and hold f_i != fhat_i^d (seen in a review: squeeze errors of 0.2-0.6 N
+    kept to 8 s). A gate that cannot, quadratic in the error or with bound / force_scale
+    below K / action_scale, is the next step; the benchmark uses the time gate.
+  * "time": g_i = exp(-t / time_constant): the residual shapes the transient only; after a
+    few time constants (about 1 s at 0.25 s) the closed loop is the law's, whatever the
+    residual. It cannot act on a transient that comes later (the 5.2 turn starts at 2 s),
+    and exp(-t / tau) tells the policy the time, which the other learners do not observe.
 
 The law itself is never changed: its estimate integrates its own (13) on the observation
 whatever the residual does, so a residual can bias the transient the estimate sees but not
