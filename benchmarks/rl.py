@@ -62,6 +62,8 @@ QUICK = dict(
 FULL = dict(reps=5_000, tune_episodes=32, tune_grid=None)
 # The relative cost of each learner's agent-step, by which the longest jobs start first.
 STEP_COST = {"recurrent": 3.0, "residual": 1.2}
+# The libraries whose version a reused run must share with this install: they train it.
+TRAINED_BY = ("torch", "stable-baselines3", "sb3-contrib", "numba", "numpy")
 LONG_HORIZON = 2.0  # the second evaluation's horizon, in training horizons
 
 
@@ -156,10 +158,11 @@ def score_policy(
 def reusable(stored: dict, job: Job, setting: Setting) -> bool:
     """True when a stored result was trained as `job` asks (the same setting, learner, seed,
     budget, hyperparameters, residual and curve evaluations; the test episodes do not matter,
-    a reused run is scored again) on an env with HEAD's fingerprint and by HEAD's training
-    code (train/provenance.py): only then may it stand for a run trained now."""
+    a reused run is scored again) on an env with HEAD's fingerprint, by HEAD's training code
+    and with the installed versions of the libraries that train (TRAINED_BY)
+    (train/provenance.py): only then may it stand for a run trained now."""
     from train.ppo import env_overrides
-    from train.provenance import env_fingerprint, training_code_hash
+    from train.provenance import env_fingerprint, training_code_hash, versions
 
     ignore = ("reuse", "run_dir", "test_episodes")
 
@@ -174,6 +177,10 @@ def reusable(stored: dict, job: Job, setting: Setting) -> bool:
     if key(stored.get("job", {})) != key(asdict(job)) or run.get("scenario") != setting.scenario:
         return False
     if as_json(run.get("overrides")) != as_json(setting.overrides):
+        return False
+    installed = versions()
+    stored_versions = origin.get("versions", {})
+    if any(stored_versions.get(name) != installed[name] for name in TRAINED_BY):
         return False
     env_kw = env_overrides(setting.overrides, MEMORY_OF[job.learner])
     return (

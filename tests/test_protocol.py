@@ -193,6 +193,7 @@ def test_reuse_takes_only_a_run_of_heads_env_and_training_code():
     origin = {
         "env_fingerprint": provenance.env_fingerprint(setting.scenario, env_kw),
         "training_code": provenance.training_code_hash(),
+        "versions": provenance.versions(),
     }
     run = {"scenario": setting.scenario, "overrides": dict(setting.overrides),
            "provenance": origin}  # fmt: skip
@@ -209,6 +210,9 @@ def test_reuse_takes_only_a_run_of_heads_env_and_training_code():
     stale = json.loads(json.dumps(stored))
     stale["run"]["provenance"]["training_code"] = "0" * 16
     assert not rl.reusable(stale, job, setting)
+    stale = json.loads(json.dumps(stored))
+    stale["run"]["provenance"]["versions"]["stable-baselines3"] = "0.0.1"
+    assert not rl.reusable(stale, job, setting)
     assert not rl.reusable({"job": stored["job"]}, job, setting)  # no run.json
 
 
@@ -221,6 +225,10 @@ def test_fingerprints_see_behaviour_not_formatting(tmp_path, monkeypatch):
     fp = provenance.env_fingerprint(s.scenario, s.overrides)
     assert provenance.env_fingerprint(s.scenario, dict(s.overrides)) == fp
     assert provenance.env_fingerprint(s.scenario, {**s.overrides, "w_action": 0.02}) != fp
+    # Defaults no 60-step rollout reaches: the horizon and the cost cap (the termination lump).
+    assert provenance.env_fingerprint(s.scenario, {**s.overrides, "max_steps": 401}) != fp
+    capped = {**s.overrides, "max_step_cost": 12.0}
+    assert provenance.env_fingerprint(s.scenario, capped) != fp
     code = tmp_path / "m.py"
     code.write_text('def f(x):\n    """Doc."""\n    return x + 1  # one\n')
     monkeypatch.setattr(provenance, "ROOT", tmp_path)

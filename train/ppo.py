@@ -486,7 +486,7 @@ def ppo_settings_from_args(args: argparse.Namespace, base: dict[str, Any]) -> PP
 
 def main(argv: list[str] | None = None) -> None:
     from calt_env.cli import CliParser
-    from train.protocol import LEARNERS, setting, tuned_hyperparameters
+    from train.protocol import LEARNERS, residual_settings, setting, tuned_hyperparameters
 
     # CliParser: one-line errors; the help strings state their own defaults.
     parser = CliParser(
@@ -521,23 +521,35 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument(
         "--eval-episodes", type=int, default=32, help="validation episodes per evaluation"
     )
+    parser.add_argument(
+        "--residual",
+        action="store_true",
+        help="learn a gated residual on the adaptive law (train/residual.py), with --memory "
+        "none: the setting's tuned law and residual shape, else ResidualSettings' defaults",
+    )
     parser.add_argument("--checkpoint-freq", type=int, default=100_000, help="agent-steps")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     add_ppo_arguments(parser)
     args = parser.parse_args(argv)
+    learner = "residual" if args.residual else args.memory
     try:
+        if args.residual and args.memory != "none":
+            raise ValueError(f"--residual: needs --memory none, got {args.memory!r}")
         overrides = parse_overrides(args.overrides)
         base: dict[str, Any] = {}
+        residual = {} if args.residual else None
         scenario = args.scenario
         if args.setting is not None:
             chosen = setting(args.setting)
             scenario, overrides = chosen.scenario, {**chosen.overrides, **overrides}
-            base = tuned_hyperparameters(args.setting, args.memory)
+            base = tuned_hyperparameters(args.setting, learner)
+            if args.residual:
+                residual = residual_settings(args.setting)
         hp = ppo_settings_from_args(args, base)
         check_run_inputs(scenario, args.memory, overrides)
     except ValueError as exc:
         parser.error(str(exc))
-    print(f"train.ppo: {scenario} {overrides} {LEARNERS[args.memory]}", flush=True)
+    print(f"train.ppo: {scenario} {overrides} {LEARNERS[learner]}", flush=True)
     run = train(
         scenario,
         args.timesteps,
@@ -552,6 +564,7 @@ def main(argv: list[str] | None = None) -> None:
         checkpoint_freq=args.checkpoint_freq,
         progress_bar=not args.no_progress,
         log=lambda line: print(line, flush=True),
+        residual=residual,
     )
     print(json.dumps(run, indent=2, default=_jsonable))
 

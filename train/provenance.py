@@ -1,10 +1,12 @@
 """Where a training run came from: the commit, the library versions, and two fingerprints
 that decide whether a stored run may stand for one trained at HEAD.
 
-* `env_fingerprint(scenario, overrides)`: a hash of the observations and rewards of a few
-  seeded episodes of the env under a fixed open-loop action sequence. Any change of the
-  env's behaviour (physics, reward, observation layout, a setting's definition) changes it;
-  a refactor that changes no number does not.
+* `env_fingerprint(scenario, overrides)`: a hash of the setting's resolved config (every
+  field, defaults included: the horizon, the termination penalty, the cost cap, which no
+  short rollout reaches) and of the observations and rewards of a few seeded episodes of
+  the env under a fixed open-loop action sequence. Any change of the env's behaviour
+  (physics, reward, observation layout, a setting's definition or a default) changes it; a
+  refactor that changes no number does not.
 * `training_code_hash()`: a hash of the training code (TRAINING_CODE) as Python syntax trees
   without docstrings, so comments, formatting and docstrings do not count and a change of
   what the code does does.
@@ -15,7 +17,9 @@ The RL benchmark (benchmarks/rl.py) reuses a stored run only when both equal HEA
 from __future__ import annotations
 
 import ast
+import dataclasses
 import hashlib
+import json
 import subprocess
 from importlib import metadata
 from pathlib import Path
@@ -42,15 +46,18 @@ FINGERPRINT_STEPS = 60
 
 
 def env_fingerprint(scenario: str, overrides: dict[str, Any]) -> str:
-    """sha256 (hex, 16 characters) of FINGERPRINT_ENVS seeded episodes of FINGERPRINT_STEPS
-    steps: observations (rounded to 1e-6) and rewards (to 1e-7) under the actions
-    0.4 sin(0.37 k + phase) (k the step, one phase per agent and component)."""
+    """sha256 (hex, 16 characters) of the resolved TransportConfig's fields (as sorted JSON)
+    and of FINGERPRINT_ENVS seeded episodes of FINGERPRINT_STEPS steps: observations (rounded
+    to 1e-6) and rewards (to 1e-7) under the actions 0.4 sin(0.37 k + phase) (k the step, one
+    phase per agent and component)."""
     from calt_env import scenarios
     from calt_env.batch import TransportBatch
 
     config = scenarios.make(scenario, **overrides)
     batch = TransportBatch(config, n_envs=FINGERPRINT_ENVS)
     digest = hashlib.sha256()
+    fields = json.dumps(dataclasses.asdict(config), sort_keys=True, default=repr)
+    digest.update(fields.encode())
     obs = batch.reset(FINGERPRINT_SEED)
     digest.update(np.round(np.asarray(obs, dtype=float), 6).tobytes())
     phase = np.arange(config.n_agents * 3, dtype=float).reshape(1, config.n_agents, 3)
