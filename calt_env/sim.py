@@ -191,7 +191,7 @@ class TransportSim(KeepsArrays):
         The command (end-effector velocity in m/s, or applied force in N) is held over dt;
         the coupled ODE is integrated with n_substeps RK4 steps, so the contact force seen
         after the step is the force acting on the payload at that instant. The integration
-        is the fused kernel of physics/kernel.py (the numpy derivatives of physics/dynamics.py
+        is the fused kernel of physics/kernel.py (the numpy derivatives of tests/reference.py
         are its reference, tested equal to round-off).
         """
         command = np.ascontiguousarray(command, dtype=float)

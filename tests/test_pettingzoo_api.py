@@ -314,3 +314,35 @@ def test_state_width_is_the_documented_one(n_agents):
     env.reset(seed=0)
     assert env.state().shape == (10 + 17 * n_agents,)
     assert env.state_space.shape == (10 + 17 * n_agents,)
+
+
+def test_docstring_observation_table_is_the_layout():
+    """The Observation table of TransportParallelEnv's docstring lists obs_layout's fields,
+    sizes and order with every optional field on, and each optional row names its flag."""
+    import re
+
+    from calt_env.envs.parallel import TransportParallelEnv
+
+    doc = TransportParallelEnv.__doc__
+    table = doc[doc.index("## Observation") : doc.index("## Action")]
+    rows = [
+        [cell.strip() for cell in line.strip().strip("|").split("|")]
+        for line in table.splitlines()
+        if re.match(r"\s*\| [a-z_]+ ", line) and "field" not in line
+    ]
+    flags = {
+        "observe_configuration": True,
+        "observe_attitude": True,
+        "observe_time": True,
+        "observe_velocity_error_integral": True,
+    }
+    layout = calt_env.parallel_env("paper-5.1", **flags).obs_layout
+    assert [(r[0], int(r[1])) for r in rows] == [(k, s.stop - s.start) for k, s in layout.items()]
+    base = calt_env.parallel_env("paper-5.1").obs_layout
+    for name, _, _, present in rows:
+        if name in base:
+            assert present.startswith("always"), name
+        else:
+            (flag,) = [f for f in flags if present.startswith(f)]
+            alone = calt_env.parallel_env("paper-5.1", **{flag: True}).obs_layout
+            assert name in alone, (name, flag)

@@ -57,9 +57,19 @@ class TransportParallelEnv(ParallelEnv):
     without knowing the payload's mass or the contact stiffness.
 
     ## Observation
-    Per agent, float32, local only: end-effector velocity (3, m/s), contact force on the
-    payload (3, N, with optional sensor noise), v_d(t) (3, m/s), the agent's squeeze setpoint
-    (f_x^d, f_y^d) (2, N); optionally q_i (8) and t (1). `obs_layout` names the slices.
+    Per agent, float32 in [-OBS_LIMIT, OBS_LIMIT], local only, in this order (`obs_layout`
+    names the slices; the optional fields follow in the order listed):
+
+    | field                   | size | unit | present when                     |
+    |-------------------------|------|------|----------------------------------|
+    | velocity                | 3    | m/s  | always (end-effector velocity)   |
+    | contact_force           | 3    | N    | always (optional sensor noise)   |
+    | desired_velocity        | 3    | m/s  | always (v_d(t))                  |
+    | squeeze_setpoint        | 2    | N    | always ((f_x^d, f_y^d))          |
+    | configuration           | 8    | m, rad | observe_configuration (q_i)    |
+    | attitude                | 5    | rad  | observe_attitude (q_i[3:8])      |
+    | time                    | 1    | s    | observe_time                     |
+    | velocity_error_integral | 3    | m    | observe_velocity_error_integral  |
 
     ## Action
     Box(-1, 1, (3,), float32), clipped, scaled by v_max to an end-effector velocity command
@@ -67,8 +77,10 @@ class TransportParallelEnv(ParallelEnv):
 
     ## Rewards
     Per agent: -(w_payload_velocity |x_c' - v_d|^2 + w_agent_velocity |x_i' - v_d|^2 +
-    w_squeeze |f_i,xy - f_i^d|^2 + w_action |a_i|^2), and -termination_penalty (100) at a
-    terminating step, so that ending an episode early never pays.
+    w_squeeze |f_i,xy - f_i^d|^2 + w_action |a_i|^2), clipped to [-max_step_cost, 0]. A
+    terminating step k of max_steps T also costs max_step_cost (T - k + 1) +
+    termination_penalty (10 and 100 by default): at least what the rest of the episode could
+    cost at the reward floor, so that ending an episode early never pays.
 
     ## Episode end
     All agents together. Terminated when a deformation exceeds max_deformation, two
