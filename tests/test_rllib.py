@@ -6,6 +6,7 @@ Runs in the venv with the `rllib` extra (make test-rllib); skipped where Ray is 
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import json
 import os
@@ -378,23 +379,111 @@ def test_train_evaluate_scores_an_rllib_run_beside_the_baselines(runs):
     assert np.isfinite(results["RLlib MAPPO"]["payload_velocity_rmse"])
 
 
+def run_with_address(address: str, out: Path) -> tuple[subprocess.CompletedProcess, float]:
+    """`python -m train.rllib --address ADDRESS` of one iteration; the process and its wall
+    time. A minute at most: a probe that lets a wrong address through to ray.init would wait
+    far longer, and the TimeoutExpired fails the test."""
+    start = time.perf_counter()
+    proc = subprocess.run(
+        [sys.executable, "-m", "train.rllib", "--address", address,
+         "--iterations", "1", "--out", str(out)],
+        cwd=ROOT, capture_output=True, text=True, timeout=60,
+        env={**os.environ, "PYTHONPATH": str(ROOT)},
+    )  # fmt: skip
+    return proc, time.perf_counter() - start
+
+
+def assert_one_line_failure(proc: subprocess.CompletedProcess, elapsed: float, text: str) -> None:
+    """Exit status 2 within 30 s, stderr one line "train.rllib: ..." containing `text`."""
+    assert proc.returncode == 2, proc.stderr
+    assert "Traceback" not in proc.stderr
+    assert proc.stderr.strip().splitlines() == [proc.stderr.strip()]
+    assert proc.stderr.startswith("train.rllib: ") and text in proc.stderr
+    assert elapsed < 30.0
+
+
 def test_unreachable_address_fails_fast_with_a_clear_message(tmp_path):
     with socket.socket() as s:  # a loopback port with nobody listening
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
-    start = time.perf_counter()
-    proc = subprocess.run(
-        [sys.executable, "-m", "train.rllib", "--address", f"127.0.0.1:{port}",
-         "--iterations", "1", "--out", str(tmp_path / "run")],
-        cwd=ROOT, capture_output=True, text=True, timeout=120,
-        env={**os.environ, "PYTHONPATH": str(ROOT)},
-    )  # fmt: skip
-    elapsed = time.perf_counter() - start
-    assert proc.returncode != 0
-    assert f"no Ray cluster answers at 127.0.0.1:{port}" in proc.stderr
-    assert "Traceback" not in proc.stderr
-    assert elapsed < 30.0
+    proc, elapsed = run_with_address(f"127.0.0.1:{port}", tmp_path / "run")
+    assert_one_line_failure(proc, elapsed, f"no Ray cluster answers at 127.0.0.1:{port}")
     assert not (tmp_path / "run").exists()
+
+
+@pytest.fixture
+def http_404_server():
+    """A loopback HTTP/1 server that answers every GET with 404; its port."""
+    import threading
+    from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
+
+    class NotFound(BaseHTTPRequestHandler):
+        def do_GET(self) -> None:
+            self.send_error(404)
+
+        def log_message(self, *args) -> None:  # quiet
+            pass
+
+    server = ThreadingHTTPServer(("127.0.0.1", 0), NotFound)
+    thread = threading.Thread(target=server.serve_forever, daemon=True)
+    thread.start()
+    port = server.server_address[1]
+    with socket.create_connection(("127.0.0.1", port), timeout=5) as conn:  # it is one
+        conn.sendall(b"GET / HTTP/1.1\r\nHost: x\r\nConnection: close\r\n\r\n")
+        assert conn.recv(64).startswith(b"HTTP/1.0 404")
+    yield port
+    server.shutdown()
+    server.server_close()
+
+
+@pytest.fixture
+def silent_listener():
+    """A loopback TCP listener that accepts connections and never sends a byte; its port."""
+    import threading
+
+    listener = socket.socket()
+    listener.bind(("127.0.0.1", 0))
+    listener.listen()
+    held: list[socket.socket] = []
+
+    def accept() -> None:
+        with contextlib.suppress(OSError):  # the listener closed
+            while True:
+                held.append(listener.accept()[0])
+
+    threading.Thread(target=accept, daemon=True).start()
+    yield listener.getsockname()[1]
+    listener.close()
+    for conn in held:
+        conn.close()
+
+
+@pytest.mark.parametrize("server", ["http_404_server", "silent_listener"])
+def test_address_that_is_not_a_ray_cluster_fails_fast(server, request, tmp_path):
+    """A port where something listens that is no Ray head: an HTTP server answering 404 (the
+    TCP-only probe let it through and ray.init then hung for minutes) or a listener that
+    never answers. Exit status 2 in one line, within seconds, before anything is written."""
+    port = request.getfixturevalue(server)
+    proc, elapsed = run_with_address(f"127.0.0.1:{port}", tmp_path / "run")
+    assert_one_line_failure(proc, elapsed, f"127.0.0.1:{port} is not a Ray cluster")
+    assert not (tmp_path / "run").exists()
+    with pytest.raises(rllib.ClusterUnreachableError, match="is not a Ray cluster"):
+        rllib.check_address(f"127.0.0.1:{port}", timeout=1.0)
+
+
+def test_address_probe_accepts_a_real_gcs(ray_local):
+    """The GCS of the local Ray that ray.init(address="local") started answers the HTTP/2
+    probe, by its address and as ray://; a raylet's port (gRPC too) passes as well: the probe
+    tells gRPC from other listeners, not the GCS from other gRPC servers."""
+    import ray
+
+    gcs = ray.get_runtime_context().gcs_address
+    start = time.perf_counter()
+    rllib.check_address(gcs)
+    rllib.check_address(f"ray://{gcs}")
+    assert time.perf_counter() - start < 2.0
+    node = ray._private.worker.global_worker.node
+    rllib.check_address(f"{node.node_ip_address}:{node.node_manager_port}")
 
 
 def test_address_format_is_checked():
