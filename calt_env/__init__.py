@@ -30,6 +30,7 @@ __all__ = [
     "make_vec_env",
     "parallel_env",
     "scenarios",
+    "torchrl_env",
 ]
 
 # Gymnasium ids (Gymnasium 1.x has no plugin entry points: registered on import).
@@ -119,6 +120,19 @@ def make_vec_env(
     from calt_env.envs.vec import TransportVecEnv
 
     return TransportVecEnv(scenario, n_envs=n_envs, seed=seed, **overrides)
+
+
+def torchrl_env(scenario: str | TransportConfig = "paper-5.1", num_envs: int = 1, **kwargs: Any):
+    """A batched TorchRL env of B = num_envs environments, one group "agents" of N agents
+    (calt_env.torchrl.TransportTorchEnv; its keywords, e.g. seed, return_state, infos, and
+    TransportConfig overrides). Needs torchrl (`pip install "calt-env[torchrl]"`); without
+    it, MissingExtraError says so."""
+    from calt_env.extras import require
+
+    require("torchrl", "calt_env.torchrl_env")
+    from calt_env.torchrl import TransportTorchEnv
+
+    return TransportTorchEnv(scenario, num_envs=num_envs, **kwargs)
 
 
 def _horizon(scenario: str | TransportConfig, kwargs: dict[str, Any]) -> int:

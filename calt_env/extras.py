@@ -2,7 +2,8 @@
 
 `pip install calt-env` installs the environments (numpy, numba, Gymnasium, PettingZoo).
 Figures, GIFs and rendering need the `plot` extra (matplotlib); the SB3 VecEnv
-`make_vec_env` and training need the `train` extra (stable-baselines3, torch, ...).
+`make_vec_env` and training need the `train` extra (stable-baselines3, torch, ...); the
+batched TorchRL env `torchrl_env` needs the `torchrl` extra (torchrl, tensordict).
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ import importlib.util
 EXTRAS = {
     "plot": ("matplotlib",),
     "train": ("stable_baselines3",),
+    "torchrl": ("torchrl", "tensordict"),
 }
 
 

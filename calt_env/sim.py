@@ -7,6 +7,8 @@ by one control step under a held command in physical units.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 
 from calt_env.checks import integer
@@ -57,6 +59,7 @@ class TransportSim(KeepsArrays):
         if config.payload_initial_position is not None:
             self._start = np.asarray(config.payload_initial_position, dtype=float)
         self._zero_command = np.zeros((B, N, 3))  # what reset observes under
+        self._mass_range = config.payload_mass_range  # (low, high) kg (a property: computed)
         self.q = np.zeros((B, N, 8))
         self.payload_position = np.zeros((B, 3))
         self.payload_velocity = np.zeros((B, 3))
@@ -124,24 +127,58 @@ class TransportSim(KeepsArrays):
         random parameters from `rng`. The load starts undeformed (PAPER.md Sec. 1): r_i =
         x_i(0) - x_c(0), then the payload is offset by the deformation noise, if any.
         """
-        cfg, N = self.config, self.config.n_agents
         idx = np.arange(self.n_envs) if mask is None else np.flatnonzero(mask)
-        n = idx.size
-        if n == 0:
+        if idx.size:
+            self._start_episodes(idx, self._draw_episodes(rng, idx.size))
+
+    def reset_each(self, rngs: Sequence[np.random.Generator], rows: np.ndarray) -> None:
+        """Start new episodes in the environments rows (n,) (distinct), environment rows[k]
+        drawing from rngs[k] exactly what reset(rngs[k], mask) with only that row True
+        would: for a batch whose environments each follow a stream of their own. The
+        draws are made environment by environment, the rest in one pass for all rows."""
+        rows = np.asarray(rows, dtype=np.int64)
+        if len(rngs) != rows.size:
+            raise ValueError(f"rngs: one Generator per row ({rows.size}), got {len(rngs)}")
+        if rows.size == 0:
             return
-        lo, hi = cfg.payload_mass_range
-        self.params.payload_mass[idx] = rng.uniform(lo, hi, size=n) if hi > lo else lo
+        draws = [self._draw_episodes(rng, 1) for rng in rngs]
+        merged = tuple(None if parts[0] is None else np.concatenate(parts) for parts in zip(*draws))
+        self._start_episodes(rows, merged)
+
+    def _draw_episodes(self, rng: np.random.Generator, n: int) -> tuple:
+        """What n new episodes draw from rng, in this order: payload mass (n,), stiffness
+        factors (n, N), start noise of q's position (n, N, 3) and angles (n, N, 5), of the
+        payload's deformation (n, 3), the schedule's parameters (n, S, 3); None where the
+        config draws nothing."""
+        cfg, N = self.config, self.config.n_agents
+        lo, hi = self._mass_range
+        mass = rng.uniform(lo, hi, size=n) if hi > lo else None
         s_lo, s_hi = cfg.stiffness_scale_range
-        scale = rng.uniform(s_lo, s_hi, size=(n, N)) if s_hi > s_lo else s_lo
+        scale = rng.uniform(s_lo, s_hi, size=(n, N)) if s_hi > s_lo else None
+        position = angle = deformation = schedule = None
+        if cfg.initial_position_noise > 0.0:
+            position = rng.normal(0.0, cfg.initial_position_noise, size=(n, N, 3))
+        if cfg.initial_angle_noise > 0.0:
+            angle = rng.normal(0.0, cfg.initial_angle_noise, size=(n, N, 5))
+        if cfg.initial_deformation_noise > 0.0:
+            deformation = rng.normal(0.0, cfg.initial_deformation_noise, size=(n, 3))
+        if self.schedule_params.shape[1] > 0:
+            schedule = cfg.desired_velocity.draw(rng, n, cfg.max_steps * cfg.dt)
+        return mass, scale, position, angle, deformation, schedule
+
+    def _start_episodes(self, idx: np.ndarray, draws: tuple) -> None:
+        """Reset the environments idx (n,) with the draws of _draw_episodes(rng, n)."""
+        cfg, N, n = self.config, self.config.n_agents, idx.size
+        mass, scale, position, angle, deformation, schedule = draws
+        self.params.payload_mass[idx] = self._mass_range[0] if mass is None else mass
+        scale = cfg.stiffness_scale_range[0] if scale is None else scale
         self.params.stiffness[idx] = np.asarray(cfg.stiffness) * scale
         q = np.broadcast_to(self._q0, (n, N, 8)).copy()
-        if cfg.initial_position_noise > 0.0:
-            q[..., 0:3] += rng.normal(0.0, cfg.initial_position_noise, size=(n, N, 3))
-        if cfg.initial_angle_noise > 0.0:
-            q[..., 3:8] += rng.normal(0.0, cfg.initial_angle_noise, size=(n, N, 5))
-        start_noise = _NO_NOISE
-        if cfg.initial_deformation_noise > 0.0:
-            start_noise = rng.normal(0.0, cfg.initial_deformation_noise, size=(n, 3))
+        if position is not None:
+            q[..., 0:3] += position
+        if angle is not None:
+            q[..., 3:8] += angle
+        start_noise = _NO_NOISE if deformation is None else deformation
         # q, rest, offsets, payload and the derived quantities, in one kernel pass
         kernel.reset_rows(
             idx,
@@ -157,9 +194,8 @@ class TransportSim(KeepsArrays):
         self.steps[idx] = 0
         self.attached[idx] = True
         self.velocity_error_integral[idx] = 0.0
-        horizon = cfg.max_steps * cfg.dt
-        if self.schedule_params.shape[1] > 0:
-            self.schedule_params[idx] = cfg.desired_velocity.draw(rng, n, horizon)
+        if schedule is not None:
+            self.schedule_params[idx] = schedule
         self._update_desired_velocity()
 
     def desired_velocity(self) -> np.ndarray:
