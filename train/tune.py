@@ -14,10 +14,16 @@ stopped study keeps its best so far, with the number of trials done), which trai
 
     python -m train.tune --setting b --learner residual --trials 2 --timesteps 1200000
 
+    python -m train.tune --setting b --learner residual --search ppo --trials 10 \
+        --timesteps 1200000
+
 tunes the adaptive law instead (Mhat_i(0), gamma, K: calt_env.baselines.tuning, on the same
 validation episodes), for its row of the table and for the residual learner built on it;
 the second picks the residual's gate (RESIDUAL_SHAPES) by the validation return of --trials
-seeds each, after the adaptive law is tuned.
+seeds each, after the adaptive law is tuned; the third tunes the residual learner's PPO
+hyperparameters (on the chosen law and gate) with --trials Optuna trials, each trained on
+RESIDUAL_PPO_SEEDS tuning seeds and scored by the worst of their validation returns (the
+residual must not lose to the law it corrects on any seed), into [setting][residual].
 """
 
 from __future__ import annotations
@@ -235,6 +241,91 @@ def tune_residual_shape(
     return entry
 
 
+RESIDUAL_PPO_SEEDS = 2  # tuning seeds per trial of tune_residual_ppo
+
+
+def tune_residual_ppo(
+    key: str, trials: int, timesteps: int, workers: int = 1, out: Path = HYPERPARAMETERS,
+    log=print,
+) -> dict[str, Any]:  # fmt: skip
+    """An Optuna study (TPE, the search space of `sample`) of the residual learner's PPO
+    hyperparameters on setting `key`, its law and gate those of residual_settings(key): each
+    trial trains RESIDUAL_PPO_SEEDS runs (tuning seeds TUNING_SEED + RESIDUAL_PPO_SEEDS *
+    trial + k, disjoint from the benchmark's) for `timesteps` agent-steps and scores the
+    worst of their final policies' mean returns on the 32 validation episodes. The best
+    parameters are merged into `out` under [key]["residual"] after every trial. The test
+    episodes are never seen."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    import optuna
+
+    from train.protocol import residual_settings
+
+    residual = residual_settings(key, out)
+    from calt_env import scenarios
+
+    chosen = setting(key)
+    config = scenarios.make(chosen.scenario, **chosen.overrides)
+    horizon_s = config.max_steps * config.dt
+    start = time.perf_counter()
+    context = multiprocessing.get_context("spawn")
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=context)
+
+    def objective(trial) -> float:
+        params = sample(trial)
+        seeds = [TUNING_SEED + RESIDUAL_PPO_SEEDS * trial.number + k
+                 for k in range(RESIDUAL_PPO_SEEDS)]  # fmt: skip
+        jobs = [(key, residual, params, seed, timesteps) for seed in seeds]
+        values = list(pool.map(_residual_trial, jobs))
+        trial.set_user_attr("validation_returns", values)
+        return min(values)
+
+    def save(study) -> dict[str, Any]:
+        done = [t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]
+        if not done:
+            return {}
+        best = study.best_trial
+        entry = {
+            "params": best.params,
+            "validation_return_worst_seed": round(best.value, 4),
+            "validation_returns": best.user_attrs["validation_returns"],
+            "objective": f"the worst of {RESIDUAL_PPO_SEEDS} tuning seeds' mean validation return",
+            "trials_done": len(done),
+            "trials": trials,
+            "timesteps_per_trial": timesteps,
+            "horizon_s": horizon_s,
+            "residual": residual,
+            "compared": [
+                {"params": t.params, "validation_returns": t.user_attrs["validation_returns"]}
+                for t in done
+            ],
+            "wall_clock_s": round(time.perf_counter() - start, 1),
+            "command": f"python -m train.tune --setting {key} --learner residual --search ppo "
+            f"--trials {trials} --timesteps {timesteps}",
+        }
+        table = json.loads(out.read_text()) if out.exists() else {}
+        table.setdefault(key, {})["residual"] = entry
+        out.write_text(json.dumps(table, indent=2, sort_keys=True) + "\n")
+        return entry
+
+    def report(study, trial) -> None:
+        log(f"trial {trial.number}: returns {trial.user_attrs.get('validation_returns')} "
+            f"best {study.best_value:.3f}  params {trial.params}")  # fmt: skip
+        save(study)
+
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    study = optuna.create_study(
+        direction="maximize",
+        sampler=optuna.samplers.TPESampler(seed=0, n_startup_trials=min(5, trials)),
+    )
+    try:
+        study.optimize(objective, n_trials=trials, callbacks=[report])
+    finally:
+        pool.shutdown()
+    return save(study)
+
+
 def _residual_trial(job) -> float:
     """One residual run of tune_residual_shape; its final policy's mean validation return."""
     import numba
@@ -276,11 +367,23 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--timesteps", type=int, default=400_000, help="agent-steps per trial")
     parser.add_argument("--evaluations", type=int, default=5, help="evaluations per trial")
     parser.add_argument("--out", type=Path, default=HYPERPARAMETERS, help="hyperparameter file")
+    parser.add_argument(
+        "--search",
+        choices=("shape", "ppo"),
+        default="shape",
+        help="with --learner residual: its gate (shape) or its PPO hyperparameters (ppo)",
+    )
+    parser.add_argument("--workers", type=int, default=1, help="training processes (residual)")
     args = parser.parse_args(argv)
     if args.setting not in SETTINGS:
         parser.error(f"--setting: unknown {args.setting!r}; known: {','.join(SETTINGS)}")
     if args.learner == "adaptive":
         print(json.dumps(tune_adaptive(args.setting, out=args.out), indent=2))
+        return
+    if args.learner == "residual" and args.search == "ppo":
+        entry = tune_residual_ppo(args.setting, args.trials, args.timesteps, args.workers,
+                                  out=args.out)  # fmt: skip
+        print(json.dumps(entry, indent=2))
         return
     if args.learner == "residual":  # the residual's shape (its PPO part is tuned as PPO's)
         entry = tune_residual_shape(args.setting, args.timesteps, args.trials, out=args.out)
