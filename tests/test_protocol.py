@@ -294,3 +294,22 @@ def test_paired_difference_ci_resamples_seeds_and_episodes():
     assert 0.3 < high - low < 0.5, high - low
     with pytest.raises(ValueError, match="finite"):
         stats.paired_difference_ci(np.array([[0.0, np.nan]]))
+
+
+def test_rllib_comparison_budget_is_whole_updates_of_both_learners():
+    """benchmarks.rllib_compare trains SB3 PPO and RLlib on the same agent-steps: a whole
+    number of SB3 rollouts and of RLlib updates, the smallest such count at or above the
+    asked budget."""
+    import math
+
+    from benchmarks import rl, rllib_compare
+    from train.rllib_settings import RLlibSettings
+
+    for key in ("b", "d"):
+        n_agents = protocol.SETTINGS[key].overrides.get("n_agents", 2)
+        sb3 = rl.rollout_size(protocol.tuned_hyperparameters(key, "none"), n_agents)
+        rllib = RLlibSettings(**rllib_compare.LAYOUT).train_batch * n_agents
+        step = math.lcm(sb3, rllib)
+        got = rllib_compare.equal_budget(key, 400_000)
+        assert got % sb3 == 0 and got % rllib == 0
+        assert 400_000 <= got < 400_000 + step
