@@ -1,11 +1,14 @@
-# make demo: set up .venv, then run the main job.   make test: set up both venvs, run every test.
+# make demo: set up .venv, then run the main job.   make test: set up every venv, run the tests.
 #
-# Two venvs, because Ray RLlib pins gymnasium==1.2.2 and the project must also pass on the
-# newest Gymnasium:
-#   .venv        ".[plot,train,dev]", the newest Gymnasium; the RLlib tests skip there.
+# Three venvs, because Ray RLlib pins gymnasium==1.2.2 and BenchMARL torchrl < 0.12, and the
+# project must also pass on the newest Gymnasium and TorchRL:
+#   .venv        ".[plot,train,dev]", the newest Gymnasium, torchrl 0.14; the RLlib and
+#                BenchMARL tests skip there.
 #   .venv-rllib  ".[plot,train,dev,rllib]", Gymnasium 1.2.2 + Ray: the whole suite again, with
 #                the RLlib tests (about 6 min here on an empty numba cache, beside the main
 #                venv's 4 on the other core).
+#   .venv-benchmarl  ".[plot,train,benchmarl]" + pytest, torchrl 0.11: tests/test_benchmarl.py
+#                only (the dev extra pins torchrl 0.14, which BenchMARL 1.5 does not import on).
 PYTHON ?= python3.11
 VENV   := .venv
 PY     := $(VENV)/bin/python
@@ -13,12 +16,20 @@ STAMP  := $(VENV)/.installed
 RVENV  := .venv-rllib
 RPY    := $(RVENV)/bin/python
 RSTAMP := $(RVENV)/.installed
+BVENV  := .venv-benchmarl
+BPY    := $(BVENV)/bin/python
+BSTAMP := $(BVENV)/.installed
+# torch==2.13.0 and torchvision==0.28.0: BenchMARL's unpinned torchvision would pull CUDA torch
+CPU    := .ci/constraints-cpu.txt
 
-.PHONY: demo test test-main test-rllib test-rllib-all lint setup setup-rllib clean
+.PHONY: demo test test-main test-rllib test-rllib-all test-benchmarl lint setup setup-rllib \
+	setup-benchmarl clean
 
 setup: $(STAMP)
 
 setup-rllib: $(RSTAMP)
+
+setup-benchmarl: $(BSTAMP)
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -35,12 +46,20 @@ $(RSTAMP): pyproject.toml
 	$(RPY) -m pip install --quiet -e ".[plot,train,dev,rllib]"
 	touch $(RSTAMP)
 
+$(BSTAMP): pyproject.toml $(CPU)
+	test -x $(BPY) || $(PYTHON) -m venv $(BVENV)
+	$(BPY) -m pip install --quiet --upgrade pip
+	$(BPY) -m pip install --quiet torch==2.13.0
+	$(BPY) -m pip install --quiet -c $(CPU) -e ".[plot,train,benchmarl]" pytest pytest-timeout
+	$(BPY) -c "import torch, sys; sys.exit(0 if torch.version.cuda is None else 'CUDA torch installed')"
+	touch $(BSTAMP)
+
 demo: $(STAMP)
 	$(PY) -m calt_env.baselines paper --out out/paper
 
-# The two venvs are set up and tested side by side (one core each): about half the wall time.
+# The venvs are set up and tested two at a time (one core each): about half the wall time.
 test:
-	$(MAKE) -j2 test-main test-rllib
+	$(MAKE) -j2 test-main test-rllib test-benchmarl
 
 test-main: $(STAMP)
 	$(VENV)/bin/ruff check .
@@ -51,8 +70,12 @@ test-main: $(STAMP)
 test-rllib test-rllib-all: $(RSTAMP)
 	$(RPY) -m pytest -q
 
+# BenchMARL's torchrl 0.11: its tests only (the rest of the suite runs in the other venvs).
+test-benchmarl: $(BSTAMP)
+	$(BPY) -m pytest -q tests/test_benchmarl.py
+
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .
 
 clean:
-	rm -rf $(VENV) $(RVENV) .pytest_cache
+	rm -rf $(VENV) $(RVENV) $(BVENV) .pytest_cache

@@ -3,7 +3,8 @@
 `pip install calt-env` installs the environments (numpy, numba, Gymnasium, PettingZoo).
 Figures, GIFs and rendering need the `plot` extra (matplotlib); the SB3 VecEnv
 `make_vec_env` and training need the `train` extra (stable-baselines3, torch, ...); the
-batched TorchRL env `torchrl_env` needs the `torchrl` extra (torchrl, tensordict).
+batched TorchRL env `torchrl_env` needs the `torchrl` extra (torchrl, tensordict); the BenchMARL
+tasks `calt_env.benchmarl` need the `benchmarl` extra (benchmarl, torchrl < 0.12, Hydra).
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ EXTRAS = {
     "plot": ("matplotlib",),
     "train": ("stable_baselines3",),
     "torchrl": ("torchrl", "tensordict"),
+    "benchmarl": ("benchmarl",),
 }
 
 

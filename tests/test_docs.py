@@ -62,7 +62,8 @@ def test_readme_has_blocks_and_skipped_blocks_are_few():
     ]
     # a new skip must be added here on purpose
     assert [(path, reason.split(",")[0]) for path, _, reason in skipped] == [
-        ("docs/training.md", "needs Ray")
+        ("docs/training.md", "needs Ray"),
+        ("docs/training.md", "needs BenchMARL"),
     ]
 
 

@@ -24,6 +24,21 @@ def test_installed_packages_are_calt_env_and_its_subpackages_only():
     assert on_disk | {"calt_env.baselines"} == set(packages)  # no subpackage left out
 
 
+def test_package_data_covers_every_data_file():
+    """calt_env's files that are not Python source (calt_env.benchmarl's task configs) install
+    through package-data: each matches one of its globs."""
+    globs = _setuptools()["package-data"]["calt_env"]
+    package = ROOT / "calt_env"
+    data = [
+        p.relative_to(package)
+        for p in package.rglob("*")
+        if p.is_file() and p.suffix not in (".py", ".pyc") and "__pycache__" not in p.parts
+    ]
+    assert data
+    for path in data:
+        assert any(path.match(glob) for glob in globs), path
+
+
 def test_baselines_install_from_the_top_level_folder():
     assert _setuptools()["package-dir"] == {"calt_env.baselines": "baselines"}
     import calt_env.baselines

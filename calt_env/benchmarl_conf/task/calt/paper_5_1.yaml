@@ -1,0 +1,18 @@
+defaults:
+  - calt_paper_5_1_config
+  - _self_
+
+# The paper-5.1 scenario as it is
+# From calt_env.scenarios.make('paper-5.1'). calt_env.benchmarl builds
+# TransportTorchEnv(scenario, n_agents=n_agents, max_steps=max_steps, **overrides,
+# return_state=True); num_envs is the experiment's.
+scenario: paper-5.1
+n_agents: 2
+# the horizon: 200 steps of 0.01 s
+max_steps: 200
+# TransportConfig fields beside the scenario's own (ranges: [low, high], drawn per episode)
+overrides: {}
+# the ParallelEnv's numeric infos under (agents, info), logged by BenchMARL as means
+infos: false
+# render_mode rgb_array: BenchMARL's evaluation videos of environment 0 (slow)
+render: false

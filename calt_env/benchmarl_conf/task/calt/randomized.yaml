@@ -1,0 +1,18 @@
+defaults:
+  - calt_randomized_config
+  - _self_
+
+# The randomized scenario as it is
+# From calt_env.scenarios.make('randomized'). calt_env.benchmarl builds
+# TransportTorchEnv(scenario, n_agents=n_agents, max_steps=max_steps, **overrides,
+# return_state=True); num_envs is the experiment's.
+scenario: randomized
+n_agents: 2
+# the horizon: 500 steps of 0.01 s
+max_steps: 500
+# TransportConfig fields beside the scenario's own (ranges: [low, high], drawn per episode)
+overrides: {}
+# the ParallelEnv's numeric infos under (agents, info), logged by BenchMARL as means
+infos: false
+# render_mode rgb_array: BenchMARL's evaluation videos of environment 0 (slow)
+render: false

@@ -1,0 +1,18 @@
+defaults:
+  - calt_ring_config
+  - _self_
+
+# The ring scenario as it is
+# From calt_env.scenarios.make('ring'). calt_env.benchmarl builds
+# TransportTorchEnv(scenario, n_agents=n_agents, max_steps=max_steps, **overrides,
+# return_state=True); num_envs is the experiment's.
+scenario: ring
+n_agents: 4
+# the horizon: 500 steps of 0.01 s
+max_steps: 500
+# TransportConfig fields beside the scenario's own (ranges: [low, high], drawn per episode)
+overrides: {}
+# the ParallelEnv's numeric infos under (agents, info), logged by BenchMARL as means
+infos: false
+# render_mode rgb_array: BenchMARL's evaluation videos of environment 0 (slow)
+render: false

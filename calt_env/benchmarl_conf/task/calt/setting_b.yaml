@@ -1,0 +1,23 @@
+defaults:
+  - calt_setting_b_config
+  - _self_
+
+# RL benchmark setting (b): unknown mass 0.2-2 kg (paper-5.1, altitude inverse)
+# From train/protocol.py SETTINGS['b']. calt_env.benchmarl builds
+# TransportTorchEnv(scenario, n_agents=n_agents, max_steps=max_steps, **overrides,
+# return_state=True); num_envs is the experiment's.
+scenario: paper-5.1
+n_agents: 2
+# the horizon: 400 steps of 0.01 s
+max_steps: 400
+# TransportConfig fields beside the scenario's own (ranges: [low, high], drawn per episode)
+overrides:
+  payload_mass: [0.2, 2.0]
+  inverse_coordinates: [0, 1, 2]
+  initial_position_noise: 0.01
+  initial_angle_noise: 0.02
+  initial_deformation_noise: 0.005
+# the ParallelEnv's numeric infos under (agents, info), logged by BenchMARL as means
+infos: false
+# render_mode rgb_array: BenchMARL's evaluation videos of environment 0 (slow)
+render: false

@@ -1,0 +1,23 @@
+defaults:
+  - calt_setting_d_config
+  - _self_
+
+# RL benchmark setting (d): N = 4 ring, payload 0.5-2 kg
+# From train/protocol.py SETTINGS['d']. calt_env.benchmarl builds
+# TransportTorchEnv(scenario, n_agents=n_agents, max_steps=max_steps, **overrides,
+# return_state=True); num_envs is the experiment's.
+scenario: ring
+n_agents: 4
+# the horizon: 500 steps of 0.01 s
+max_steps: 500
+# TransportConfig fields beside the scenario's own (ranges: [low, high], drawn per episode)
+overrides:
+  payload_mass: [0.5, 2.0]
+  initial_position_noise: 0.01
+  initial_angle_noise: 0.02
+  initial_deformation_noise: 0.005
+  observe_attitude: true
+# the ParallelEnv's numeric infos under (agents, info), logged by BenchMARL as means
+infos: false
+# render_mode rgb_array: BenchMARL's evaluation videos of environment 0 (slow)
+render: false
