@@ -1,7 +1,7 @@
 """The RL benchmark: learners against the tuned adaptive law, over seeds, paired per episode.
 
     python -m benchmarks.rl [--workers 2] [--only a,b] [--learners none,residual]
-        [--seeds 5] [--scale 1.0] [--reuse] [--quick]
+        [--seeds 5] [--scale 1.0] [--reuse] [--quick] [--report-only]
 
 This module plans and runs the training jobs; benchmarks/rl_report.py turns their results
 into docs/benchmarks.md's section. The protocol (train/protocol.py):
@@ -17,7 +17,11 @@ into docs/benchmarks.md's section. The protocol (train/protocol.py):
     VALIDATION_SEED episodes.
 A run is kept in --runs and, with --reuse, taken again only if its job, its env fingerprint
 and its training code equal HEAD's (train/provenance.py); it is then scored again. Completed
-runs stay on disk, so an interrupted invocation resumes with --reuse.
+runs stay on disk, so an interrupted invocation resumes with --reuse. --report-only rebuilds
+the section (after a change of the report or its template) from the stored results alone,
+neither training nor scoring: every planned run must be there and reusable, and the
+invocation's own figures (its wall time, the load average at each run's end) are those
+its run recorded in --runs/invocation.json.
 """
 
 from __future__ import annotations
@@ -65,6 +69,7 @@ STEP_COST = {"recurrent": 3.0, "residual": 1.2}
 # The libraries whose version a reused run must share with this install: they train it.
 TRAINED_BY = ("torch", "stable-baselines3", "sb3-contrib", "numba", "numpy")
 LONG_HORIZON = 2.0  # the second evaluation's horizon, in training horizons
+INVOCATION = "invocation.json"  # in --runs: the last training invocation's own figures
 
 
 @dataclass(frozen=True)
@@ -301,6 +306,26 @@ def run_jobs(jobs: list[Job], workers: int) -> tuple[list[dict], list[float]]:
     return done, loads
 
 
+def stored_results(jobs: list[Job]) -> list[dict]:
+    """The stored result of every job, for --report-only: ValueError naming the first run
+    that is missing, stale (`reusable` refuses it) or scored on other test episodes."""
+    results = []
+    for job in jobs:
+        path = Path(job.run_dir) / "result.json"
+        if not path.exists():
+            raise ValueError(f"--report-only: {path} is missing; train it (--reuse) first")
+        stored = json.loads(path.read_text())
+        if not reusable(stored, job, SETTINGS[job.setting]):
+            raise ValueError(f"--report-only: {path} is not HEAD's run; retrain it (--reuse)")
+        if stored["job"]["test_episodes"] != job.test_episodes:
+            raise ValueError(
+                f"--report-only: {path} was scored on {stored['job']['test_episodes']} test "
+                f"episodes, not {job.test_episodes}; score it again (--reuse)"
+            )
+        results.append({**stored, "reused": True})
+    return results
+
+
 def keep_models(results: list[dict], models: Path) -> None:
     """Copy each run's model, statistics, run.json, eval.csv and result.json to `models`."""
     for result in results:
@@ -335,6 +360,11 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--doc", type=Path, default=Path("docs/benchmarks.md"))
     parser.add_argument("--reuse", action="store_true", help="reuse finished runs in --runs")
     parser.add_argument("--quick", action="store_true", help="the same pipeline, tiny")
+    parser.add_argument(
+        "--report-only",
+        action="store_true",
+        help="rebuild the section from the stored results (no training, no scoring)",
+    )
     args = parser.parse_args(argv)
     args.only = [k for k in args.only.split(",") if k]
     args.learners = [k for k in args.learners.split(",") if k]
@@ -362,10 +392,26 @@ def main(argv: list[str] | None = None) -> None:
     args = parse_args(argv)
     start = time.perf_counter()
     jobs = plan(args)
+    invocation = args.runs / INVOCATION
+    if args.report_only:
+        try:
+            results = stored_results(jobs)
+        except ValueError as exc:
+            raise SystemExit(f"benchmarks.rl: {exc}") from None
+        ran = json.loads(invocation.read_text()) if invocation.exists() else {}
+        for result in results:  # as the invocation that trained them saw them
+            result["reused"] = result["job"]["run_dir"] in ran.get("reused", [])
+        rl_report.write(args, results, ran.get("loads", []), ran.get("wall_s", float("nan")))
+        return
     print(f"benchmarks.rl: {len(jobs)} training runs on {args.workers} processes", flush=True)
     results, loads = run_jobs(jobs, args.workers)
+    wall = time.perf_counter() - start
+    invocation.write_text(json.dumps({
+        "wall_s": round(wall, 1), "loads": loads,
+        "reused": [r["job"]["run_dir"] for r in results if r["reused"]],
+    }))  # fmt: skip
     keep_models(results, args.models)
-    rl_report.write(args, results, loads, time.perf_counter() - start)
+    rl_report.write(args, results, loads, wall)
 
 
 if __name__ == "__main__":

@@ -450,7 +450,7 @@ def write(args, results: list[dict], loads: list[float], wall: float) -> None:
         agent_steps=f"{total_steps:,}",
         process_hours=f"{run_hours:.1f}",
         wall_minutes=f"{run_hours * 60 / args.workers:.0f}",
-        invocation_minutes=f"{wall / 60:.0f}",
+        invocation_minutes=f"{wall / 60:.0f}" if math.isfinite(wall) else "an unrecorded",
         reused=f" ({reused} runs reused, with --reuse)" if reused else "",
         load=(
             f"{min(loads, default=0):.1f} to {max(loads, default=0):.1f}"

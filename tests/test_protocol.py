@@ -150,6 +150,16 @@ def test_benchmark_quick_pipeline(tmp_path):
     rl.main([*argv, "--reuse"])
     assert (tmp_path / "runs" / "b_residual_s0" / "model.zip").stat().st_mtime_ns == before
     assert "2 runs reused" not in doc.read_text() and "4 runs reused" in doc.read_text()
+    # --report-only: the same section from the stored results, nothing trained or scored,
+    # the invocation's figures those its run recorded (here: every run reused)
+    scored = (tmp_path / "runs" / "b_residual_s0" / "result.json").stat().st_mtime_ns
+    doc.write_text("# title\n")
+    rl.main([*argv, "--report-only"])
+    assert (tmp_path / "runs" / "b_residual_s0" / "result.json").stat().st_mtime_ns == scored
+    assert "4 runs reused" in doc.read_text() and "PPO residual" in doc.read_text()
+    (tmp_path / "runs" / "b_integral_s1" / "result.json").unlink()
+    with pytest.raises(SystemExit, match="b_integral_s1.*missing"):
+        rl.main([*argv, "--report-only"])
 
 
 def test_every_learner_of_a_setting_trains_the_same_whole_rollouts():
