@@ -85,6 +85,22 @@ def test_intervals_cover_and_order():
         stats.normalized_score(1.0, -1.0, -2.0)
 
 
+def test_rliable_intervals_are_reproducible_and_leave_numpy_alone():
+    """The same scores and seed give the same interval (rliable resamples runs with numpy's
+    global RNG, not with the random_state passed to it), another seed another one, and the
+    caller's global numpy stream is where it was."""
+    x = {"x": np.random.default_rng(0).normal(size=(40, 1))}
+    np.random.seed(123)  # noqa: NPY002 (the legacy global stream rliable reads)
+    before = np.random.get_state()[1].copy()  # noqa: NPY002
+    first = stats.iqm_with_ci(x, reps=500)["x"]
+    assert stats.iqm_with_ci(x, reps=500)["x"] == first
+    assert stats.iqm_with_ci(x, reps=500, seed=7)["x"] != first
+    np.testing.assert_array_equal(np.random.get_state()[1], before)  # noqa: NPY002
+    curve = np.random.default_rng(1).normal(size=(5, 4))
+    low = stats.iqm_curve_with_ci(curve, reps=200)[1]
+    np.testing.assert_array_equal(stats.iqm_curve_with_ci(curve, reps=200)[1], low)
+
+
 def test_tuned_reference_beats_paper_gain_on_validation():
     best, returns = tune_gain_on_reward("paper-5.1", 7, 4, grid=(0.1, 0.3, 3.0))
     assert best == 0.3 and returns[0.3] > returns[0.1] > returns[3.0]

@@ -19,6 +19,7 @@ interval also covers which episodes were drawn.
 
 from __future__ import annotations
 
+import contextlib
 import warnings
 from collections.abc import Mapping
 
@@ -64,19 +65,34 @@ def _random_state(seed: int):
     return np.random.RandomState(seed)  # what rliable passes on to arch
 
 
+@contextlib.contextmanager
+def _seeded_global_numpy(seed: int):
+    """numpy's global RandomState seeded with `seed` inside, restored after: rliable's
+    StratifiedBootstrap draws its resampled runs with np.random.choice, not with the
+    random_state it is given (rliable 1.2), so without this its intervals changed from one
+    call to the next."""
+    saved = np.random.get_state()  # noqa: NPY002 (the legacy global state rliable reads)
+    np.random.seed(seed)  # noqa: NPY002
+    try:
+        yield
+    finally:
+        np.random.set_state(saved)  # noqa: NPY002
+
+
 def iqm_with_ci(
     scores: Mapping[str, np.ndarray], reps: int = REPS, seed: int = BOOTSTRAP_SEED
 ) -> dict[str, tuple[float, float, float]]:
     """name -> (IQM, CI low, CI high) of each (runs, settings) score matrix."""
     from rliable import library as rly
 
-    point, interval = rly.get_interval_estimates(
-        {k: np.asarray(v, dtype=float) for k, v in scores.items()},
-        lambda x: np.array([iqm(x)]),
-        reps=reps,
-        confidence_interval_size=CONFIDENCE,
-        random_state=_random_state(seed),
-    )
+    with _seeded_global_numpy(seed):
+        point, interval = rly.get_interval_estimates(
+            {k: np.asarray(v, dtype=float) for k, v in scores.items()},
+            lambda x: np.array([iqm(x)]),
+            reps=reps,
+            confidence_interval_size=CONFIDENCE,
+            random_state=_random_state(seed),
+        )
     return {
         k: (float(point[k][0]), float(interval[k][0, 0]), float(interval[k][1, 0])) for k in point
     }
@@ -89,13 +105,14 @@ def probability_of_improvement(
     averaged over settings; x (runs_x, settings), y (runs_y, settings)."""
     from rliable import library as rly
 
-    point, interval = rly.get_interval_estimates(
-        {"pair": (np.asarray(x, dtype=float), np.asarray(y, dtype=float))},
-        lambda a, b: np.array([improvement_probability(a, b)]),
-        reps=reps,
-        confidence_interval_size=CONFIDENCE,
-        random_state=_random_state(seed),
-    )
+    with _seeded_global_numpy(seed):
+        point, interval = rly.get_interval_estimates(
+            {"pair": (np.asarray(x, dtype=float), np.asarray(y, dtype=float))},
+            lambda a, b: np.array([improvement_probability(a, b)]),
+            reps=reps,
+            confidence_interval_size=CONFIDENCE,
+            random_state=_random_state(seed),
+        )
     return float(point["pair"][0]), float(interval["pair"][0, 0]), float(interval["pair"][1, 0])
 
 
@@ -108,13 +125,14 @@ def iqm_curve_with_ci(
 
     curves = np.asarray(curves, dtype=float)
     frames = curves[:, None, :]  # (runs, 1 setting, points)
-    point, interval = rly.get_interval_estimates(
-        {"curve": frames},
-        lambda x: np.array([iqm(x[..., t]) for t in range(x.shape[-1])]),
-        reps=reps,
-        confidence_interval_size=CONFIDENCE,
-        random_state=_random_state(seed),
-    )
+    with _seeded_global_numpy(seed):
+        point, interval = rly.get_interval_estimates(
+            {"curve": frames},
+            lambda x: np.array([iqm(x[..., t]) for t in range(x.shape[-1])]),
+            reps=reps,
+            confidence_interval_size=CONFIDENCE,
+            random_state=_random_state(seed),
+        )
     return point["curve"], interval["curve"][0], interval["curve"][1]
 
 
