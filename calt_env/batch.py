@@ -12,6 +12,7 @@ import os
 import sys
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -112,6 +113,16 @@ class TransportBatch(KeepsArrays):
         self._direct = self._direct_sim = self._direct_task = None
         # see _advance: the step lets an agent go or draws noise before its kernel
         self._checks_first = config.failure_agent is not None or self.task.has_noise
+
+    @classmethod
+    def from_scenario(
+        cls, scenario: str | TransportConfig, n_envs: int = 1, **overrides: Any
+    ) -> TransportBatch:
+        """The batch of B = n_envs environments of a scenario name (calt_env.scenarios) or a
+        TransportConfig, with TransportConfig overrides: what every adapter starts from."""
+        from calt_env import scenarios
+
+        return cls(scenarios.make(scenario, **overrides), n_envs=n_envs)
 
     def __getstate__(self) -> dict:
         """Pickles without the compiled kernel (found again at the first step)."""

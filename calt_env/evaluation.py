@@ -107,7 +107,7 @@ def episode_masses(
 ) -> np.ndarray:
     """The payload masses (B,) kg that rollout(scenario, seed=seed, n_envs=n_envs) draws, for
     an oracle that is given the true mass."""
-    batch = TransportBatch(scenarios.make(scenario, **overrides), n_envs=n_envs)
+    batch = TransportBatch.from_scenario(scenario, n_envs=n_envs, **overrides)
     batch.reset(seed)
     return batch.sim.params.payload_mass.copy()
 

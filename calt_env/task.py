@@ -45,6 +45,14 @@ def observation_space(dim: int):
     return spaces.Box(-OBS_LIMIT, OBS_LIMIT, (dim,), np.float32)
 
 
+def action_space(dim: int = 3):
+    """The Box of a `dim`-long normalized action: float32 in [-1, 1] (3 per agent; the
+    adapters clip to it and scale by TransportConfig.action_scale)."""
+    from gymnasium import spaces
+
+    return spaces.Box(-1.0, 1.0, (dim,), np.float32)
+
+
 def observation_layout(config: TransportConfig) -> dict[str, slice]:
     """Named slices of one agent's observation vector."""
     fields = [

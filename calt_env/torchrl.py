@@ -28,7 +28,6 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
-from calt_env import scenarios
 from calt_env.batch import _TERMINATED, _TRUNCATED, TransportBatch
 from calt_env.checks import flag, integer
 from calt_env.config import TransportConfig
@@ -135,11 +134,12 @@ class TransportTorchEnv(EnvBase):
         B = integer("num_envs", num_envs, minimum=1)
         return_state, infos = flag("return_state", return_state), flag("infos", infos)
         validate_render_mode(render_mode, self.metadata["render_modes"])
-        config = scenarios.make(scenario, **overrides)
+        batch = TransportBatch.from_scenario(scenario, n_envs=B, **overrides)
+        config = batch.config
         device = torch.device("cpu" if device is None else device)
         super().__init__(device=device, batch_size=torch.Size([B]))
         self.config = config
-        self.batch = TransportBatch(config, n_envs=B)
+        self.batch = batch
         self.task_spec = self.batch.spec
         self.obs_layout = self.task_spec.obs_layout
         self.num_envs, self.n_agents = B, config.n_agents

@@ -15,16 +15,10 @@ from pettingzoo.test import (
 )
 
 import calt_env
+from calt_env.envs import parallel
 from calt_env.task import REASONS, observation_layout
 
-INFO_KEYS = {
-    "end_effector_position",
-    "payload_velocity",
-    "contact_force",
-    "deformation",
-    "jacobian_condition",
-    "termination_code",
-}
+INFO_KEYS = set(parallel.INFO_KEYS)  # what every agent's info holds
 REASON_NAMES = {
     "deformation_limit",
     "quadrotor_collision",

@@ -72,11 +72,10 @@ def make_multi_agent_env(env_config: dict[str, Any]):
     own). With critic "state", each agent's observation is its local observation followed by
     env.state().
     """
-    from gymnasium import spaces
     from ray.rllib.env.multi_agent_env import MultiAgentEnv
 
     import calt_env
-    from calt_env.task import observation_space
+    from calt_env.task import action_space, observation_space
 
     class CaltMultiAgentEnv(MultiAgentEnv):
         def __init__(self, config: dict[str, Any]) -> None:
@@ -91,9 +90,7 @@ def make_multi_agent_env(env_config: dict[str, Any]):
             self.possible_agents = list(self.par_env.possible_agents)
             self.agents = list(self.possible_agents)
             self.observation_spaces = {a: observation_space(dim) for a in self.possible_agents}
-            self.action_spaces = {
-                a: spaces.Box(-1.0, 1.0, (3,), np.float32) for a in self.possible_agents
-            }
+            self.action_spaces = {a: action_space(3) for a in self.possible_agents}
 
         def _obs(self, obs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
             if not self.with_state:

@@ -25,7 +25,7 @@ from ray.rllib.env.vector.vector_multi_agent_env import VectorMultiAgentEnv
 from calt_env import scenarios
 from calt_env.batch import TransportBatch
 from calt_env.envs.parallel import agent_names, batch_state
-from calt_env.task import observation_space
+from calt_env.task import action_space, observation_space
 
 
 class _Spaces(MultiAgentEnv):
@@ -36,7 +36,7 @@ class _Spaces(MultiAgentEnv):
         super().__init__()
         self.possible_agents, self.agents = list(agents), list(agents)
         self.observation_spaces = {a: observation_space(obs_dim) for a in agents}
-        self.action_spaces = {a: spaces.Box(-1.0, 1.0, (3,), np.float32) for a in agents}
+        self.action_spaces = {a: action_space(3) for a in agents}
 
 
 class TransportVectorMultiAgentEnv(VectorMultiAgentEnv):

@@ -14,18 +14,16 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
-from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from calt_env import scenarios
 from calt_env.batch import BatchStep, TransportBatch
 from calt_env.checks import integer
 from calt_env.config import TransportConfig
 from calt_env.envs.validation import as_action_array
 from calt_env.policy import Policy
 from calt_env.render import LazyRenderer, validate_render_mode
-from calt_env.task import MAX_STEPS, REASONS, TaskSpec, observation_space
+from calt_env.task import MAX_STEPS, REASONS, TaskSpec, action_space, observation_space
 
 
 class CentralizedView:
@@ -168,14 +166,14 @@ class TransportGymEnv(gym.Env):
         **overrides: Any,
     ) -> None:
         validate_render_mode(render_mode, self.metadata["render_modes"])
-        self.config = scenarios.make(scenario, **overrides)
+        self.batch = TransportBatch.from_scenario(scenario, n_envs=1, **overrides)
+        self.config = self.batch.config
         self.render_mode = render_mode
-        self.batch = TransportBatch(self.config, n_envs=1)
         self.task_spec = self.batch.spec
         self.obs_layout = self.task_spec.obs_layout
         self.view = make_view(view, self.task_spec, partner)
         self.observation_space = observation_space(self.view.obs_dim)
-        self.action_space = spaces.Box(-1.0, 1.0, (self.view.act_dim,), np.float32)
+        self.action_space = action_space(self.view.act_dim)
         self._obs = np.zeros((1, self.config.n_agents, self.task_spec.obs_dim), np.float32)
         self._ended = True
         self._renderer = LazyRenderer(self.config, render_mode)
@@ -245,17 +243,17 @@ class TransportVectorEnv(VectorEnv):
         **overrides: Any,
     ) -> None:
         num_envs = integer("num_envs", num_envs, minimum=1)  # Gymnasium's name for n_envs
-        self.config = scenarios.make(scenario, **overrides)
         if max_episode_steps is not None:
             max_episode_steps = integer("max_episode_steps", max_episode_steps, minimum=1)
+        self.batch = TransportBatch.from_scenario(scenario, n_envs=int(num_envs), **overrides)
+        self.config = self.batch.config
         self.max_episode_steps = max_episode_steps  # a TimeLimit, as gymnasium.make's
         self.num_envs = int(num_envs)
         self.render_mode = render_mode
-        self.batch = TransportBatch(self.config, n_envs=self.num_envs)
         self.task_spec = self.batch.spec
         self.view = make_view(view, self.task_spec, partner)
         self.single_observation_space = observation_space(self.view.obs_dim)
-        self.single_action_space = spaces.Box(-1.0, 1.0, (self.view.act_dim,), np.float32)
+        self.single_action_space = action_space(self.view.act_dim)
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
         self._obs = None

@@ -8,12 +8,11 @@ import numpy as np
 from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
-from calt_env import scenarios
 from calt_env.batch import TransportBatch
 from calt_env.config import TransportConfig
 from calt_env.envs.validation import as_action_array
 from calt_env.render import LazyRenderer, validate_render_mode
-from calt_env.task import OBS_LIMIT, REASONS, TaskSpec, observation_space
+from calt_env.task import OBS_LIMIT, REASONS, TaskSpec, action_space, observation_space
 
 INFO_KEYS = (
     "end_effector_position",
@@ -114,9 +113,9 @@ class TransportParallelEnv(ParallelEnv):
         **overrides: Any,
     ) -> None:
         validate_render_mode(render_mode, self.metadata["render_modes"])
-        self.config = scenarios.make(scenario, **overrides)
+        self.batch = TransportBatch.from_scenario(scenario, n_envs=1, **overrides)
+        self.config = self.batch.config
         self.render_mode = render_mode
-        self.batch = TransportBatch(self.config, n_envs=1)
         self.sim = self.batch.sim
         self.task_spec: TaskSpec = self.batch.spec
         self.obs_layout: dict[str, slice] = self.task_spec.obs_layout
@@ -124,9 +123,7 @@ class TransportParallelEnv(ParallelEnv):
         self.agents: list[str] = []
         dim = self.task_spec.obs_dim
         self._observation_spaces = {a: observation_space(dim) for a in self.possible_agents}
-        self._action_spaces = {
-            a: spaces.Box(-1.0, 1.0, (3,), np.float32) for a in self.possible_agents
-        }
+        self._action_spaces = {a: action_space(3) for a in self.possible_agents}
         self.state_space = observation_space(self._state_dim())
         self._ended = True
         self._renderer = LazyRenderer(self.config, render_mode)

@@ -21,17 +21,15 @@ from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
-from gymnasium import spaces
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices
 
-from calt_env import scenarios
 from calt_env.batch import BatchStep, TransportBatch
 from calt_env.checks import integer
 from calt_env.config import TransportConfig
 from calt_env.envs.validation import as_action_array
 from calt_env.render import LazyRenderer
-from calt_env.task import REASONS, observation_space
+from calt_env.task import REASONS, action_space, observation_space
 
 
 class TransportVecEnv(VecEnv):
@@ -53,16 +51,16 @@ class TransportVecEnv(VecEnv):
         **overrides: Any,
     ) -> None:
         n_envs = integer("n_envs", n_envs, minimum=1)
-        self.config = scenarios.make(scenario, **overrides)
+        self.batch = TransportBatch.from_scenario(scenario, n_envs=int(n_envs), **overrides)
+        self.config = self.batch.config
         self.n_envs = int(n_envs)
         self.n_agents = self.config.n_agents
-        self.batch = TransportBatch(self.config, n_envs=self.n_envs)
         self.task_spec = self.batch.spec
         self.obs_layout = self.task_spec.obs_layout
         super().__init__(
             num_envs=self.n_envs * self.n_agents,
             observation_space=observation_space(self.task_spec.obs_dim),
-            action_space=spaces.Box(-1.0, 1.0, (3,), np.float32),
+            action_space=action_space(3),
         )
         self._first_seed = seed
         self._actions: np.ndarray | None = None
