@@ -21,7 +21,8 @@ runs stay on disk, so an interrupted invocation resumes with --reuse. --report-o
 the section (after a change of the report or its template) from the stored results alone,
 neither training nor scoring: every planned run must be there and reusable, and the
 invocation's own figures (its wall time, the load average at each run's end) are those
-its run recorded in --runs/invocation.json.
+its run recorded in --runs/invocation.json. The stored copy serves too: `--report-only
+--runs benchmarks/models`.
 """
 
 from __future__ import annotations
@@ -322,12 +323,18 @@ def stored_results(jobs: list[Job]) -> list[dict]:
                 f"--report-only: {path} was scored on {stored['job']['test_episodes']} test "
                 f"episodes, not {job.test_episodes}; score it again (--reuse)"
             )
-        results.append({**stored, "reused": True})
+        # where the run is now (a copy in --models reads its curve from there)
+        results.append({**stored, "job": {**stored["job"], "run_dir": job.run_dir}})
     return results
 
 
-def keep_models(results: list[dict], models: Path) -> None:
-    """Copy each run's model, statistics, run.json, eval.csv and result.json to `models`."""
+def keep_models(results: list[dict], models: Path, invocation: Path | None = None) -> None:
+    """Copy each run's model, statistics, run.json, eval.csv and result.json to `models`, and
+    the invocation's figures (INVOCATION), so that `--report-only --runs MODELS` rebuilds the
+    section from the copy."""
+    models.mkdir(parents=True, exist_ok=True)
+    if invocation is not None and invocation.exists():
+        shutil.copy(invocation, models / INVOCATION)
     for result in results:
         src = Path(result["job"]["run_dir"])
         dst = models / src.name
@@ -399,8 +406,9 @@ def main(argv: list[str] | None = None) -> None:
         except ValueError as exc:
             raise SystemExit(f"benchmarks.rl: {exc}") from None
         ran = json.loads(invocation.read_text()) if invocation.exists() else {}
+        reused = {Path(d).name for d in ran.get("reused", [])}
         for result in results:  # as the invocation that trained them saw them
-            result["reused"] = result["job"]["run_dir"] in ran.get("reused", [])
+            result["reused"] = Path(result["job"]["run_dir"]).name in reused
         rl_report.write(args, results, ran.get("loads", []), ran.get("wall_s", float("nan")))
         return
     print(f"benchmarks.rl: {len(jobs)} training runs on {args.workers} processes", flush=True)
@@ -410,7 +418,7 @@ def main(argv: list[str] | None = None) -> None:
         "wall_s": round(wall, 1), "loads": loads,
         "reused": [r["job"]["run_dir"] for r in results if r["reused"]],
     }))  # fmt: skip
-    keep_models(results, args.models)
+    keep_models(results, args.models, invocation)
     rl_report.write(args, results, loads, wall)
 
 

@@ -152,7 +152,8 @@ def test_benchmark_quick_pipeline(tmp_path):
         assert label in text, label
     assert (tmp_path / "learning_curve_b.png").stat().st_size > 0
     kept = sorted(p.name for p in (tmp_path / "models").iterdir())
-    assert kept == ["b_integral_s0", "b_integral_s1", "b_residual_s0", "b_residual_s1"]
+    assert kept == ["b_integral_s0", "b_integral_s1", "b_residual_s0", "b_residual_s1",
+                    "invocation.json"]  # fmt: skip
     result = json.loads((tmp_path / "models" / "b_residual_s1" / "result.json").read_text())
     assert result["run"]["seed"] == 1 and result["run"]["test_seed"] == protocol.TEST_SEED
     assert result["run"]["residual"]["initial_estimate"] == pytest.approx(
@@ -173,6 +174,11 @@ def test_benchmark_quick_pipeline(tmp_path):
     rl.main([*argv, "--report-only"])
     assert (tmp_path / "runs" / "b_residual_s0" / "result.json").stat().st_mtime_ns == scored
     assert "4 runs reused" in doc.read_text() and "PPO residual" in doc.read_text()
+    rebuilt = doc.read_text()
+    doc.write_text("# title\n")  # the same from the copy in --models
+    models = ["--runs", str(tmp_path / "models"), "--models", str(tmp_path / "models")]
+    rl.main([*argv[:-6], *models, "--doc", str(doc), "--report-only"])
+    assert doc.read_text() == rebuilt
     (tmp_path / "runs" / "b_integral_s1" / "result.json").unlink()
     with pytest.raises(SystemExit, match="b_integral_s1.*missing"):
         rl.main([*argv, "--report-only"])
