@@ -29,11 +29,13 @@ from calt_env.physics import kernel, threads
 
 def _thread_settings() -> tuple:
     pools = sorted((p["internal_api"], p["num_threads"]) for p in threadpool_info())
-    return torch.get_num_threads(), torch.get_num_interop_threads(), tuple(pools)
+    return (torch.get_num_threads(), torch.get_num_interop_threads(), numba.get_num_threads(),
+            tuple(pools))  # fmt: skip
 
 
 def _every_api() -> None:
-    """Reset and step every front end, batched (threaded kernel) and single."""
+    """Reset and step every front end, batched (threaded kernel) and single, the TorchRL env
+    among them."""
     B = 8
     threaded = kernel.PARALLEL_MIN_AGENTS // 4  # environments of 4 agents that launch threads
     assert kernel.use_threads(threaded, 4) and not kernel.use_threads(threaded - 1, 4)
@@ -55,6 +57,12 @@ def _every_api() -> None:
     gym_env = calt_env.make_gym("calt_env/CooperativeTransport-v0")
     gym_env.reset(seed=0)
     gym_env.step(np.zeros(gym_env.action_space.shape, np.float32))
+    # the TorchRL env, threaded, through episode ends (max_steps 3) and partial resets
+    torch_env = calt_env.torchrl_env("ring", threaded, n_agents=4, seed=0, max_steps=3)
+    td = torch_env.reset()
+    for _ in range(5):
+        td["agents", "action"] = torch.zeros(threaded, 4, 3)
+        _, td = torch_env.step_and_maybe_reset(td)
 
 
 def _tbb_installed() -> bool:

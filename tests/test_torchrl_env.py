@@ -1,22 +1,20 @@
 """calt_env.torchrl.TransportTorchEnv: TorchRL's conformance check, bit-identity of every
 environment with the ParallelEnv through TorchRL's PettingZooWrapper, partial resets,
-seeds, thread counts and bad input."""
+seeds and bad input (that it leaves thread counts alone: tests/test_threads.py, with every
+other front end)."""
 
 from __future__ import annotations
 
 import subprocess
 import sys
 
-import numba
 import numpy as np
 import pytest
 import torch
-from threadpoolctl import threadpool_info
 from torchrl.envs.libs.pettingzoo import PettingZooWrapper  # a dev dependency: no skip
 from torchrl.envs.utils import check_env_specs
 
 import calt_env
-from calt_env.physics import kernel
 from calt_env.torchrl import SCALAR_INFOS, VECTOR_INFOS, TransportTorchEnv
 
 # scenario, overrides: noise-free (bit-identity with single envs holds without sensor noise)
@@ -224,29 +222,6 @@ def test_set_seed_reproduces_and_distinguishes():
     env = TransportTorchEnv("randomized", num_envs=3, max_steps=8, seed=5)
     assert torch.equal(env.reset()["agents", "observation"], a["agents", "observation"][0])
     assert torch.equal(env.reset(seed=5)["agents", "observation"], a["agents", "observation"][0])
-
-
-def _thread_settings() -> tuple:
-    pools = sorted((p["internal_api"], p["num_threads"]) for p in threadpool_info())
-    return torch.get_num_threads(), numba.get_num_threads(), tuple(pools)
-
-
-@pytest.mark.parametrize("n_threads", [1, 2])
-def test_construction_and_steps_leave_thread_counts_alone(n_threads):
-    before_torch = torch.get_num_threads()
-    try:
-        torch.set_num_threads(n_threads)
-        before = _thread_settings()
-        B = kernel.PARALLEL_MIN_AGENTS // 4  # ring of 4 agents: the threaded kernel
-        assert kernel.use_threads(B, 4)
-        env = TransportTorchEnv("ring", num_envs=B, n_agents=4, seed=0, max_steps=3)
-        td = env.reset()
-        for a in _actions(5, B, 4):
-            td["agents", "action"] = a
-            _, td = env.step_and_maybe_reset(td)
-        assert _thread_settings() == before
-    finally:
-        torch.set_num_threads(before_torch)
 
 
 def test_bad_input_raises_value_errors_naming_the_field():
