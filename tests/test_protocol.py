@@ -345,3 +345,21 @@ def test_rllib_comparison_budget_is_whole_updates_of_both_learners():
         got = rllib_compare.equal_budget(key, 400_000)
         assert got % sb3 == 0 and got % rllib == 0
         assert 400_000 <= got < 400_000 + step
+
+
+def test_tune_merges_an_entry_and_keeps_the_rest(tmp_path):
+    """train.tune writes each study's result as [setting][name] of the hyperparameter file,
+    replacing that entry only."""
+    from train.tune import merge_entry
+
+    out = tmp_path / "hp.json"
+    merge_entry(out, "b", "integral", {"params": {"learning_rate": 1e-3}})
+    merge_entry(out, "b", "adaptive_law", {"params": {"gain": 0.1}})
+    merge_entry(out, "a", "integral", {"same_as": ["b", "integral"]})
+    merge_entry(out, "b", "integral", {"params": {"learning_rate": 5e-4}})
+    assert json.loads(out.read_text()) == {
+        "a": {"integral": {"same_as": ["b", "integral"]}},
+        "b": {"adaptive_law": {"params": {"gain": 0.1}},
+              "integral": {"params": {"learning_rate": 5e-4}}},
+    }  # fmt: skip
+    assert protocol.tuned_hyperparameters("a", "none", out) == {"learning_rate": 5e-4}

@@ -49,6 +49,13 @@ from train.protocol import (
 TUNING_SEED = 1_000  # trial k trains with seed TUNING_SEED + k
 
 
+def merge_entry(out: Path, key: str, name: str, entry: dict[str, Any]) -> None:
+    """Write `entry` into the hyperparameter file `out` as [key][name], keeping the rest."""
+    table = json.loads(out.read_text()) if out.exists() else {}
+    table.setdefault(key, {})[name] = entry
+    out.write_text(json.dumps(table, indent=2, sort_keys=True) + "\n")
+
+
 def sample(trial) -> dict[str, Any]:
     """One point of the search space (PPOSettings field names)."""
     return {
@@ -139,9 +146,7 @@ def tune(
             "command": f"python -m train.tune --setting {key} --learner {learner} "
             f"--trials {trials} --timesteps {timesteps}",
         }
-        table = json.loads(out.read_text()) if out.exists() else {}
-        table.setdefault(key, {})[learner] = entry
-        out.write_text(json.dumps(table, indent=2, sort_keys=True) + "\n")
+        merge_entry(out, key, learner, entry)
         return entry
 
     study.optimize(objective, n_trials=trials, callbacks=[report])
@@ -183,9 +188,7 @@ def tune_adaptive(key: str, episodes: int = 32, out: Path = HYPERPARAMETERS) -> 
         "wall_clock_s": round(time.perf_counter() - start, 1),
         "command": f"python -m train.tune --setting {key} --learner adaptive",
     }
-    table = json.loads(out.read_text()) if out.exists() else {}
-    table.setdefault(key, {})[ADAPTIVE_ENTRY] = entry
-    out.write_text(json.dumps(table, indent=2, sort_keys=True) + "\n")
+    merge_entry(out, key, ADAPTIVE_ENTRY, entry)
     return entry
 
 
@@ -235,9 +238,7 @@ def tune_residual_shape(
         "command": f"python -m train.tune --setting {key} --learner residual --timesteps "
         f"{timesteps} --trials {seeds}",
     }
-    data = json.loads(out.read_text()) if out.exists() else {}
-    data.setdefault(key, {})[RESIDUAL_ENTRY] = entry
-    out.write_text(json.dumps(data, indent=2, sort_keys=True) + "\n")
+    merge_entry(out, key, RESIDUAL_ENTRY, entry)
     return entry
 
 
@@ -304,9 +305,7 @@ def tune_residual_ppo(
             "command": f"python -m train.tune --setting {key} --learner residual --search ppo "
             f"--trials {trials} --timesteps {timesteps}",
         }
-        table = json.loads(out.read_text()) if out.exists() else {}
-        table.setdefault(key, {})["residual"] = entry
-        out.write_text(json.dumps(table, indent=2, sort_keys=True) + "\n")
+        merge_entry(out, key, "residual", entry)
         return entry
 
     def report(study, trial) -> None:
