@@ -11,10 +11,11 @@ into docs/benchmarks.md's section. The protocol (train/protocol.py):
   * learners (SB3): PPO memoryless, PPO with the velocity-error integral, RecurrentPPO, and
     PPO as a gated residual on the tuned adaptive law (train/residual.py), every learner of
     a setting on the same agent-step budget, a whole number of rollouts of every learner;
-  * TRAIN_SEEDS training runs per (setting, learner); the final policy of each is scored on
-    the TEST_SEED held-out episodes at the training horizon and at twice it, the same
-    episodes every scripted row is scored on; curves, tuning and every choice use the
-    VALIDATION_SEED episodes.
+  * TRAIN_SEEDS training runs per (setting, learner); of each run's models evaluated on the
+    learning curve, the one with the best VALIDATION_SEED return (--select best, the
+    default; train/curve.py) is scored on the TEST_SEED held-out episodes at the training
+    horizon and at twice it, the same episodes every scripted row is scored on; curves,
+    tuning and every choice use the VALIDATION_SEED episodes.
 A run is kept in --runs and, with --reuse, taken again only if its job, its env fingerprint
 and its training code equal HEAD's (train/provenance.py); it is then scored again. Completed
 runs stay on disk, so an interrupted invocation resumes with --reuse. --report-only rebuilds
@@ -92,6 +93,7 @@ class Job:
     eval_episodes: int
     test_episodes: int
     reuse: bool
+    select: str = "best"
 
 
 def horizon(setting: Setting) -> float:
@@ -104,8 +106,8 @@ def horizon(setting: Setting) -> float:
 
 def run_job(job: Job) -> dict[str, Any]:
     """Train one run (or, with --reuse, take a finished run that `reusable` accepts) and score
-    its final policy on the held-out episodes at the training horizon and at LONG_HORIZON
-    times it. Runs in a worker process with one torch and one numba thread."""
+    its kept policy (job.select) on the held-out episodes at the training horizon and at
+    LONG_HORIZON times it. Runs in a worker process with one torch and one numba thread."""
     import numba
     import torch
 
@@ -196,7 +198,7 @@ def reusable(stored: dict, job: Job, setting: Setting) -> bool:
 
 
 def train_job(job: Job, setting: Setting):
-    """Train one SB3 run (train.ppo); its final policy."""
+    """Train one SB3 run (train.ppo); the policy it keeps (job.select)."""
     from train.ppo import load_policy, train
 
     train(
@@ -211,6 +213,7 @@ def train_job(job: Job, setting: Setting):
         eval_episodes=job.eval_episodes,
         progress_bar=False,
         residual=job.residual,
+        select=job.select,
     )
     return load_policy(job.run_dir)
 
@@ -266,6 +269,7 @@ def plan(args) -> list[Job]:
                         eval_episodes=args.eval_episodes,
                         test_episodes=args.episodes,
                         reuse=args.reuse,
+                        select=args.select,
                     )
                 )
     return sorted(jobs, key=lambda j: -j.timesteps * STEP_COST.get(j.learner, 1.0))
@@ -362,6 +366,13 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--episodes", type=int, default=TEST_EPISODES, help="test episodes")
     parser.add_argument("--eval-episodes", type=int, default=32, help="validation episodes")
     parser.add_argument("--curve-points", type=int, default=10, help="evaluations per run")
+    parser.add_argument(
+        "--select",
+        choices=("best", "last"),
+        default="best",
+        help="the model each run is scored with: the best on its validation curve, or the "
+        "last (train/curve.py; default %(default)s)",
+    )
     parser.add_argument("--runs", type=Path, default=Path("runs/benchmark"))
     parser.add_argument("--models", type=Path, default=Path("benchmarks/models"))
     parser.add_argument("--doc", type=Path, default=Path("docs/benchmarks.md"))

@@ -35,6 +35,23 @@ from train.protocol import (
 
 START, END = "<!-- rl-benchmark:start -->", "<!-- rl-benchmark:end -->"
 TEMPLATE = Path(__file__).with_name("rl_template.md")
+# The template's "Model scored" bullet, for each --select rule (train/curve.py).
+KEPT_TEXT = {
+    "best": (
+        "Each learner run is evaluated on the validation episodes {points} times along its "
+        "budget (and before its first update); the model scored is the one with the best mean "
+        "validation return, saved with the observation statistics it was evaluated with "
+        "(`--select best`, train/curve.py: SB3's `EvalCallback(best_model_save_path=...)` "
+        "rule). The choice sees validation episodes only and treats every learner alike. It "
+        "was adopted after the previous table, which scored each run's last model, had shown "
+        "runs whose validation return peaked mid-budget and fell by the end (a seed of (d) "
+        "from 100 % to 59 % validation success over its last 190k agent-steps; the residual's "
+        "seed 1 on (b) from -9.55 to -10.54, below the law); each section says where the "
+        "scored models were taken. A residual's first evaluation is, to within its initial "
+        "output, the adaptive law itself."
+    ),
+    "last": "Each run's last model is scored (`--select last`).",
+}
 ZERO, PAPER_LAW, LAW = "zero", "adaptive", "adaptive_tuned"
 PAPER_REF, REF = "known_mass", "known_mass_tuned"
 MASS_BINS = 4
@@ -210,7 +227,8 @@ def setting_section(
         + "PPO hyperparameters: "
         + "; ".join(f"{LEARNERS[k]}: {hyperparameter_source(setting.key, k)}" for k in results)
         + "."
-        + (f" Residual's gate: {residual_source(setting.key)}." if "residual" in results else ""),
+        + (f" Residual's gate: {residual_source(setting.key)}." if "residual" in results else "")
+        + _kept_text(results),
         "",
         "Score span (the tuned true-mass law's mean test return above the tuned adaptive law's, "
         f"what a score of 1 is worth): {_span(law, ref, 'episodes')} at {h:g} s, "
@@ -328,6 +346,24 @@ def verdicts(found: dict[str, dict[str, Any]], results: dict, h: float) -> list[
             f"{mark(s['settled_fraction'] >= 0.95)} ({s['settled_fraction']:.0%})."
         )
     return lines
+
+
+def _kept_text(results: dict[str, list[dict]]) -> str:
+    """Where each run's scored model was taken, as a share of its budget (the seeds in order):
+    the best one on its validation curve (train/curve.py) or the last."""
+    parts = []
+    for learner, runs in results.items():
+        kept = [r["run"].get("selected", {"rule": "last"}) for r in runs]
+        if all(k["rule"] == "last" for k in kept):
+            continue
+        shares = ", ".join(
+            f"{k.get('timesteps', r['run']['timesteps']) / r['run']['timesteps']:.0%}"
+            for k, r in zip(kept, runs)
+        )
+        parts.append(f"{LEARNERS[learner]} {shares}")
+    if not parts:
+        return ""
+    return " Model scored, taken at this share of each seed's budget: " + "; ".join(parts) + "."
 
 
 def _span(law: dict, ref: dict, key: str) -> str:
@@ -465,6 +501,7 @@ def write(args, results: list[dict], loads: list[float], wall: float) -> None:
         episodes=args.episodes,
         long=f"{LONG_HORIZON:g}",
         models=args.models,
+        kept=KEPT_TEXT[getattr(args, "select", "last")].format(points=args.curve_points),
         sections="\n".join(sections),
     )
     write_section(args.doc, START, END, f"{START}\n{body.rstrip()}\n{END}")

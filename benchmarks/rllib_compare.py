@@ -91,7 +91,7 @@ def run_sb3(key: str, seed: int, timesteps: int, runs: Path, reuse: bool) -> dic
         run_dir=str(runs / f"{key}_sb3_none_s{seed}"),
         hyperparameters=tuned_hyperparameters(key, "none"), residual=None,
         eval_freq=max(1, timesteps // 10), eval_episodes=32, test_episodes=TEST_EPISODES,
-        reuse=reuse,
+        reuse=reuse, select="last",  # RLlib's rows are scored with their last model too
     )  # fmt: skip
     return run_job(job)
 

@@ -3,6 +3,7 @@ reference, the LSTM fast path, and `python -m benchmarks.rl --quick` end to end.
 
 from __future__ import annotations
 
+import csv
 import json
 
 import numpy as np
@@ -148,7 +149,8 @@ def test_benchmark_quick_pipeline(tmp_path):
     assert text.startswith("# title")
     assert rl_report.START in text and rl_report.END in text
     for label in ("PPO + error integral", "PPO residual", "tuned on validation",
-                  "paired vs tuned law", "worst bin", "at twice the horizon"):  # fmt: skip
+                  "paired vs tuned law", "worst bin", "at twice the horizon",
+                  "Model scored, taken at this share"):  # fmt: skip
         assert label in text, label
     assert (tmp_path / "learning_curve_b.png").stat().st_size > 0
     kept = sorted(p.name for p in (tmp_path / "models").iterdir())
@@ -163,6 +165,10 @@ def test_benchmark_quick_pipeline(tmp_path):
     assert len(result["long_episodes"]["return"]) == rl.QUICK["episodes"]
     origin = result["run"]["provenance"]
     assert set(origin) == {"commit", "versions", "env_fingerprint", "training_code"}
+    selected = result["run"]["selected"]  # the best model on the validation curve is scored
+    with (tmp_path / "models" / "b_residual_s1" / "eval.csv").open() as f:
+        best = max(csv.DictReader(f), key=lambda row: float(row["return"]))
+    assert selected["rule"] == "best" and selected["timesteps"] == int(best["timesteps"])
     before = (tmp_path / "runs" / "b_residual_s0" / "model.zip").stat().st_mtime_ns
     rl.main([*argv, "--reuse"])
     assert (tmp_path / "runs" / "b_residual_s0" / "model.zip").stat().st_mtime_ns == before

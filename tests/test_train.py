@@ -218,3 +218,54 @@ def test_linear_decay_clamps_progress():
     assert schedule(0.5) == pytest.approx(1.5e-4)
     assert schedule(-0.038) == 0.0
     assert schedule(1.2) == pytest.approx(3e-4)
+
+
+def test_select_best_keeps_the_best_validated_model_and_its_statistics(tmp_path):
+    """select="best": model.zip is the evaluated model with the best validation return (the
+    earliest on a tie), saved with the statistics it was evaluated with, so scoring it again
+    on the validation episodes gives that curve row's return; the final model stays beside it
+    (last_model.zip), and scoring it gives the curve's last row."""
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    import calt_env
+    from train.curve import evaluate_model
+    from train.ppo import PPOSettings
+    from train.protocol import VALIDATION_SEED
+
+    torch.set_num_threads(1)
+    hp = PPOSettings(n_envs=4, n_steps=32, batch_size=128, n_epochs=2, learning_rate=3e-3)
+    run = train(
+        "paper-5.1", 2_048, 0, tmp_path, hp=hp, eval_freq=512, eval_episodes=3,
+        progress_bar=False, select="best",
+    )  # fmt: skip
+    rows = _eval_rows(tmp_path)
+    returns = [float(r["return"]) for r in rows]
+    best = returns.index(max(returns))
+    chosen = run["selected"]
+    assert chosen["rule"] == "best"
+    assert chosen["timesteps"] == int(rows[best]["timesteps"])
+    assert chosen["validation_return"] == pytest.approx(returns[best], abs=1e-12)
+    assert not (tmp_path / "best").exists()
+    model, normalizer, _ = load(tmp_path)
+    again = evaluate_model(model, normalizer, "paper-5.1", {}, 3, VALIDATION_SEED)
+    assert again["return"] == pytest.approx(returns[best], abs=1e-9)
+    last = PPO.load(tmp_path / "last_model.zip", device="cpu")
+    stats = VecNormalize.load(
+        str(tmp_path / "last_vecnormalize.pkl"), calt_env.make_vec_env("paper-5.1", n_envs=1)
+    )
+    stats.training, stats.norm_reward = False, False
+    final = evaluate_model(last, stats, "paper-5.1", {}, 3, VALIDATION_SEED)
+    assert final["return"] == pytest.approx(returns[-1], abs=1e-9)
+
+
+def test_select_last_is_the_default_and_rejects_unknown_rules(tmp_path):
+    torch.set_num_threads(1)
+    with pytest.raises(ValueError, match="select"):
+        train("paper-5.1", 256, 0, tmp_path, select="first", progress_bar=False)
+    run = train(
+        "paper-5.1", 256, 0, tmp_path, n_envs=2, n_steps=64, eval_freq=10**6,
+        eval_episodes=1, progress_bar=False,
+    )  # fmt: skip
+    assert run["selected"] == {"rule": "last", "timesteps": run["timesteps"]}
+    assert not (tmp_path / "last_model.zip").exists()

@@ -21,8 +21,8 @@ from __future__ import annotations
 
 import argparse
 import ast
-import csv
 import json
+import shutil
 import time
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
@@ -30,6 +30,7 @@ from typing import Any
 
 import numpy as np
 
+from train.curve import SELECTIONS, Selection, make_eval_callback, policy_of
 from train.protocol import TEST_SEED, VALIDATION_SEED
 
 MEMORY = ("none", "integral", "recurrent")
@@ -163,96 +164,6 @@ def build_model(memory: str, venv, seed: int, tb_log: str | None, hp: PPOSetting
     return PPO("MlpPolicy", venv, policy_kwargs=policy_kwargs, **common)
 
 
-def evaluate_model(
-    model, normalizer, scenario: str, overrides: dict, episodes: int, seed: int, residual=None
-):
-    """calt_env.evaluation metrics of the model's deterministic policy on seeded episodes;
-    residual: the run's train.residual.ResidualSettings (the model acts as a residual)."""
-    return evaluate_policy(
-        policy_of(model, normalizer, residual), scenario, overrides, episodes, seed
-    )
-
-
-def policy_of(model, normalizer, residual=None):
-    """The calt_env Policy of an SB3 model: ModelPolicy, or ResidualPolicy on the adaptive law
-    when residual (ResidualSettings) is given."""
-    if residual is not None:
-        from train.residual import ResidualPolicy
-
-        return ResidualPolicy(model, normalizer, residual)
-    from train.policies import ModelPolicy
-
-    return ModelPolicy(model, normalizer)
-
-
-def evaluate_policy(policy, scenario: str, overrides: dict, episodes: int, seed: int):
-    """Mean calt_env.evaluation metrics of a calt_env Policy on the `seed` episodes: the
-    learning curves' evaluation, shared by train.ppo and the RLlib runs."""
-    from calt_env.evaluation import metrics, rollout, summarize
-
-    record = rollout(policy, scenario, seed=seed, n_envs=episodes, **overrides)
-    return summarize(metrics(record))
-
-
-def make_eval_callback(
-    scenario, overrides, eval_freq, episodes, csv_path: Path, seed: int, total: int, log,
-    on_eval=None, residual=None,
-):  # fmt: skip
-    """An SB3 callback that logs calt_env.evaluation metrics to TensorBoard and eval.csv,
-    evaluating every eval_freq agent-steps on the episodes of `seed`, and prints a progress
-    line through `log` (None: silent). on_eval(timesteps, summary) returning False stops
-    training (a tuner's pruning)."""
-    from stable_baselines3.common.callbacks import BaseCallback
-
-    class EvalMetrics(BaseCallback):
-        def __init__(self) -> None:
-            super().__init__()
-            self.next_eval = 0
-            self.last_eval = -1
-            self.start = time.perf_counter()
-
-        def _on_step(self) -> bool:
-            if self.num_timesteps >= self.next_eval:
-                self.next_eval += eval_freq
-                return self.evaluate()
-            return True
-
-        def _on_training_end(self) -> None:
-            if self.last_eval != self.num_timesteps:
-                self.evaluate()
-
-        def evaluate(self) -> bool:
-            self.last_eval = self.num_timesteps
-            normalizer = self.model.get_vec_normalize_env()
-            summary = evaluate_model(
-                self.model, normalizer, scenario, overrides, episodes, seed, residual
-            )
-            for key, value in summary.items():
-                self.logger.record(f"eval/{key}", value)
-            wall = time.perf_counter() - self.start
-            row = {"timesteps": self.num_timesteps, "wall_clock_s": round(wall, 2), **summary}
-            append_csv(csv_path, row)
-            if log is not None:
-                log(
-                    f"{self.num_timesteps:>10,}/{total:,} agent-steps  eval return "
-                    f"{summary['return']:9.2f}  success {summary['success']:4.0%}  "
-                    f"{self.num_timesteps / max(wall, 1e-9):,.0f} steps/s"
-                )
-            return on_eval is None or on_eval(self.num_timesteps, summary) is not False
-
-    return EvalMetrics()
-
-
-def append_csv(path: Path, row: dict[str, Any]) -> None:
-    """Append `row` to the CSV file at `path`, writing its header first if the file is new."""
-    new = not path.exists()
-    with path.open("a", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=list(row))
-        if new:
-            writer.writeheader()
-        writer.writerow(row)
-
-
 def check_run_inputs(scenario: str, memory: str, overrides: dict[str, Any]) -> dict[str, Any]:
     """The env overrides of a run, after checking that they build a config (ValueError
     naming the problem otherwise): nothing is written before this passes."""
@@ -282,6 +193,7 @@ def train(
     n_envs: int | None = None,
     n_steps: int | None = None,
     residual: dict[str, Any] | None = None,
+    select: str = "last",
 ) -> dict[str, Any]:
     """Train one model and write the run folder; returns the contents of run.json.
 
@@ -290,7 +202,9 @@ def train(
     adaptive law (train/residual.py) instead of the whole action; None: the whole action.
     The learning curve (eval.csv) is evaluated on the `eval_seed` episodes (the validation
     set), never on the held-out TEST_SEED ones. log: a callable taking a progress line;
-    on_eval(timesteps, summary) -> False stops training early.
+    on_eval(timesteps, summary) -> False stops training early. select: the model the run
+    keeps as model.zip (train.curve.SELECTIONS): "last", or "best" on the validation curve
+    (the final model is then also kept, as last_model.zip / last_vecnormalize.pkl).
     """
     import numba
     import torch
@@ -304,6 +218,8 @@ def train(
         hp = PPOSettings(
             **{**asdict(hp), "n_envs": n_envs or hp.n_envs, "n_steps": n_steps or hp.n_steps}
         )
+    out = Path(out)  # docs/training.md passes a str
+    selection = Selection(select, out / "best")
     if seed in (eval_seed, TEST_SEED):
         raise ValueError(f"seed: {seed} is an evaluation seed; training seeds must differ")
     env_kw = check_run_inputs(scenario, memory, overrides or {})
@@ -319,7 +235,6 @@ def train(
             raise ValueError("residual: a residual on the adaptive law is trained with PPO")
     torch.set_num_threads(threads)
     numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))  # the env kernel too
-    out = Path(out)  # docs/training.md passes a str
     out.mkdir(parents=True, exist_ok=True)
     (out / "eval.csv").unlink(missing_ok=True)
     venv = calt_env.make_vec_env(scenario, n_envs=hp.n_envs, seed=seed, **env_kw)
@@ -341,7 +256,7 @@ def train(
             ),
             make_eval_callback(
                 scenario, env_kw, eval_freq, eval_episodes, out / "eval.csv", eval_seed,
-                timesteps, log, on_eval, residual_settings,
+                timesteps, log, on_eval, residual_settings, selection,
             ),
         ]
     )  # fmt: skip
@@ -352,8 +267,7 @@ def train(
         progress_bar=progress_bar and _has_progress_bar(),
     )
     wall = time.perf_counter() - start
-    model.save(out / "model.zip")
-    venv.save(str(out / "vecnormalize.pkl"))
+    keep_selected(model, venv, out, selection)
     run = {
         "scenario": scenario,
         "overrides": overrides or {},
@@ -366,6 +280,7 @@ def train(
         "n_steps": hp.n_steps,
         "hyperparameters": asdict(hp),
         "residual": None if residual_settings is None else residual_settings.as_dict(),
+        "selected": selection.as_dict(model.num_timesteps),
         "threads": threads,
         "provenance": origin,
         "wall_clock_s": round(wall, 2),
@@ -373,6 +288,22 @@ def train(
     }
     (out / "run.json").write_text(json.dumps(run, indent=2, default=_jsonable))
     return run
+
+
+def keep_selected(model, venv, out: Path, selection: Selection) -> None:
+    """Write the kept model as out/model.zip and out/vecnormalize.pkl: the final one
+    ("last"), or the best evaluated one ("best"), the final one then beside it as
+    last_model.zip and last_vecnormalize.pkl."""
+    if selection.rule == "last" or selection.timesteps < 0:  # no finite validation return
+        selection.rule = "last"
+        model.save(out / "model.zip")
+        venv.save(str(out / "vecnormalize.pkl"))
+        return
+    model.save(out / "last_model.zip")
+    venv.save(str(out / "last_vecnormalize.pkl"))
+    for name in ("model.zip", "vecnormalize.pkl"):
+        shutil.move(selection.folder / name, out / name)
+    selection.folder.rmdir()
 
 
 def load(run_dir: Path):
@@ -527,6 +458,13 @@ def main(argv: list[str] | None = None) -> None:
         help="learn a gated residual on the adaptive law (train/residual.py), with --memory "
         "none: the setting's tuned law and residual shape, else ResidualSettings' defaults",
     )
+    parser.add_argument(
+        "--select",
+        choices=SELECTIONS,
+        default="last",
+        help="the model kept as model.zip: the last one, or the best on the validation "
+        "curve (train/curve.py; default %(default)s)",
+    )
     parser.add_argument("--checkpoint-freq", type=int, default=100_000, help="agent-steps")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     add_ppo_arguments(parser)
@@ -565,6 +503,7 @@ def main(argv: list[str] | None = None) -> None:
         progress_bar=not args.no_progress,
         log=lambda line: print(line, flush=True),
         residual=residual,
+        select=args.select,
     )
     print(json.dumps(run, indent=2, default=_jsonable))
 

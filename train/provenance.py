@@ -32,6 +32,7 @@ ROOT = Path(__file__).resolve().parents[1]
 # residual's composition and the adaptive law under it.
 TRAINING_CODE = (
     "train/ppo.py",
+    "train/curve.py",
     "train/policies.py",
     "train/residual.py",
     "baselines/adaptive.py",

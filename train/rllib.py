@@ -46,7 +46,8 @@ from typing import Any
 
 import numpy as np
 
-from train.ppo import add_overrides_argument, append_csv
+from train.curve import append_csv
+from train.ppo import add_overrides_argument
 from train.rllib_settings import RLlibSettings, resolve_settings
 
 ALGOS = ("ippo", "mappo")

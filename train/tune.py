@@ -330,7 +330,8 @@ def _residual_trial(job) -> float:
     import numba
     import torch
 
-    from train.ppo import evaluate_policy, load_policy, train
+    from train.curve import evaluate_policy
+    from train.ppo import load_policy, train
 
     key, residual, hp, seed, timesteps = job
     torch.set_num_threads(1)
