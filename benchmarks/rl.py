@@ -40,7 +40,9 @@ from pathlib import Path
 from typing import Any
 
 from train.protocol import (
+    ALL_LEARNERS,
     LEARNERS,
+    MARL_LEARNERS,
     MEMORY_OF,
     SETTINGS,
     TEST_EPISODES,
@@ -67,9 +69,10 @@ QUICK = dict(
 )  # fmt: skip
 FULL = dict(reps=5_000, tune_episodes=32, tune_grid=None)
 # The relative cost of each learner's agent-step, by which the longest jobs start first.
-STEP_COST = {"recurrent": 3.0, "residual": 1.2}
+STEP_COST = {"recurrent": 3.0, "residual": 1.2, "mappo": 2.0, "ippo": 2.0, "masac": 4.0}
 # The libraries whose version a reused run must share with this install: they train it.
 TRAINED_BY = ("torch", "stable-baselines3", "sb3-contrib", "numba", "numpy")
+MARL_TRAINED_BY = ("torch", "numba", "numpy", "benchmarl", "torchrl", "tensordict")
 LONG_HORIZON = 2.0  # the second evaluation's horizon, in training horizons
 INVOCATION = "invocation.json"  # in --runs: the last training invocation's own figures
 
@@ -127,9 +130,7 @@ def run_job(job: Job) -> dict[str, Any]:
         policy = train_job(job, setting)
         wall = round(time.perf_counter() - start, 1)
     else:
-        from train.ppo import load_policy
-
-        policy = load_policy(job.run_dir)
+        policy = load_run(job)
         wall = stored["wall_clock_s"]  # the training run's own time
     result = {
         "job": asdict(job),
@@ -170,7 +171,13 @@ def reusable(stored: dict, job: Job, setting: Setting) -> bool:
     and with the installed versions of the libraries that train (TRAINED_BY)
     (train/provenance.py): only then may it stand for a run trained now."""
     from train.ppo import env_overrides
-    from train.provenance import env_fingerprint, training_code_hash, versions
+    from train.provenance import (
+        MARL_TRAINING_CODE,
+        TRAINING_CODE,
+        env_fingerprint,
+        training_code_hash,
+        versions,
+    )
 
     ignore = ("reuse", "run_dir", "test_episodes")
 
@@ -186,20 +193,43 @@ def reusable(stored: dict, job: Job, setting: Setting) -> bool:
         return False
     if as_json(run.get("overrides")) != as_json(setting.overrides):
         return False
+    marl = job.learner in MARL_LEARNERS
     installed = versions()
     stored_versions = origin.get("versions", {})
-    if any(stored_versions.get(name) != installed[name] for name in TRAINED_BY):
+    if any(stored_versions.get(n) != installed[n] for n in MARL_TRAINED_BY if marl) or any(
+        stored_versions.get(n) != installed[n] for n in TRAINED_BY if not marl
+    ):
         return False
     env_kw = env_overrides(setting.overrides, MEMORY_OF[job.learner])
-    return (
-        origin.get("env_fingerprint") == env_fingerprint(setting.scenario, env_kw)
-        and origin.get("training_code") == training_code_hash()
-    )
+    code = MARL_TRAINING_CODE if marl else TRAINING_CODE
+    return origin.get("env_fingerprint") == env_fingerprint(
+        setting.scenario, env_kw
+    ) and origin.get("training_code") == training_code_hash(code)
+
+
+def load_run(job: Job):
+    """The kept policy of the job's run folder (train.ppo's or, for a BenchMARL learner,
+    train.marl's load_policy)."""
+    if job.learner in MARL_LEARNERS:
+        from train.marl import load_policy
+    else:
+        from train.ppo import load_policy
+    return load_policy(job.run_dir)
 
 
 def train_job(job: Job, setting: Setting):
-    """Train one SB3 run (train.ppo); the policy it keeps (job.select)."""
-    from train.ppo import load_policy, train
+    """Train one run (train.ppo, or train.marl for a BenchMARL learner); the policy it keeps
+    (job.select)."""
+    if job.learner in MARL_LEARNERS:
+        from train.marl import train as train_marl
+
+        train_marl(
+            job.setting, job.learner, job.timesteps, job.seed, job.run_dir,
+            job.hyperparameters, eval_freq=job.eval_freq, eval_episodes=job.eval_episodes,
+            select=job.select,
+        )  # fmt: skip
+        return load_run(job)
+    from train.ppo import train
 
     train(
         setting.scenario,
@@ -215,16 +245,21 @@ def train_job(job: Job, setting: Setting):
         residual=job.residual,
         select=job.select,
     )
-    return load_policy(job.run_dir)
+    return load_run(job)
 
 
 def _finite_or_none(value: float) -> float | None:
     return float(value) if math.isfinite(value) else None
 
 
-def rollout_size(hyperparameters: dict, n_agents: int) -> int:
-    """Agent-steps per PPO rollout: n_steps x n_envs x N (train.ppo.PPOSettings' defaults
-    where the hyperparameters do not say)."""
+def rollout_size(hyperparameters: dict, n_agents: int, learner: str = "none") -> int:
+    """Agent-steps per rollout: n_steps x n_envs x N (train.ppo.PPOSettings' defaults, or
+    for a BenchMARL learner train.marl.MarlSettings', where the hyperparameters do not say)."""
+    if learner in MARL_LEARNERS:
+        from train.marl import MarlSettings
+
+        marl = MarlSettings(**hyperparameters)
+        return marl.n_steps * marl.n_envs * n_agents
     from train.ppo import PPOSettings
 
     hp = PPOSettings.from_dict(hyperparameters)
@@ -250,9 +285,13 @@ def plan(args) -> list[Job]:
             hp = tuned_hyperparameters(key, learner)
             if args.quick:
                 hp.update(n_envs=QUICK["n_envs"], n_steps=QUICK["n_steps"])
+            if learner in MARL_LEARNERS:  # the PPO values BenchMARL has knobs for
+                from train.marl import MarlSettings
+
+                hp = asdict(MarlSettings.from_ppo(hp))
             params[learner] = hp
         asked = args.timesteps or max(1, int(setting.timesteps * args.scale))
-        timesteps = budget(asked, [rollout_size(hp, n_agents) for hp in params.values()])
+        timesteps = budget(asked, [rollout_size(hp, n_agents, name) for name, hp in params.items()])
         for learner in args.learners:
             residual = residual_settings(key) if learner == "residual" else None
             for seed in TRAIN_SEEDS[: args.seeds]:
@@ -333,7 +372,8 @@ def stored_results(jobs: list[Job]) -> list[dict]:
 
 
 def keep_models(results: list[dict], models: Path, invocation: Path | None = None) -> None:
-    """Copy each run's model, statistics, run.json, eval.csv and result.json to `models`, and
+    """Copy each run's model and statistics (a BenchMARL run's policy.pt), run.json, eval.csv
+    and result.json to `models`, and
     the invocation's figures (INVOCATION), so that `--report-only --runs MODELS` rebuilds the
     section from the copy."""
     models.mkdir(parents=True, exist_ok=True)
@@ -343,7 +383,9 @@ def keep_models(results: list[dict], models: Path, invocation: Path | None = Non
         src = Path(result["job"]["run_dir"])
         dst = models / src.name
         dst.mkdir(parents=True, exist_ok=True)
-        for name in ("model.zip", "vecnormalize.pkl", "run.json", "eval.csv", "result.json"):
+        marl = (src / "policy.pt").exists()
+        policy = ("policy.pt",) if marl else ("model.zip", "vecnormalize.pkl")
+        for name in (*policy, "run.json", "eval.csv", "result.json"):
             shutil.copy(src / name, dst / name)
 
 
@@ -357,7 +399,10 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     )
     parser.add_argument("--only", default="a,b,c,d", help="settings (default %(default)s)")
     parser.add_argument(
-        "--learners", default=",".join(LEARNERS), help="learners (default %(default)s)"
+        "--learners",
+        default=",".join(LEARNERS),
+        help=f"learners (default %(default)s; BenchMARL's, in .venv-benchmarl: "
+        f"{','.join(MARL_LEARNERS)})",
     )
     parser.add_argument("--seeds", type=int, default=len(TRAIN_SEEDS), help="training seeds")
     parser.add_argument("--scale", type=float, default=1.0, help="factor on every budget")
@@ -390,8 +435,10 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         if key not in SETTINGS:
             parser.error(f"--only: unknown setting {key!r}; known: {','.join(SETTINGS)}")
     for learner in args.learners:
-        if learner not in LEARNERS:
-            parser.error(f"--learners: unknown learner {learner!r}; known: {','.join(LEARNERS)}")
+        if learner not in ALL_LEARNERS:
+            parser.error(
+                f"--learners: unknown learner {learner!r}; known: {','.join(ALL_LEARNERS)}"
+            )
     if not 1 <= args.seeds <= len(TRAIN_SEEDS):
         parser.error(f"--seeds: must lie in 1..{len(TRAIN_SEEDS)}, got {args.seeds}")
     if not (math.isfinite(args.scale) and args.scale > 0.0):

@@ -22,7 +22,8 @@ import numpy as np
 from benchmarks.report import write_section
 from benchmarks.rl import FULL, LONG_HORIZON, QUICK, horizon, score_policy
 from train.protocol import (
-    LEARNERS,
+    ALL_LEARNERS,
+    MARL_LEARNERS,
     SETTINGS,
     TEST_SEED,
     TRAIN_SEEDS,
@@ -35,6 +36,20 @@ from train.protocol import (
 
 START, END = "<!-- rl-benchmark:start -->", "<!-- rl-benchmark:end -->"
 TEMPLATE = Path(__file__).with_name("rl_template.md")
+# The template's bullet on BenchMARL's learners, when the table has them.
+MARL_TEXT = (
+    "- **BenchMARL learners** (train/marl.py, run in .venv-benchmarl: benchmarl 1.5, torchrl "
+    "0.11): MAPPO (each agent's actor on its local observation, one critic on the env state), "
+    "IPPO (local critics) and, where the sections have it, MASAC; one actor shared by the "
+    "agents, as for SB3. They train on the calt task of the setting (calt_env.benchmarl) "
+    "through BenchMARL's own Experiment, on the same agent-step budget and the same rollout "
+    "shape (environments x steps) as PPO, with PPO's learning rate, discount, GAE lambda, "
+    "clip, epochs, minibatch, gradient clip and network width; what differs, BenchMARL's way: "
+    "a constant learning rate, rewards scaled by a fixed factor (BenchMARL normalizes none) "
+    "and no observation normalization. Their curves, model choice and scores come from this "
+    "project's harness (the same validation and test episodes); each scored actor is rebuilt "
+    "from its saved weights in the scoring process.\n"
+)
 # The template's "Model scored" bullet, for each --select rule (train/curve.py).
 KEPT_TEXT = {
     "best": (
@@ -210,7 +225,7 @@ def setting_section(
     h = horizon(setting)
     law, ref = baselines[LAW], baselines[REF]
     rows = [(name, row["label"], [row], 1) for name, row in baselines.items()]
-    rows += [(k, LEARNERS[k], runs, len(runs)) for k, runs in results.items()]
+    rows += [(k, ALL_LEARNERS[k], runs, len(runs)) for k, runs in results.items()]
     steps = {k: runs[0]["run"]["timesteps"] for k, runs in results.items()}
     same = len(set(steps.values())) == 1
     lines = [
@@ -221,14 +236,15 @@ def setting_section(
             f"Every learner trained for {next(iter(steps.values())):,} agent-steps per run. "
             if same
             else "Agent-steps per run: "
-            + ", ".join(f"{LEARNERS[k]} {v:,}" for k, v in steps.items())
+            + ", ".join(f"{ALL_LEARNERS[k]} {v:,}" for k, v in steps.items())
             + ". "
         )
         + "PPO hyperparameters: "
-        + "; ".join(f"{LEARNERS[k]}: {hyperparameter_source(setting.key, k)}" for k in results)
+        + "; ".join(f"{ALL_LEARNERS[k]}: {_source(setting.key, k)}" for k in results)
         + "."
         + (f" Residual's gate: {residual_source(setting.key)}." if "residual" in results else "")
-        + _kept_text(results),
+        + _kept_text(results)
+        + _speed_text(results),
         "",
         "Score span (the tuned true-mass law's mean test return above the tuned adaptive law's, "
         f"what a score of 1 is worth): {_span(law, ref, 'episodes')} at {h:g} s, "
@@ -305,7 +321,7 @@ def setting_section(
                     else "-"
                 )
                 lines.append(
-                    f"| {LEARNERS[name]} | {length:g} s | "
+                    f"| {ALL_LEARNERS[name]} | {length:g} s | "
                     + " | ".join(_ci(b, 3) for b in bins)
                     + f" | {worst} |"
                 )
@@ -337,7 +353,7 @@ def verdicts(found: dict[str, dict[str, Any]], results: dict, h: float) -> list[
         above = c["returns"][1] > 0 and cl["returns"][1] > 0
         error, law_error = s["steady_state_velocity_error"], law["steady_state_velocity_error"]
         lines.append(
-            f"- {LEARNERS[name]}: success {mark(s['worst_success'] >= 0.95)} (worst seed "
+            f"- {ALL_LEARNERS[name]}: success {mark(s['worst_success'] >= 0.95)} (worst seed "
             f"{s['worst_success']:.0%}); every seed above the law {mark(every)} "
             f"({c['seeds_above']}/{n} at {h:g} s, {cl['seeds_above']}/{n} at "
             f"{LONG_HORIZON * h:g} s); paired CI above 0 {mark(above)} ({_ci(c['returns'])} and "
@@ -346,6 +362,43 @@ def verdicts(found: dict[str, dict[str, Any]], results: dict, h: float) -> list[
             f"{mark(s['settled_fraction'] >= 0.95)} ({s['settled_fraction']:.0%})."
         )
     return lines
+
+
+def _source(key: str, learner: str) -> str:
+    """Where a learner's hyperparameters come from, in words."""
+    if learner in MARL_LEARNERS:
+        from train.marl import MarlSettings
+
+        return (
+            f"PPO's values ({hyperparameter_source(key, learner)}) where BenchMARL has the "
+            f"knob (train.marl.MarlSettings.from_ppo), rewards scaled by "
+            f"{MarlSettings().reward_scale:g}, no observation "
+            "normalization, a constant learning rate"
+        )
+    return hyperparameter_source(key, learner)
+
+
+def _speed_text(results: dict[str, list[dict]]) -> str:
+    """Each learner's training speed, agent-steps/s, median over its runs: of the whole run
+    (its evaluations included) and, for BenchMARL's learners, of collection and of updates
+    alone."""
+    parts = []
+    for learner, runs in results.items():
+        whole = np.median([r["run"]["fps"] for r in runs])
+        text = f"{ALL_LEARNERS[learner]} {whole:,.0f}"
+        timers = [r["run"].get("timers") for r in runs]
+        if all(timers):
+            steps = np.array([r["run"]["timesteps"] for r in runs], dtype=float)
+            split = {k: np.median(steps / [max(t[k], 1e-9) for t in timers])
+                     for k in ("collection_s", "training_s")}  # fmt: skip
+            text += (
+                f" (collection {split['collection_s']:,.0f}, updates {split['training_s']:,.0f})"
+            )
+        parts.append(text)
+    return (
+        " Training speed, agent-steps per second of each run's wall time, evaluations "
+        "included (median over seeds; the machine was shared, see above): " + "; ".join(parts) + "."
+    )
 
 
 def _kept_text(results: dict[str, list[dict]]) -> str:
@@ -360,7 +413,7 @@ def _kept_text(results: dict[str, list[dict]]) -> str:
             f"{k.get('timesteps', r['run']['timesteps']) / r['run']['timesteps']:.0%}"
             for k, r in zip(kept, runs)
         )
-        parts.append(f"{LEARNERS[learner]} {shares}")
+        parts.append(f"{ALL_LEARNERS[learner]} {shares}")
     if not parts:
         return ""
     return " Model scored, taken at this share of each seed's budget: " + "; ".join(parts) + "."
@@ -398,7 +451,7 @@ def aggregate_section(all_scores: dict[str, dict[str, np.ndarray]], learners: li
         "| --- | --- |",
     ]
     for name, value in iqm.items():
-        lines.append(f"| {LEARNERS.get(name, names.get(name, name))} | {_ci(value)} |")
+        lines.append(f"| {ALL_LEARNERS.get(name, names.get(name, name))} | {_ci(value)} |")
     return "\n".join(lines) + "\n"
 
 
@@ -421,7 +474,7 @@ def plot_curves(setting: Setting, results: dict[str, list[dict]], scale: tuple[f
         grid = np.unique(np.concatenate([c[0] for c in curves]))
         values = np.stack([np.interp(grid, steps, ret) for steps, ret in curves])
         mid, low, high = iqm_curve_with_ci((values - scale[0]) / (scale[1] - scale[0]), reps=reps)
-        (line,) = ax.plot(grid, mid, label=f"{LEARNERS[learner]} ({len(runs)} seeds)")
+        (line,) = ax.plot(grid, mid, label=f"{ALL_LEARNERS[learner]} ({len(runs)} seeds)")
         ax.fill_between(grid, low, high, color=line.get_color(), alpha=0.25)
     ax.axhline(0.0, color="tab:red", ls=":", lw=1.5, label="adaptive law, tuned (0)")
     ax.axhline(1.0, color="k", ls="--", lw=1, label="true-mass law, tuned gain (1)")
@@ -501,6 +554,7 @@ def write(args, results: list[dict], loads: list[float], wall: float) -> None:
         episodes=args.episodes,
         long=f"{LONG_HORIZON:g}",
         models=args.models,
+        marl=MARL_TEXT if any(k in MARL_LEARNERS for k in args.learners) else "",
         kept=KEPT_TEXT[getattr(args, "select", "last")].format(points=args.curve_points),
         sections="\n".join(sections),
     )

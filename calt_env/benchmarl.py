@@ -86,7 +86,10 @@ class TaskConfig:
     scenario: a name of calt_env.scenarios.names(); n_agents and max_steps (the horizon):
     None for the scenario's own; overrides: other TransportConfig fields (ranges as lists);
     infos: the ParallelEnv's numeric infos under ("agents", "info"); render: render_mode
-    "rgb_array" (BenchMARL's evaluation videos).
+    "rgb_array" (BenchMARL's evaluation videos); reward_scale (> 0): the learner sees
+    ("agents", "reward") times it (a TorchRL RewardScaling; BenchMARL has no reward
+    normalization of its own, and the termination cost, the rest of the episode at the
+    reward floor, would otherwise dominate a critic's loss).
     """
 
     scenario: str = MISSING
@@ -95,6 +98,7 @@ class TaskConfig:
     overrides: dict[str, Any] = field(default_factory=dict)
     infos: bool = False
     render: bool = False
+    reward_scale: float = 1.0
 
 
 class CaltEnvFactory:
@@ -222,6 +226,17 @@ class CaltClass(TaskClass):
 
     def action_mask_spec(self, env: EnvBase) -> Composite | None:
         return None
+
+    def get_env_transforms(self, env: EnvBase) -> list:
+        """A RewardScaling of ("agents", "reward") when the config's reward_scale is not 1."""
+        scale = self.config.get("reward_scale", 1.0)
+        if isinstance(scale, bool) or not (isinstance(scale, (int, float)) and 0 < scale < 1e12):
+            raise ValueError(f"reward_scale: must be a number > 0, got {scale!r}")
+        if scale == 1.0:
+            return []
+        from torchrl.envs.transforms import RewardScaling
+
+        return [RewardScaling(loc=0.0, scale=float(scale), in_keys=[(GROUP, "reward")])]
 
     @staticmethod
     def env_name() -> str:

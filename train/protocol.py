@@ -28,9 +28,20 @@ LEARNERS = {  # SB3 learners: train.ppo's --memory option, and the residual on t
     "recurrent": "RecurrentPPO (LSTM)",
     "residual": "PPO residual on the tuned adaptive law",
 }
+# BenchMARL's learners (train/marl.py, the .venv-benchmarl venv): one policy shared by the
+# agents, the setting's tuned PPO values where BenchMARL has the knob.
+MARL_LEARNERS = {
+    "mappo": "BenchMARL MAPPO",
+    "ippo": "BenchMARL IPPO",
+    "masac": "BenchMARL MASAC",
+}
+ALL_LEARNERS = {**LEARNERS, **MARL_LEARNERS}
 # The memory option (train.ppo --memory) each learner trains with; the residual learner's
 # policy is memoryless, its adaptive law below it keeps the estimate.
-MEMORY_OF = {"none": "none", "integral": "integral", "recurrent": "recurrent", "residual": "none"}
+MEMORY_OF = {
+    "none": "none", "integral": "integral", "recurrent": "recurrent", "residual": "none",
+    **dict.fromkeys(MARL_LEARNERS, "none"),
+}  # fmt: skip
 TRAIN_SEEDS = (0, 1, 2, 3, 4)
 TEST_SEED = 10_000  # the held-out episodes of the table
 VALIDATION_SEED = 20_000  # learning curves, tuning, the tuned reference's gain

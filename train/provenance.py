@@ -40,7 +40,19 @@ TRAINING_CODE = (
     "baselines/tuning.py",
     "calt_env/policy.py",
 )
-PACKAGES = ("calt_env", "torch", "stable-baselines3", "sb3-contrib", "numba", "numpy", "ray")
+# BenchMARL's learners (train/marl.py): their trainer, the selection rule, the task and the
+# Policy protocol they are scored through. The batched TorchRL env under them is not here:
+# its tests hold it equal, step for step, to the ParallelEnv the env fingerprint covers.
+MARL_TRAINING_CODE = (
+    "train/marl.py",
+    "train/curve.py",
+    "calt_env/benchmarl.py",
+    "calt_env/policy.py",
+)
+PACKAGES = (
+    "calt_env", "torch", "stable-baselines3", "sb3-contrib", "numba", "numpy", "ray",
+    "benchmarl", "torchrl", "tensordict",
+)  # fmt: skip
 FINGERPRINT_SEED = 31_337
 FINGERPRINT_ENVS = 4
 FINGERPRINT_STEPS = 60
@@ -118,11 +130,14 @@ def versions() -> dict[str, str | None]:
     return out
 
 
-def provenance(scenario: str, overrides: dict[str, Any]) -> dict[str, Any]:
-    """What run.json records of where a run came from."""
+def provenance(
+    scenario: str, overrides: dict[str, Any], code: tuple[str, ...] = TRAINING_CODE
+) -> dict[str, Any]:
+    """What run.json records of where a run came from; `code`: the files that trained it
+    (TRAINING_CODE for SB3, MARL_TRAINING_CODE for BenchMARL)."""
     return {
         "commit": commit(),
         "versions": versions(),
         "env_fingerprint": env_fingerprint(scenario, overrides),
-        "training_code": training_code_hash(),
+        "training_code": training_code_hash(code),
     }

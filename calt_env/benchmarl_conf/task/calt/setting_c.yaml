@@ -22,3 +22,5 @@ overrides:
 infos: false
 # render_mode rgb_array: BenchMARL's evaluation videos of environment 0 (slow)
 render: false
+# rewards times this factor as the learner sees them (a TorchRL RewardScaling); 1: as is
+reward_scale: 1.0
