@@ -51,7 +51,8 @@ POLICY_FILE = "policy.pt"
 class MarlSettings:
     """A BenchMARL learner's hyperparameters. n_envs x n_steps frames (environment steps of
     all N agents) per rollout; epochs passes over it in minibatches of batch_size agent-steps
-    (on-policy), or updates_per_rollout SAC updates of batch_size agent-steps (off-policy)."""
+    (on-policy), or updates_per_rollout SAC updates of batch_size agent-steps (off-policy;
+    None: BenchMARL's ratio, 1,000 updates per 6,000 frames)."""
 
     n_envs: int = 16
     n_steps: int = 256
@@ -66,14 +67,17 @@ class MarlSettings:
     net_width: int = 64
     net_depth: int = 2
     reward_scale: float = 0.1
-    updates_per_rollout: int = 512
+    updates_per_rollout: int | None = None
     memory_size: int = 1_000_000
 
     def __post_init__(self) -> None:
         for f in fields(self):
             value = getattr(self, f.name)
-            if f.type in ("int", int) and (isinstance(value, bool) or not isinstance(value, int)
-                                           or value < 1):  # fmt: skip
+            if value is None and f.name == "updates_per_rollout":
+                continue
+            if f.type in ("int", int, "int | None") and (
+                isinstance(value, bool) or not isinstance(value, int) or value < 1
+            ):
                 raise ValueError(f"{f.name}: must be an integer >= 1, got {value!r}")
         for name in ("learning_rate", "clip_range", "max_grad_norm", "reward_scale"):
             value = getattr(self, name)
@@ -124,7 +128,7 @@ def _configs(algorithm: str, hp: MarlSettings, n_agents: int, total_frames: int,
     )
     config.on_policy_n_envs_per_worker = config.off_policy_n_envs_per_worker = hp.n_envs
     config.on_policy_n_minibatch_iters, config.on_policy_minibatch_size = hp.n_epochs, minibatch
-    config.off_policy_n_optimizer_steps = hp.updates_per_rollout
+    config.off_policy_n_optimizer_steps = hp.updates_per_rollout or max(1, rollout // 6)
     config.off_policy_train_batch_size, config.off_policy_memory_size = minibatch, hp.memory_size
     config.evaluation, config.render, config.loggers, config.create_json = False, False, [], False
     config.checkpoint_interval, config.checkpoint_at_end = 0, False
