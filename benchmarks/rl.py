@@ -74,7 +74,7 @@ STEP_COST = {"recurrent": 3.0, "residual": 1.2, "mappo": 2.0, "ippo": 2.0, "masa
 TRAINED_BY = ("torch", "stable-baselines3", "sb3-contrib", "numba", "numpy")
 MARL_TRAINED_BY = ("torch", "numba", "numpy", "benchmarl", "torchrl", "tensordict")
 LONG_HORIZON = 2.0  # the second evaluation's horizon, in training horizons
-INVOCATION = "invocation.json"  # in --runs: the last training invocation's own figures
+INVOCATION = "invocation.json"  # in --runs and --models: the training invocations' figures
 
 
 @dataclass(frozen=True)
@@ -371,14 +371,12 @@ def stored_results(jobs: list[Job]) -> list[dict]:
     return results
 
 
-def keep_models(results: list[dict], models: Path, invocation: Path | None = None) -> None:
+def keep_models(results: list[dict], models: Path, record: dict | None = None) -> None:
     """Copy each run's model and statistics (a BenchMARL run's policy.pt), run.json, eval.csv
-    and result.json to `models`, and
-    the invocation's figures (INVOCATION), so that `--report-only --runs MODELS` rebuilds the
+    and result.json to `models`, and add the invocation's record (its wall time and loads,
+    INVOCATION) to those kept there, so that `--report-only --runs MODELS` rebuilds the
     section from the copy."""
     models.mkdir(parents=True, exist_ok=True)
-    if invocation is not None and invocation.exists():
-        shutil.copy(invocation, models / INVOCATION)
     for result in results:
         src = Path(result["job"]["run_dir"])
         dst = models / src.name
@@ -387,6 +385,86 @@ def keep_models(results: list[dict], models: Path, invocation: Path | None = Non
         policy = ("policy.pt",) if marl else ("model.zip", "vecnormalize.pkl")
         for name in (*policy, "run.json", "eval.csv", "result.json"):
             shutil.copy(src / name, dst / name)
+    if record is not None:
+        record_invocation(models / INVOCATION, record, _run_names(models))
+
+
+def adopt(source: Path, models: Path) -> list[str]:
+    """Copy the runs kept in `source` (another invocation's --models, e.g. the BenchMARL
+    learners' from .venv-benchmarl) into `models`, with their invocations' records; the
+    names of the runs copied. The table can so be built over several invocations."""
+    names = sorted(_run_names(source))
+    if not names:
+        raise ValueError(f"--adopt: {source} holds no run folder with a result.json")
+    models.mkdir(parents=True, exist_ok=True)
+    for name in names:
+        shutil.copytree(source / name, models / name, dirs_exist_ok=True)
+    records = invocation_records(models / INVOCATION)
+    for record in invocation_records(source / INVOCATION):
+        records = _owning(records + [record], _run_names(models))
+    _write_records(models / INVOCATION, records)
+    return names
+
+
+def _run_names(folder: Path) -> set[str]:
+    return {p.parent.name for p in folder.glob("*/result.json")}
+
+
+def invocation_records(path: Path) -> list[dict]:
+    """The training invocations recorded in `path` (INVOCATION), oldest first: each with its
+    wall_s, loads (the 1-minute load average at each trained run's end), trained and reused
+    (run folder names). The single-invocation file of earlier versions is one record whose
+    trained is None: every run it does not list as reused."""
+    if not path.exists():
+        return []
+    data = json.loads(path.read_text())
+    if "invocations" in data:
+        return list(data["invocations"])
+    return [{
+        "wall_s": data.get("wall_s"), "loads": data.get("loads", []), "trained": None,
+        "reused": sorted(Path(d).name for d in data.get("reused", [])),
+        **({"note": data["note"]} if "note" in data else {}),
+    }]  # fmt: skip
+
+
+def _owner(records: list[dict], name: str) -> int | None:
+    """The index of the record that trained run `name`: the latest listing it as trained,
+    else the latest without a list that does not list it as reused; None: none did."""
+    for i in reversed(range(len(records))):
+        if name in (records[i]["trained"] or ()):
+            return i
+    for i in reversed(range(len(records))):
+        if records[i]["trained"] is None and name not in records[i]["reused"]:
+            return i
+    return None
+
+
+def _owning(records: list[dict], names: set[str]) -> list[dict]:
+    """The records that trained at least one of the runs `names` (the others' runs were all
+    trained again since)."""
+    owners = {_owner(records, name) for name in names}
+    return [r for i, r in enumerate(records) if i in owners]
+
+
+def _write_records(path: Path, records: list[dict]) -> None:
+    path.write_text(json.dumps({"invocations": records}, indent=1))
+
+
+def record_invocation(path: Path, record: dict, names: set[str]) -> None:
+    """Add an invocation's record to those in `path`, keeping those that trained one of the
+    runs `names`."""
+    _write_records(path, _owning(invocation_records(path) + [record], names))
+
+
+def invocation_figures(path: Path, names: set[str]) -> tuple[float, list[float], set[str], int]:
+    """(wall time s summed over the invocations that trained the runs `names`, their loads,
+    the runs none of them trained (reused from before any record), how many invocations)."""
+    records = _owning(invocation_records(path), names)
+    walls = [r["wall_s"] for r in records]
+    wall = float(sum(walls)) if walls and None not in walls else float("nan")
+    loads = [x for r in records for x in r["loads"]]
+    reused = {n for n in names if _owner(records, n) is None}
+    return wall, loads, reused, len(records)
 
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
@@ -424,6 +502,13 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--reuse", action="store_true", help="reuse finished runs in --runs")
     parser.add_argument("--quick", action="store_true", help="the same pipeline, tiny")
     parser.add_argument(
+        "--adopt",
+        type=Path,
+        default=None,
+        help="copy the runs kept in this folder (another invocation's --models) and their "
+        "invocations' records into --models, then stop",
+    )
+    parser.add_argument(
         "--report-only",
         action="store_true",
         help="rebuild the section from the stored results (no training, no scoring)",
@@ -458,26 +543,39 @@ def main(argv: list[str] | None = None) -> None:
     start = time.perf_counter()
     jobs = plan(args)
     invocation = args.runs / INVOCATION
+    if args.adopt is not None:
+        try:
+            names = adopt(args.adopt, args.models)
+        except ValueError as exc:
+            raise SystemExit(f"benchmarks.rl: {exc}") from None
+        print(f"benchmarks.rl: {len(names)} runs of {args.adopt} copied to {args.models}")
+        return
     if args.report_only:
         try:
             results = stored_results(jobs)
         except ValueError as exc:
             raise SystemExit(f"benchmarks.rl: {exc}") from None
-        ran = json.loads(invocation.read_text()) if invocation.exists() else {}
-        reused = {Path(d).name for d in ran.get("reused", [])}
-        for result in results:  # as the invocation that trained them saw them
+        names = {Path(r["job"]["run_dir"]).name for r in results}
+        wall, loads, reused, count = invocation_figures(invocation, names)
+        for result in results:  # as the invocations that trained them saw them
             result["reused"] = Path(result["job"]["run_dir"]).name in reused
-        rl_report.write(args, results, ran.get("loads", []), ran.get("wall_s", float("nan")))
+        rl_report.write(args, results, loads, wall, count)
         return
     print(f"benchmarks.rl: {len(jobs)} training runs on {args.workers} processes", flush=True)
     results, loads = run_jobs(jobs, args.workers)
     wall = time.perf_counter() - start
-    invocation.write_text(json.dumps({
-        "wall_s": round(wall, 1), "loads": loads,
-        "reused": [r["job"]["run_dir"] for r in results if r["reused"]],
-    }))  # fmt: skip
-    keep_models(results, args.models, invocation)
-    rl_report.write(args, results, loads, wall)
+    names = {Path(r["job"]["run_dir"]).name: r["reused"] for r in results}
+    record = {
+        "learners": args.learners, "only": args.only, "wall_s": round(wall, 1),
+        "loads": loads, "trained": sorted(n for n, old in names.items() if not old),
+        "reused": sorted(n for n, old in names.items() if old),
+    }  # fmt: skip
+    record_invocation(invocation, record, _run_names(args.runs))
+    keep_models(results, args.models, record)
+    wall, loads, reused, count = invocation_figures(invocation, set(names))
+    for result in results:  # as --report-only will see them
+        result["reused"] = Path(result["job"]["run_dir"]).name in reused
+    rl_report.write(args, results, loads, wall, count)
 
 
 if __name__ == "__main__":

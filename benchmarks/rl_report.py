@@ -495,8 +495,10 @@ def _read_curve(path: Path) -> tuple[np.ndarray, np.ndarray]:
     )
 
 
-def write(args, results: list[dict], loads: list[float], wall: float) -> None:
-    """Build every setting's section from the results and write --doc's section."""
+def write(args, results: list[dict], loads: list[float], wall: float, invocations: int = 1) -> None:
+    """Build every setting's section from the results and write --doc's section; wall (s),
+    loads: the figures of the `invocations` training invocations that trained the runs (a
+    result's "reused": trained before any recorded invocation)."""
     tuning = QUICK if args.quick else FULL
     sections, all_scores = [], {}
     for key in args.only:
@@ -540,7 +542,12 @@ def write(args, results: list[dict], loads: list[float], wall: float) -> None:
         process_hours=f"{run_hours:.1f}",
         wall_minutes=f"{run_hours * 60 / args.workers:.0f}",
         invocation_minutes=f"{wall / 60:.0f}" if math.isfinite(wall) else "an unrecorded",
-        reused=f" ({reused} runs reused, with --reuse)" if reused else "",
+        invocations=(
+            "the training invocation"
+            if invocations == 1
+            else f"the {invocations} training invocations that trained them"
+        ),
+        reused=f" ({reused} runs trained before any recorded invocation)" if reused else "",
         load=(
             f"{min(loads, default=0):.1f} to {max(loads, default=0):.1f}"
             if loads

@@ -148,4 +148,4 @@ def test_the_benchmark_pipeline_with_benchmarl_learners(tmp_path):
     before = (tmp_path / "runs" / "d_mappo_s0" / "policy.pt").stat().st_mtime_ns
     rl.main([*argv, "--reuse"])
     assert (tmp_path / "runs" / "d_mappo_s0" / "policy.pt").stat().st_mtime_ns == before
-    assert "3 runs reused" in doc.read_text()
+    assert doc.read_text() == text  # scored again, the same section

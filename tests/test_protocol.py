@@ -172,14 +172,17 @@ def test_benchmark_quick_pipeline(tmp_path):
     before = (tmp_path / "runs" / "b_residual_s0" / "model.zip").stat().st_mtime_ns
     rl.main([*argv, "--reuse"])
     assert (tmp_path / "runs" / "b_residual_s0" / "model.zip").stat().st_mtime_ns == before
-    assert "2 runs reused" not in doc.read_text() and "4 runs reused" in doc.read_text()
-    # --report-only: the same section from the stored results, nothing trained or scored,
-    # the invocation's figures those its run recorded (here: every run reused)
+    # every run reused and scored again: the same section, the figures of the invocation
+    # that trained them (the reusing one trained nothing and is not recorded)
+    assert doc.read_text() == text
+    records = json.loads((tmp_path / "runs" / "invocation.json").read_text())["invocations"]
+    assert len(records) == 1 and len(records[0]["trained"]) == 4
+    # --report-only: the same section from the stored results, nothing trained or scored
     scored = (tmp_path / "runs" / "b_residual_s0" / "result.json").stat().st_mtime_ns
     doc.write_text("# title\n")
     rl.main([*argv, "--report-only"])
     assert (tmp_path / "runs" / "b_residual_s0" / "result.json").stat().st_mtime_ns == scored
-    assert "4 runs reused" in doc.read_text() and "PPO residual" in doc.read_text()
+    assert doc.read_text() == text
     rebuilt = doc.read_text()
     doc.write_text("# title\n")  # the same from the copy in --models
     models = ["--runs", str(tmp_path / "models"), "--models", str(tmp_path / "models")]
@@ -369,3 +372,39 @@ def test_tune_merges_an_entry_and_keeps_the_rest(tmp_path):
               "integral": {"params": {"learning_rate": 5e-4}}},
     }  # fmt: skip
     assert protocol.tuned_hyperparameters("a", "none", out) == {"learning_rate": 5e-4}
+
+
+def test_invocation_records_over_several_sittings(tmp_path):
+    """The table built over invocations: each run belongs to the latest invocation that
+    trained it, invocations whose runs were all trained again drop out, the single-record
+    file of earlier versions owns what it does not list as reused, and --adopt copies another
+    invocation's runs with its record."""
+    from benchmarks import rl
+
+    path = tmp_path / "invocation.json"
+    path.write_text(json.dumps({"wall_s": 600.0, "loads": [2.0], "reused": ["runs/a_none_s1"]}))
+    names = {"a_none_s0", "a_none_s1", "a_mappo_s0"}
+    marl = {"wall_s": 60.0, "loads": [1.0], "trained": ["a_mappo_s0"], "reused": []}
+    rl.record_invocation(path, marl, names)
+    wall, loads, reused, count = rl.invocation_figures(path, names)
+    assert (wall, loads, reused, count) == (660.0, [2.0, 1.0], {"a_none_s1"}, 2)
+    again = {"wall_s": 5.0, "loads": [], "trained": [], "reused": sorted(names)}
+    rl.record_invocation(path, again, names)  # trained nothing: not recorded
+    assert rl.invocation_figures(path, names) == (660.0, [2.0, 1.0], {"a_none_s1"}, 2)
+    redo = {"wall_s": 70.0, "loads": [3.0], "trained": ["a_mappo_s0"], "reused": []}
+    rl.record_invocation(path, redo, names)  # the first MAPPO record owns nothing now
+    assert rl.invocation_figures(path, names)[:2] == (670.0, [2.0, 3.0])
+    # --adopt: the runs of another --models folder, with their record
+    source, models = tmp_path / "marl", tmp_path / "models"
+    (source / "b_ippo_s0").mkdir(parents=True)
+    (source / "b_ippo_s0" / "result.json").write_text("{}")
+    (source / rl.INVOCATION).write_text(json.dumps({"invocations": [
+        {"wall_s": 9.0, "loads": [], "trained": ["b_ippo_s0"], "reused": []}]}))  # fmt: skip
+    (models / "b_none_s0").mkdir(parents=True)
+    (models / "b_none_s0" / "result.json").write_text("{}")
+    (models / rl.INVOCATION).write_text(json.dumps({"wall_s": 100.0, "loads": [], "reused": []}))
+    assert rl.adopt(source, models) == ["b_ippo_s0"]
+    both = {"b_none_s0", "b_ippo_s0"}
+    assert rl.invocation_figures(models / rl.INVOCATION, both) == (109.0, [], set(), 2)
+    with pytest.raises(ValueError, match="no run folder"):
+        rl.adopt(tmp_path / "empty", models)
