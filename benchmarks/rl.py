@@ -399,11 +399,21 @@ def adopt(source: Path, models: Path) -> list[str]:
     models.mkdir(parents=True, exist_ok=True)
     for name in names:
         shutil.copytree(source / name, models / name, dirs_exist_ok=True)
-    records = invocation_records(models / INVOCATION)
-    for record in invocation_records(source / INVOCATION):
-        records = _owning(records + [record], _run_names(models))
-    _write_records(models / INVOCATION, records)
+    records = _explicit(invocation_records(models / INVOCATION), _run_names(models) - set(names))
+    records += _explicit(invocation_records(source / INVOCATION), set(names))
+    _write_records(models / INVOCATION, _owning(records, _run_names(models)))
     return names
+
+
+def _explicit(records: list[dict], names: set[str]) -> list[dict]:
+    """The records with every run they own among `names` listed as trained: a record of the
+    earlier single-record file (trained None) owns the runs of its own folder, and must not
+    come to own another folder's once the two are merged."""
+    return [
+        {**r, "trained": sorted(n for n in names if _owner(records, n) == i)}
+        if r["trained"] is None else r
+        for i, r in enumerate(records)
+    ]  # fmt: skip
 
 
 def _run_names(folder: Path) -> set[str]:

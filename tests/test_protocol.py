@@ -398,13 +398,15 @@ def test_invocation_records_over_several_sittings(tmp_path):
     source, models = tmp_path / "marl", tmp_path / "models"
     (source / "b_ippo_s0").mkdir(parents=True)
     (source / "b_ippo_s0" / "result.json").write_text("{}")
-    (source / rl.INVOCATION).write_text(json.dumps({"invocations": [
-        {"wall_s": 9.0, "loads": [], "trained": ["b_ippo_s0"], "reused": []}]}))  # fmt: skip
+    (source / rl.INVOCATION).write_text(json.dumps({"wall_s": 9.0, "loads": [], "reused": []}))
     (models / "b_none_s0").mkdir(parents=True)
     (models / "b_none_s0" / "result.json").write_text("{}")
     (models / rl.INVOCATION).write_text(json.dumps({"wall_s": 100.0, "loads": [], "reused": []}))
     assert rl.adopt(source, models) == ["b_ippo_s0"]
     both = {"b_none_s0", "b_ippo_s0"}
+    # both single-record files: each keeps its own folder's runs
     assert rl.invocation_figures(models / rl.INVOCATION, both) == (109.0, [], set(), 2)
+    records = json.loads((models / rl.INVOCATION).read_text())["invocations"]
+    assert [r["trained"] for r in records] == [["b_none_s0"], ["b_ippo_s0"]]
     with pytest.raises(ValueError, match="no run folder"):
         rl.adopt(tmp_path / "empty", models)
