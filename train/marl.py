@@ -368,6 +368,7 @@ def load_policy(run_dir: Path | str) -> ActorPolicy:
         )
         config.on_policy_n_envs_per_worker = config.off_policy_n_envs_per_worker = 1
         config.off_policy_memory_size = 1
+        config.max_n_frames = config.on_policy_collected_frames_per_batch  # one, never run
         experiment = Experiment(
             task=_task(saved["task"], hp.reward_scale, max_steps=2), algorithm_config=algo,
             model_config=model, critic_model_config=critic, seed=0, config=config,
