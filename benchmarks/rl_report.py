@@ -10,7 +10,6 @@ bootstrap interval (seeds x episodes), in score units.
 
 from __future__ import annotations
 
-import csv
 import functools
 import math
 import os
@@ -21,6 +20,8 @@ import numpy as np
 
 from benchmarks.report import write_section
 from benchmarks.rl import FULL, LONG_HORIZON, QUICK, horizon, score_policy
+from benchmarks.rl_plots import plot_curves
+from benchmarks.rl_text import KEPT_TEXT, MARL_TEXT, hyperparameter_text, kept_text, speed_text
 from train.protocol import (
     ALL_LEARNERS,
     MARL_LEARNERS,
@@ -30,43 +31,11 @@ from train.protocol import (
     VALIDATION_SEED,
     Setting,
     adaptive_gains,
-    hyperparameter_source,
     residual_source,
 )
 
 START, END = "<!-- rl-benchmark:start -->", "<!-- rl-benchmark:end -->"
 TEMPLATE = Path(__file__).with_name("rl_template.md")
-# The template's bullet on BenchMARL's learners, when the table has them.
-MARL_TEXT = (
-    "- **BenchMARL learners** (train/marl.py, run in .venv-benchmarl: benchmarl 1.5, torchrl "
-    "0.11): MAPPO (each agent's actor on its local observation, one critic on the env state), "
-    "IPPO (local critics) and, where the sections have it, MASAC; one actor shared by the "
-    "agents, as for SB3. They train on the calt task of the setting (calt_env.benchmarl) "
-    "through BenchMARL's own Experiment, on the same agent-step budget and the same rollout "
-    "shape (environments x steps) as PPO, with PPO's learning rate, discount, GAE lambda, "
-    "clip, epochs, minibatch, gradient clip and network width; what differs, BenchMARL's way: "
-    "a constant learning rate, rewards scaled by a fixed factor (BenchMARL normalizes none) "
-    "and no observation normalization. Their curves, model choice and scores come from this "
-    "project's harness (the same validation and test episodes); each scored actor is rebuilt "
-    "from its saved weights in the scoring process.\n"
-)
-# The template's "Model scored" bullet, for each --select rule (train/curve.py).
-KEPT_TEXT = {
-    "best": (
-        "Each learner run is evaluated on the validation episodes {points} times along its "
-        "budget (and before its first update); the model scored is the one with the best mean "
-        "validation return, saved with the observation statistics it was evaluated with "
-        "(`--select best`, train/curve.py: SB3's `EvalCallback(best_model_save_path=...)` "
-        "rule). The choice sees validation episodes only and treats every learner alike. It "
-        "was adopted after the previous table, which scored each run's last model, had shown "
-        "runs whose validation return peaked mid-budget and fell by the end (a seed of (d) "
-        "from 100 % to 59 % validation success over its last 190k agent-steps; the residual's "
-        "seed 1 on (b) from -9.55 to -10.54, below the law); each section says where the "
-        "scored models were taken. A residual's first evaluation is, to within its initial "
-        "output, the adaptive law itself."
-    ),
-    "last": "Each run's last model is scored (`--select last`).",
-}
 ZERO, PAPER_LAW, LAW = "zero", "adaptive", "adaptive_tuned"
 PAPER_REF, REF = "known_mass", "known_mass_tuned"
 MASS_BINS = 4
@@ -240,11 +209,11 @@ def setting_section(
             + ". "
         )
         + "PPO hyperparameters: "
-        + "; ".join(f"{ALL_LEARNERS[k]}: {_source(setting.key, k)}" for k in results)
+        + "; ".join(f"{ALL_LEARNERS[k]}: {hyperparameter_text(setting.key, k)}" for k in results)
         + "."
         + (f" Residual's gate: {residual_source(setting.key)}." if "residual" in results else "")
-        + _kept_text(results)
-        + _speed_text(results),
+        + kept_text(results)
+        + speed_text(results),
         "",
         "Score span (the tuned true-mass law's mean test return above the tuned adaptive law's, "
         f"what a score of 1 is worth): {_span(law, ref, 'episodes')} at {h:g} s, "
@@ -361,62 +330,15 @@ def verdicts(found: dict[str, dict[str, Any]], results: dict, h: float) -> list[
             f"({error:.2g} m/s against the law's {law_error:.2g}); settled "
             f"{mark(s['settled_fraction'] >= 0.95)} ({s['settled_fraction']:.0%})."
         )
+    ppo = found.get("none")
+    for name in (k for k in results if k in MARL_LEARNERS and ppo is not None):
+        mine, theirs = found[name]["short"]["iqm"], ppo["short"]["iqm"]
+        where = "above" if mine[0] > theirs[2] else "below" if mine[0] < theirs[1] else "within"
+        lines.append(
+            f"- {ALL_LEARNERS[name]} against SB3 PPO (memoryless, the same observation): score "
+            f"IQM {_ci(mine)} against {_ci(theirs)}, {where} PPO's interval."
+        )
     return lines
-
-
-def _source(key: str, learner: str) -> str:
-    """Where a learner's hyperparameters come from, in words."""
-    if learner in MARL_LEARNERS:
-        from train.marl import MarlSettings
-
-        return (
-            f"PPO's values ({hyperparameter_source(key, learner)}) where BenchMARL has the "
-            f"knob (train.marl.MarlSettings.from_ppo), rewards scaled by "
-            f"{MarlSettings().reward_scale:g}, no observation "
-            "normalization, a constant learning rate"
-        )
-    return hyperparameter_source(key, learner)
-
-
-def _speed_text(results: dict[str, list[dict]]) -> str:
-    """Each learner's training speed, agent-steps/s, median over its runs: of the whole run
-    (its evaluations included) and, for BenchMARL's learners, of collection and of updates
-    alone."""
-    parts = []
-    for learner, runs in results.items():
-        whole = np.median([r["run"]["fps"] for r in runs])
-        text = f"{ALL_LEARNERS[learner]} {whole:,.0f}"
-        timers = [r["run"].get("timers") for r in runs]
-        if all(timers):
-            steps = np.array([r["run"]["timesteps"] for r in runs], dtype=float)
-            split = {k: np.median(steps / [max(t[k], 1e-9) for t in timers])
-                     for k in ("collection_s", "training_s")}  # fmt: skip
-            text += (
-                f" (collection {split['collection_s']:,.0f}, updates {split['training_s']:,.0f})"
-            )
-        parts.append(text)
-    return (
-        " Training speed, agent-steps per second of each run's wall time, evaluations "
-        "included (median over seeds; the machine was shared, see above): " + "; ".join(parts) + "."
-    )
-
-
-def _kept_text(results: dict[str, list[dict]]) -> str:
-    """Where each run's scored model was taken, as a share of its budget (the seeds in order):
-    the best one on its validation curve (train/curve.py) or the last."""
-    parts = []
-    for learner, runs in results.items():
-        kept = [r["run"].get("selected", {"rule": "last"}) for r in runs]
-        if all(k["rule"] == "last" for k in kept):
-            continue
-        shares = ", ".join(
-            f"{k.get('timesteps', r['run']['timesteps']) / r['run']['timesteps']:.0%}"
-            for k, r in zip(kept, runs)
-        )
-        parts.append(f"{ALL_LEARNERS[learner]} {shares}")
-    if not parts:
-        return ""
-    return " Model scored, taken at this share of each seed's budget: " + "; ".join(parts) + "."
 
 
 def _span(law: dict, ref: dict, key: str) -> str:
@@ -453,46 +375,6 @@ def aggregate_section(all_scores: dict[str, dict[str, np.ndarray]], learners: li
     for name, value in iqm.items():
         lines.append(f"| {ALL_LEARNERS.get(name, names.get(name, name))} | {_ci(value)} |")
     return "\n".join(lines) + "\n"
-
-
-def plot_curves(setting: Setting, results: dict[str, list[dict]], scale: tuple[float, float],
-                path: Path, reps: int = 1_000) -> None:  # fmt: skip
-    """Validation score against agent-steps: IQM over seeds with its 95 % CI band; scale is
-    the (tuned law, tuned true-mass law) mean validation returns."""
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    from train.stats import iqm_curve_with_ci
-
-    if not scale[1] > scale[0]:
-        return  # the true-mass law does not beat the tuned law on validation: no scale
-    fig = Figure(figsize=(6.4, 4.0), dpi=100, layout="constrained")
-    FigureCanvasAgg(fig)
-    ax = fig.add_subplot()
-    for learner, runs in results.items():
-        curves = [_read_curve(Path(r["job"]["run_dir"]) / "eval.csv") for r in runs]
-        grid = np.unique(np.concatenate([c[0] for c in curves]))
-        values = np.stack([np.interp(grid, steps, ret) for steps, ret in curves])
-        mid, low, high = iqm_curve_with_ci((values - scale[0]) / (scale[1] - scale[0]), reps=reps)
-        (line,) = ax.plot(grid, mid, label=f"{ALL_LEARNERS[learner]} ({len(runs)} seeds)")
-        ax.fill_between(grid, low, high, color=line.get_color(), alpha=0.25)
-    ax.axhline(0.0, color="tab:red", ls=":", lw=1.5, label="adaptive law, tuned (0)")
-    ax.axhline(1.0, color="k", ls="--", lw=1, label="true-mass law, tuned gain (1)")
-    ax.set_xlabel("agent-steps")
-    ax.set_ylabel("validation score (IQM, 95 % CI)")
-    ax.set_ylim(max(ax.get_ylim()[0], -10.0), max(1.5, ax.get_ylim()[1]))
-    ax.set_title(f"({setting.key}) {setting.title}")
-    ax.legend(fontsize=7)
-    fig.savefig(path)
-
-
-def _read_curve(path: Path) -> tuple[np.ndarray, np.ndarray]:
-    with path.open() as f:
-        rows = list(csv.DictReader(f))
-    return (
-        np.array([float(r["timesteps"]) for r in rows]),
-        np.array([float(r["return"]) for r in rows]),
-    )
 
 
 def write(args, results: list[dict], loads: list[float], wall: float, invocations: int = 1) -> None:

@@ -82,7 +82,8 @@ def run_one(algo: str, key: str, seed: int, timesteps: int, run_dir: Path, reuse
 
 def run_sb3(key: str, seed: int, timesteps: int, runs: Path, reuse: bool) -> dict:
     """One SB3 PPO (memoryless) run of the RL table's job, at `timesteps` agent-steps, trained
-    and scored by benchmarks.rl.run_job (with reuse, a finished run that rl.reusable accepts)."""
+    and scored by benchmarks.rl.run_job (with reuse, a finished run that
+    benchmarks.rl_store.reusable accepts)."""
     from benchmarks.rl import Job, run_job
     from train.protocol import TEST_EPISODES, tuned_hyperparameters
 

@@ -138,7 +138,8 @@ def test_the_benchmark_pipeline_with_benchmarl_learners(tmp_path):
     rl.main(argv)
     text = doc.read_text()
     for label in ("BenchMARL MAPPO", "BenchMARL IPPO", "PPO, memoryless",
-                  "where BenchMARL has the knob"):  # fmt: skip
+                  "where BenchMARL has the knob", "MAPPO against SB3 PPO (memoryless",
+                  "collection"):  # fmt: skip
         assert label in text, label
     results = {p.parent.name: json.loads(p.read_text())
                for p in (tmp_path / "models").glob("*/result.json")}  # fmt: skip

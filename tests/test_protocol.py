@@ -220,7 +220,7 @@ def test_reuse_takes_only_a_run_of_heads_env_and_training_code():
     fingerprint or training-code hash is trained again."""
     from dataclasses import asdict, replace
 
-    from benchmarks import rl
+    from benchmarks import rl, rl_store
     from train import provenance
     from train.ppo import env_overrides
 
@@ -239,22 +239,22 @@ def test_reuse_takes_only_a_run_of_heads_env_and_training_code():
     run = {"scenario": setting.scenario, "overrides": dict(setting.overrides),
            "provenance": origin}  # fmt: skip
     stored = json.loads(json.dumps({"job": asdict(job), "run": run}))
-    assert rl.reusable(stored, replace(job, test_episodes=50, reuse=False), setting)
-    assert not rl.reusable(stored, replace(job, timesteps=2000), setting)
+    assert rl_store.reusable(stored, replace(job, test_episodes=50, reuse=False), setting)
+    assert not rl_store.reusable(stored, replace(job, timesteps=2000), setting)
     other = replace(job, hyperparameters={"learning_rate": 3e-4, "net_width": 128})
-    assert not rl.reusable(stored, other, setting)
+    assert not rl_store.reusable(stored, other, setting)
     changed = replace(setting, overrides={**setting.overrides, "observe_attitude": True})
-    assert not rl.reusable(stored, job, changed)
+    assert not rl_store.reusable(stored, job, changed)
     stale = json.loads(json.dumps(stored))
     stale["run"]["provenance"]["env_fingerprint"] = "0" * 16
-    assert not rl.reusable(stale, job, setting)
+    assert not rl_store.reusable(stale, job, setting)
     stale = json.loads(json.dumps(stored))
     stale["run"]["provenance"]["training_code"] = "0" * 16
-    assert not rl.reusable(stale, job, setting)
+    assert not rl_store.reusable(stale, job, setting)
     stale = json.loads(json.dumps(stored))
     stale["run"]["provenance"]["versions"]["stable-baselines3"] = "0.0.1"
-    assert not rl.reusable(stale, job, setting)
-    assert not rl.reusable({"job": stored["job"]}, job, setting)  # no run.json
+    assert not rl_store.reusable(stale, job, setting)
+    assert not rl_store.reusable({"job": stored["job"]}, job, setting)  # no run.json
 
 
 def test_fingerprints_see_behaviour_not_formatting(tmp_path, monkeypatch):
@@ -379,34 +379,35 @@ def test_invocation_records_over_several_sittings(tmp_path):
     trained it, invocations whose runs were all trained again drop out, the single-record
     file of earlier versions owns what it does not list as reused, and --adopt copies another
     invocation's runs with its record."""
-    from benchmarks import rl
+    from benchmarks import rl_store
 
     path = tmp_path / "invocation.json"
     path.write_text(json.dumps({"wall_s": 600.0, "loads": [2.0], "reused": ["runs/a_none_s1"]}))
     names = {"a_none_s0", "a_none_s1", "a_mappo_s0"}
     marl = {"wall_s": 60.0, "loads": [1.0], "trained": ["a_mappo_s0"], "reused": []}
-    rl.record_invocation(path, marl, names)
-    wall, loads, reused, count = rl.invocation_figures(path, names)
+    rl_store.record_invocation(path, marl, names)
+    wall, loads, reused, count = rl_store.invocation_figures(path, names)
     assert (wall, loads, reused, count) == (660.0, [2.0, 1.0], {"a_none_s1"}, 2)
     again = {"wall_s": 5.0, "loads": [], "trained": [], "reused": sorted(names)}
-    rl.record_invocation(path, again, names)  # trained nothing: not recorded
-    assert rl.invocation_figures(path, names) == (660.0, [2.0, 1.0], {"a_none_s1"}, 2)
+    rl_store.record_invocation(path, again, names)  # trained nothing: not recorded
+    assert rl_store.invocation_figures(path, names) == (660.0, [2.0, 1.0], {"a_none_s1"}, 2)
     redo = {"wall_s": 70.0, "loads": [3.0], "trained": ["a_mappo_s0"], "reused": []}
-    rl.record_invocation(path, redo, names)  # the first MAPPO record owns nothing now
-    assert rl.invocation_figures(path, names)[:2] == (670.0, [2.0, 3.0])
+    rl_store.record_invocation(path, redo, names)  # the first MAPPO record owns nothing now
+    assert rl_store.invocation_figures(path, names)[:2] == (670.0, [2.0, 3.0])
     # --adopt: the runs of another --models folder, with their record
     source, models = tmp_path / "marl", tmp_path / "models"
     (source / "b_ippo_s0").mkdir(parents=True)
     (source / "b_ippo_s0" / "result.json").write_text("{}")
-    (source / rl.INVOCATION).write_text(json.dumps({"wall_s": 9.0, "loads": [], "reused": []}))
+    flat = {"loads": [], "reused": []}  # the single-record file of earlier versions
+    (source / rl_store.INVOCATION).write_text(json.dumps({"wall_s": 9.0, **flat}))
     (models / "b_none_s0").mkdir(parents=True)
     (models / "b_none_s0" / "result.json").write_text("{}")
-    (models / rl.INVOCATION).write_text(json.dumps({"wall_s": 100.0, "loads": [], "reused": []}))
-    assert rl.adopt(source, models) == ["b_ippo_s0"]
+    (models / rl_store.INVOCATION).write_text(json.dumps({"wall_s": 100.0, **flat}))
+    assert rl_store.adopt(source, models) == ["b_ippo_s0"]
     both = {"b_none_s0", "b_ippo_s0"}
     # both single-record files: each keeps its own folder's runs
-    assert rl.invocation_figures(models / rl.INVOCATION, both) == (109.0, [], set(), 2)
-    records = json.loads((models / rl.INVOCATION).read_text())["invocations"]
+    assert rl_store.invocation_figures(models / rl_store.INVOCATION, both) == (109.0, [], set(), 2)
+    records = json.loads((models / rl_store.INVOCATION).read_text())["invocations"]
     assert [r["trained"] for r in records] == [["b_none_s0"], ["b_ippo_s0"]]
     with pytest.raises(ValueError, match="no run folder"):
-        rl.adopt(tmp_path / "empty", models)
+        rl_store.adopt(tmp_path / "empty", models)

@@ -15,6 +15,11 @@ Memory: an unknown mass needs integral action, which a memoryless policy lacks.
   --memory recurrent RecurrentPPO (sb3-contrib) with an LSTM policy.
 A trained run acts again with train.ppo.load_policy(run_dir) (model + its VecNormalize
 statistics; PPO.load alone would act on unnormalized observations).
+
+Why one module of about 500 lines (settings, trainer, loader, CLI): the RL table's stored runs
+are reusable only while the training-code hash (train/provenance.py, this file's syntax tree
+among others) is unchanged, so moving its code retrains all 80 runs; it is split at the next
+change that retrains them anyway.
 """
 
 from __future__ import annotations

@@ -80,8 +80,11 @@ class Setting:
 # (observe_attitude: psi, theta, phi and the two joints, what an IMU and joint encoders
 # measure). There a steady vertical end-effector velocity turns the roll without bound, and
 # the episode ends at max_roll: without the roll in the observation that end cannot be seen
-# coming (on (d) with the local observation alone, two seeds lifted the payload until every
-# test episode ended at the roll limit).
+# coming. The choice was first made from test episodes (on (d), at an older commit, two seeds
+# with the local observation alone lifted the payload until every test episode ended at the
+# roll limit); checked since on validation only (docs/training.md, "What the agents see of
+# themselves"): on (d), PPO + integral at the full budget, the best validation return of
+# seeds 0 / 1 is -20.8 / -66.3 with the angles and -28.5 / -91.7 without them.
 # (b) uses the quadrotor-altitude inverse, which moves positions only, so its angles stay at
 # their initial values and observing them would add nothing. It does so because with the
 # paper's (x, y, roll) the arm cannot reach far enough down for heavy payloads, for any
