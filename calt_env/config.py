@@ -18,6 +18,7 @@ import numpy as np
 
 from calt_env.checks import choice, flag, float_array, integer, number
 from calt_env.physics.contact import CONTACT_MODELS
+from calt_env.physics.integration import SubstepInputs, resolve_substeps
 from calt_env.schedules import VelocitySchedule
 
 ACTION_MODES = ("velocity", "force")
@@ -277,10 +278,10 @@ class TransportConfig:
             "observe_velocity_error_integral",
         ):
             set_(self, name, flag(name, getattr(self, name)))
-        # Validates `substeps` against the resolution bound (raises ValueError if too few).
-        from calt_env.physics.integration import resolve_substeps
-
-        resolve_substeps(self)
+        # Validates `substeps` against the resolution bound (raises ValueError if too few)
+        # and keeps the count, which n_substeps reads: an attribute, not a field, so that
+        # fields(), asdict(), ==, hash and repr see the same fields as before.
+        set_(self, "_n_substeps", resolve_substeps(self.substep_inputs, self.substeps))
 
     # --- derived views ------------------------------------------------------------------
     @property
@@ -301,11 +302,28 @@ class TransportConfig:
         return self.v_max if self.action_mode == "velocity" else self.f_max
 
     @property
-    def n_substeps(self) -> int:
-        """Physics sub-steps per control step, derived or validated (see integration)."""
-        from calt_env.physics.integration import resolve_substeps
+    def substep_inputs(self) -> SubstepInputs:
+        """What the sub-step bounds of physics.integration read of this config."""
+        return SubstepInputs(
+            dt=self.dt,
+            velocity_level=self.action_mode == "velocity",
+            contact_model=self.contact_model,
+            stiffness=self.stiffness,
+            stiffness_scale=self.stiffness_scale_range[1],
+            max_deformation=self.max_deformation,
+            payload_mass=self.payload_mass_range[0],
+            agent_mass=self.agent_mass,
+            coordinates=self.coordinates,
+            link_vectors=self.link_vectors,
+            v_max=self.v_max,
+            max_damping=self.max_damping,
+        )
 
-        return resolve_substeps(self)
+    @property
+    def n_substeps(self) -> int:
+        """Physics sub-steps per control step, derived or validated on construction (see
+        physics.integration.resolve_substeps)."""
+        return self._n_substeps
 
     def replace(self, **overrides: Any) -> TransportConfig:
         """A copy with `overrides` applied; an unknown keyword raises ValueError."""

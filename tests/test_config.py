@@ -194,6 +194,30 @@ def test_substeps_must_be_positive_integer(n):
     _raises_naming("substeps", TransportConfig, substeps=n)
 
 
+def test_the_substep_count_is_resolved_once_and_is_not_a_field(monkeypatch):
+    """config.py resolves the count on construction and keeps it: n_substeps reads it, and
+    fields(), asdict() (train.provenance's env fingerprint hashes them) and == are those
+    of the fields alone."""
+    import pickle
+
+    from calt_env import config as config_module
+
+    calls = []
+    resolve = config_module.resolve_substeps
+    monkeypatch.setattr(
+        config_module, "resolve_substeps", lambda *a: calls.append(a) or resolve(*a)
+    )
+    cfg = TransportConfig(stiffness=2.5e5)
+    assert len(calls) == 1 and calls[0][1] is None  # the config's own `substeps`
+    assert [cfg.n_substeps for _ in range(3)] == [resolve(cfg.substep_inputs, None)] * 3
+    assert len(calls) == 1
+    assert "n_substeps" not in {f.name for f in dataclasses.fields(TransportConfig)}
+    assert not any("substeps" in k and k != "substeps" for k in dataclasses.asdict(cfg))
+    clone = pickle.loads(pickle.dumps(cfg))
+    assert clone == cfg and clone.n_substeps == cfg.n_substeps
+    assert cfg.replace(dt=0.04).n_substeps > cfg.n_substeps  # a replace resolves anew
+
+
 # --- paper scenarios take exactly two agents; the ring takes 2 to 16 -----------------------
 @pytest.mark.parametrize("name", ["paper-5.1", "paper-5.2"])
 @pytest.mark.parametrize("n", [1, 3, 4])

@@ -173,7 +173,7 @@ def test_substeps_resolve_the_fastest_mode():
     for k in (100.0, 1e4, 2.5e5):
         cfg = scenarios.make("paper-5.1", stiffness=k)
         h = cfg.dt / cfg.n_substeps
-        assert h * fastest_mode(cfg) <= MAX_H_OMEGA + 1e-12
+        assert h * fastest_mode(cfg.substep_inputs) <= MAX_H_OMEGA + 1e-12
     stiff = scenarios.make("paper-5.1", stiffness=2.5e5)
     assert stiff.n_substeps > scenarios.make("paper-5.1").n_substeps
 
