@@ -20,7 +20,6 @@ from calt_env import task_kernel
 from calt_env.checks import integer
 from calt_env.config import TransportConfig
 from calt_env.kept import KeepsArrays
-from calt_env.physics import kernel
 from calt_env.sim import TransportSim
 from calt_env.task import MAX_STEPS, REASONS, TransportTask
 
@@ -235,11 +234,11 @@ class TransportBatch(KeepsArrays):
             ended = self._direct(*args)
         else:
             ended = task_kernel.step(*args, sim.layout_code)
-            self._direct = self._direct_sim = self._direct_task = None
-            if not kernel.use_threads(*action.shape[:2]):  # else: threads, and dispatch
-                self._direct = task_kernel.compiled_step(sim.layout_code, args)
-                if self._direct is not None:
-                    self._direct_sim, self._direct_task = sim, args[8]
+            # None where the shape runs threaded: numba's dispatch then, at every step
+            self._direct = task_kernel.compiled_step(sim.layout_code, args)
+            self._direct_sim = self._direct_task = None
+            if self._direct is not None:
+                self._direct_sim, self._direct_task = sim, args[8]
         if ended == task_kernel.REFUSED:
             raise ValueError(NOT_FINITE)
         sim.set_desired_velocity(v_d_next)

@@ -333,11 +333,15 @@ def kernels(layout_code: int) -> tuple:
 def compiled_step(layout_code: int, args: tuple):
     """The serial step kernel's compiled code for the numba types of `args` (the arguments
     of `step` but layout_code), to be called with arguments of exactly these types; None
-    where it is not compiled for them, or numba does not expose it. Such a call skips
-    numba's dispatch, which types and looks up every argument at each call: inside PPO
-    that was some 12 % of a step of 16 x 2 agents (56.6 -> 49.8 us, paired). A caller that
-    hands it arguments of other types reads memory wrongly: TransportBatch calls it only
-    with its own arrays, which never change type (calt_env/kept.py)."""
+    where a step of this shape runs threaded (kernel.use_threads of the action's B and N:
+    `step` launches the threaded build, which only numba's dispatch reaches), where the
+    serial kernel is not compiled for these types, or where numba does not expose it. Such
+    a call skips numba's dispatch, which types and looks up every argument at each call:
+    inside PPO that was some 12 % of a step of 16 x 2 agents (56.6 -> 49.8 us, paired). A
+    caller that hands it arguments of other types reads memory wrongly: TransportBatch
+    calls it only with its own arrays, which never change type (calt_env/kept.py)."""
+    if kernel.use_threads(*args[0].shape[:2]):
+        return None
     serial = kernels(layout_code)[1]
     try:
         return serial.overloads[tuple(numba.typeof(a) for a in args)].entry_point

@@ -126,3 +126,20 @@ def test_assigning_a_kept_array_writes_into_it():
     sim.some_new_attribute = np.zeros(2)  # attributes not kept are bound as usual
     sim.some_new_attribute = np.ones(3)
     assert sim.some_new_attribute.shape == (3,)
+
+
+def test_compiled_step_decides_itself_that_a_threaded_shape_keeps_dispatch(monkeypatch):
+    """task_kernel.compiled_step, not its caller, asks kernel.use_threads: for a shape that
+    runs threaded it gives no compiled code, though the serial kernel has code for it."""
+    batch = TransportBatch(scenarios.make("paper-5.1"), 3)
+    batch.reset(seed=0)
+    seen = []
+    step = task_kernel.step
+    monkeypatch.setattr(task_kernel, "step", lambda *a: seen.append(a) or step(*a))
+    batch.step(np.zeros((3, 2, 3)))
+    *args, layout_code = seen[0]
+    assert task_kernel.compiled_step(layout_code, tuple(args)) is not None
+    shapes = []
+    monkeypatch.setattr(kernel, "use_threads", lambda *shape: shapes.append(shape) or True)
+    assert task_kernel.compiled_step(layout_code, tuple(args)) is None
+    assert shapes == [(3, 2)]  # the action's (B, N)
