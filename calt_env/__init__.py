@@ -13,6 +13,7 @@ from typing import Any
 from calt_env import scenarios
 from calt_env.config import TransportConfig
 from calt_env.envs.parallel import TransportParallelEnv
+from calt_env.registration import GYM_IDS, register
 from calt_env.schedules import VelocitySchedule
 from calt_env.task import REASONS, TaskSpec
 
@@ -33,29 +34,7 @@ __all__ = [
     "torchrl_env",
 ]
 
-# Gymnasium ids (Gymnasium 1.x has no plugin entry points: registered on import).
-GYM_IDS = {
-    "calt_env/CooperativeTransport-v0": "centralized",
-    "calt_env/PartnerTransport-v0": "partner",
-}
-PAPER_5_1_STEPS = 200  # max_episode_steps declared for the ids: paper-5.1's 2 s at 0.01 s
-
-
-def _register() -> None:
-    import gymnasium
-
-    for env_id, view in GYM_IDS.items():
-        if env_id not in gymnasium.registry:
-            gymnasium.register(
-                id=env_id,
-                entry_point="calt_env.envs.gym:TransportGymEnv",
-                vector_entry_point="calt_env.envs.gym:TransportVectorEnv",
-                kwargs={"view": view},
-                max_episode_steps=PAPER_5_1_STEPS,
-            )
-
-
-_register()
+register()
 
 
 def parallel_env(

@@ -52,6 +52,28 @@ def test_registered_on_import(env_id):
     assert env.spec.max_episode_steps == 200
 
 
+def test_the_registered_partner_view_supplies_the_adaptive_partner():
+    """calt_env.registration gives the partner view its default partner, a new
+    AdaptiveController per env (make and make_vec alike); a given partner is kept, and the
+    adapters of calt_env.envs, constructed directly, have no default."""
+    envs = [gym.make(PARTNER).unwrapped for _ in range(2)]
+    partners = [env.view.partner for env in envs]
+    assert all(type(p) is AdaptiveController for p in partners)
+    assert partners[0] is not partners[1]  # its mass estimates are per env
+    assert type(gym.make_vec(PARTNER, num_envs=2).view.partner) is AdaptiveController
+    mine = AdaptiveController()
+    assert gym.make(PARTNER, partner=mine).unwrapped.view.partner is mine
+    assert type(gym.make(CENTRAL, view="partner").unwrapped.view.partner) is AdaptiveController
+    with pytest.raises(ValueError, match="partner: the partner view needs a partner policy"):
+        TransportGymEnv(view="partner")
+    with pytest.raises(ValueError, match="partner: the partner view needs a partner policy"):
+        TransportVectorEnv(num_envs=2, view="partner")
+    # gymnasium.make still reads the render modes (a list mode is wrapped, not refused)
+    frames = gym.make(PARTNER, render_mode="rgb_array_list")
+    frames.reset(seed=0)
+    assert frames.render_mode == "rgb_array_list"
+
+
 def test_module_colon_id_imports_the_package_in_a_fresh_interpreter():
     code = (
         "import json, sys\n"

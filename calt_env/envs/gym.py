@@ -3,7 +3,8 @@
 A *view* says how one learner sees the (B, N) batch:
   - `CentralizedView`: one agent controls all N arms; observations and actions concatenated.
   - `PartnerView`: one learning arm (am_0); the other arms run a scripted partner policy
-    (by default the paper's AdaptiveController).
+    (the registered PartnerTransport-v0 supplies the paper's AdaptiveController, see
+    calt_env.registration; constructed here, the view needs one).
 `TransportGymEnv` (gym.Env, B = 1) and `TransportVectorEnv` (gymnasium VectorEnv over the
 batched simulation, no copies of the env) both drive a `TransportBatch` through a view.
 """
@@ -87,19 +88,19 @@ class PartnerView:
         return reward[:, self.learner]
 
 
-def _default_partner() -> Policy:
-    from calt_env.baselines.adaptive import AdaptiveController
-
-    return AdaptiveController()
-
-
 def make_view(kind: str, spec: TaskSpec, partner: Policy | None = None):
     if kind == "centralized":
         if partner is not None:
             raise ValueError("partner: only the partner view takes a partner policy")
         return CentralizedView(spec)
     if kind == "partner":
-        return PartnerView(spec, partner if partner is not None else _default_partner())
+        if partner is None:
+            raise ValueError(
+                "partner: the partner view needs a partner policy (gymnasium.make of "
+                "calt_env/PartnerTransport-v0 gives the paper's AdaptiveController, "
+                "calt_env.baselines.adaptive)"
+            )
+        return PartnerView(spec, partner)
     raise ValueError(f"view: unknown kind {kind!r}; allowed: 'centralized', 'partner'")
 
 
@@ -123,7 +124,8 @@ class TransportGymEnv(gym.Env):
     ## Description
     See calt_env.TransportParallelEnv. `view="centralized"` (CooperativeTransport-v0): one
     agent controls all N arms. `view="partner"` (PartnerTransport-v0): the agent is am_0 and
-    its partners run the paper's AdaptiveController (or `partner`, any batched Policy).
+    its partners run `partner`, any batched Policy (through gymnasium.make, the paper's
+    AdaptiveController unless given; constructed directly, the partner view needs one).
 
     ## Observation
     Box(-OBS_LIMIT, OBS_LIMIT) with OBS_LIMIT = 1e6, float32 (finite bounds; observations
