@@ -31,15 +31,14 @@ from torchrl.envs import EnvBase
 from calt_env.batch import _TERMINATED, _TRUNCATED, TransportBatch
 from calt_env.checks import flag, integer
 from calt_env.config import TransportConfig
+from calt_env.envs.info import SCALAR_INFOS, VECTOR_INFOS, state_info
 from calt_env.envs.parallel import agent_names, batch_state
 from calt_env.render import LazyRenderer, validate_render_mode
 from calt_env.task import OBS_LIMIT, REASONS
 
 GROUP = "agents"  # the one group's name, as VmasEnv and BenchMARL call it
 ACTION_KEY = (GROUP, "action")
-# The ParallelEnv's info keys (TransportParallelEnv._infos), each (B, N, 3) or (B, N) here.
-VECTOR_INFOS = ("end_effector_position", "payload_velocity", "contact_force", "deformation")
-SCALAR_INFOS = ("jacobian_condition", "termination_code")
+# The info keys (calt_env.envs.info): VECTOR_INFOS (B, N, 3), SCALAR_INFOS (B, N) here.
 _CPU = torch.device("cpu")
 # The constructor without its checks (tensordict >= 0.5 has it; torchrl uses it itself).
 _NEW_UNSAFE = getattr(TensorDict, "_new_unsafe", None)
@@ -345,19 +344,13 @@ class TransportTorchEnv(EnvBase):
     def _info_arrays(self, code: np.ndarray) -> dict[str, torch.Tensor]:
         """The ParallelEnv's infos of every environment and agent, float32 tensors (new
         arrays): (B, N, 3) for VECTOR_INFOS, (B, N) for SCALAR_INFOS; code (B,)."""
-        s, B, N = self.batch.sim, self.num_envs, self.n_agents
-
-        def f32(a: np.ndarray) -> torch.Tensor:
-            return torch.from_numpy(a.astype(np.float32))  # a copy
-
-        return {
-            "end_effector_position": f32(s.ee_position),
-            "payload_velocity": f32(np.broadcast_to(s.payload_velocity[:, None], (B, N, 3))),
-            "contact_force": f32(s.contact_force),
-            "deformation": f32(s.deformation),
-            "jacobian_condition": f32(s.condition),
-            "termination_code": f32(np.broadcast_to(code[:, None], (B, N))),
-        }
+        B, N = self.num_envs, self.n_agents
+        info = state_info(self.batch.sim, dtype=np.float32)  # (B, N, 3), (B, 3), (B, N)
+        info["payload_velocity"] = np.broadcast_to(
+            info["payload_velocity"][:, None], (B, N, 3)
+        ).copy()
+        info["termination_code"] = np.broadcast_to(code[:, None], (B, N)).astype(np.float32)
+        return {key: torch.from_numpy(value) for key, value in info.items()}
 
     # --- rendering ----------------------------------------------------------------------
     def render(self) -> np.ndarray | None:

@@ -15,10 +15,10 @@ from pettingzoo.test import (
 )
 
 import calt_env
-from calt_env.envs import parallel
+from calt_env.envs import info as envs_info
 from calt_env.task import REASONS, observation_layout
 
-INFO_KEYS = set(parallel.INFO_KEYS)  # what every agent's info holds
+INFO_KEYS = set(envs_info.INFO_KEYS)  # what every agent's info holds (the builder's)
 REASON_NAMES = {
     "deformation_limit",
     "quadrotor_collision",

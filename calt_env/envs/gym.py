@@ -21,6 +21,7 @@ from gymnasium.vector.utils import batch_space
 from calt_env.batch import BatchStep, TransportBatch
 from calt_env.checks import integer
 from calt_env.config import TransportConfig
+from calt_env.envs.info import state_info
 from calt_env.envs.validation import as_action_array
 from calt_env.policy import Policy
 from calt_env.render import LazyRenderer, validate_render_mode
@@ -105,16 +106,15 @@ def make_view(kind: str, spec: TaskSpec, partner: Policy | None = None):
 
 
 def _step_info(batch: TransportBatch, out: BatchStep, b: int) -> dict[str, Any]:
-    """Per-environment info: the PettingZoo infos' quantities, stacked over agents."""
-    s = batch.sim
+    """Per-environment info: the PettingZoo infos' quantities (calt_env.envs.info), stacked
+    over agents, and the agents' rewards (N,)."""
+    state = state_info(batch.sim, b)
+    rewards = out.reward[b].copy() if out is not None else np.zeros(batch.sim.q.shape[1])
     return {
         "termination_code": int(out.reason[b]) if out is not None else 0,
-        "payload_velocity": s.payload_velocity[b].copy(),
-        "end_effector_position": s.ee_position[b].copy(),
-        "contact_force": s.contact_force[b].copy(),
-        "deformation": s.deformation[b].copy(),
-        "jacobian_condition": s.condition[b].copy(),
-        "agent_rewards": out.reward[b].copy() if out is not None else np.zeros(s.q.shape[1]),
+        "payload_velocity": state.pop("payload_velocity"),  # first: the order since v0
+        **state,
+        "agent_rewards": rewards,
     }
 
 

@@ -10,18 +10,11 @@ from pettingzoo import ParallelEnv
 
 from calt_env.batch import TransportBatch
 from calt_env.config import TransportConfig
+from calt_env.envs.info import INFO_KEYS as INFO_KEYS  # the keys of infos[agent]
+from calt_env.envs.info import agent_infos
 from calt_env.envs.validation import as_action_array
 from calt_env.render import LazyRenderer, validate_render_mode
 from calt_env.task import OBS_LIMIT, REASONS, TaskSpec, action_space, observation_space
-
-INFO_KEYS = (
-    "end_effector_position",
-    "payload_velocity",
-    "contact_force",
-    "deformation",
-    "jacobian_condition",
-    "termination_code",
-)
 
 
 def agent_names(n_agents: int) -> list[str]:
@@ -209,20 +202,7 @@ class TransportParallelEnv(ParallelEnv):
 
     def _infos(self, code: int) -> dict[str, dict]:
         """Per agent: fresh copies (rows of one copy per field), never views of the state."""
-        s = self.sim
-        x, f, z = s.ee_position[0].copy(), s.contact_force[0].copy(), s.deformation[0].copy()
-        payload_velocity, condition = s.payload_velocity[0], s.condition[0].tolist()
-        return {
-            a: {
-                "end_effector_position": x[i],
-                "payload_velocity": payload_velocity.copy(),
-                "contact_force": f[i],
-                "deformation": z[i],
-                "jacobian_condition": condition[i],
-                "termination_code": code,
-            }
-            for i, a in enumerate(self.possible_agents)
-        }
+        return agent_infos(self.sim, 0, code, self.possible_agents)
 
 
 def batch_state(sim) -> np.ndarray:
