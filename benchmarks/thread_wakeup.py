@@ -78,7 +78,7 @@ def _batch_rates(B: int) -> tuple[float, float]:
     """(1 thread, 2 threads) agent-steps/s of TransportBatch.step with autoreset."""
     import numba
 
-    from benchmarks.throughput import batch_rate
+    from benchmarks.steppers import batch_rate
 
     rates = []
     for n_threads in (1, 2):

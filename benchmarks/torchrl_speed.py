@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from benchmarks.report import cpu_times, describe, publish, steal_text
-from benchmarks.throughput import POOL, WINDOWS, _cycle, rates
+from benchmarks.timing import POOL, WINDOWS, cycle, rates
 from calt_env.cli import CliError, CliParser, command_line, positive, run_cli, writable_file
 from calt_env.extras import require
 
@@ -51,7 +51,7 @@ def _random_pool(B: int) -> list[np.ndarray]:
 def _step_and_maybe_reset(env, key, pool: list):
     """A function stepping a TorchRL env once with the pool's next action under `key`, as
     a collector does (step_and_maybe_reset)."""
-    actions = _cycle(pool)
+    actions = cycle(pool)
     state = [env.reset()]
 
     def step():
@@ -102,7 +102,7 @@ class BatchStepper:
 
         self.batch = TransportBatch(calt_env.scenarios.make(SCENARIO, **OVERRIDES), B)
         self.batch.reset(0)
-        self.actions = _cycle([a.astype(float) for a in _random_pool(B)])
+        self.actions = cycle([a.astype(float) for a in _random_pool(B)])
         self.steps = self.ended = 0
 
     def __call__(self) -> None:

@@ -9,7 +9,7 @@ import io
 import pytest
 
 import calt_env
-from benchmarks import baseline_speed, throughput
+from benchmarks import throughput
 from calt_env import batch as batch_module
 from calt_env.baselines import __main__ as baselines_cli
 from calt_env.cli import CliError, command_line, existing_dir, output_dir, writable_file
@@ -81,19 +81,6 @@ def test_rendering_without_matplotlib_fails_at_construction(monkeypatch):
 def test_require_unknown_extra():
     with pytest.raises(ValueError, match="extra"):
         require("nope", "x")
-
-
-@pytest.mark.parametrize(
-    "argv, option",
-    [
-        (["--episodes", "0"], "--episodes"),
-        (["--duration", "-1"], "--duration"),
-        (["--write", "/no/such/folder/report.md"], "--write"),
-    ],
-)
-def test_baseline_speed_bad_options(argv, option, capsys):
-    assert baseline_speed.main(argv) == 2
-    assert option in _one_line_error(capsys, "python -m benchmarks.baseline_speed")
 
 
 @pytest.mark.parametrize(
