@@ -52,7 +52,7 @@ def test_outside_the_checkout_only_calt_env_is_importable(tmp_path):
     code = (
         "import importlib.util as u\n"
         "import calt_env.baselines\n"
-        "for name in ('baselines', 'train', 'benchmarks'):\n"
+        "for name in ('baselines', 'train', 'benchmarks', 'tools'):\n"
         "    spec = u.find_spec(name)\n"
         "    print(name, [] if spec is None else list(spec.submodule_search_locations or []))\n"
     )
