@@ -3,8 +3,6 @@ the other benchmark commands' tables and refusals."""
 
 import time
 
-import pytest
-
 from benchmarks.steppers import batch_rate, path_times, scripted_stepper
 from benchmarks.throughput import Figures, GridCell
 from benchmarks.throughput_report import END, START, _grid_targets, _targets, render
@@ -121,37 +119,6 @@ def test_rllib_speed_compares_the_batched_runner_with_the_copies_of_the_same_wid
     assert "No row" in _batched_verdict(rows[:1])
 
 
-def test_thread_wakeup_reports_each_layer_and_the_ones_that_did_not_run(monkeypatch, capsys):
-    from benchmarks import thread_wakeup
-
-    def child(serial: float, threaded: float, one: float, two: float) -> dict:
-        return {
-            "synthetic": {str(g): (serial, threaded) for g in thread_wakeup.GAPS_MS},
-            "batch": {str(B): (one, two) for B in thread_wakeup.BATCHES},
-        }
-
-    figures = {
-        "workqueue": child(1.6e-3, 1.6e-3, 2e6, 2.2e6),
-        "tbb": child(1.6e-3, 0.8e-3, 2e6, 3.3e6),
-    }
-    monkeypatch.setattr(thread_wakeup, "_measure", lambda layer: dict(figures[layer], layer=layer))
-    assert thread_wakeup.main(["--rounds", "2"]) == 0
-    out = capsys.readouterr().out
-    assert "workqueue 2 of 2, tbb 2 of 2" in out
-    assert "| workqueue | 1.00x (1.60 ms) | 1.00x (1.60 ms) | 1.00x (1.60 ms) |" in out
-    assert "| tbb | 2.00x (0.80 ms) |" in out and "2.00M, 3.30M, 1.65x" in out
-    assert "tbb / workqueue on 2 threads at B = 4096: 1.50x." in out
-    monkeypatch.setattr(
-        thread_wakeup,
-        "_measure",
-        lambda layer: None if layer == "tbb" else dict(figures[layer], layer=layer),
-    )
-    thread_wakeup.main(["--rounds", "1"])
-    out = capsys.readouterr().out
-    assert "tbb 0 of 1" in out and "Not measured (no child ran it; see stderr): tbb." in out
-    assert "| tbb |" not in out
-
-
 def test_rates_interleave_the_windows_of_every_stepper():
     """rates() gives each stepper one window per round, in turn (so that compared envs share
     the machine's phases), and reports each one's own work per second."""
@@ -171,33 +138,6 @@ def test_rates_interleave_the_windows_of_every_stepper():
     assert 100 < got["slow"] < 600
     runs = [name for i, name in enumerate(order) if i == 0 or order[i - 1] != name]
     assert runs == ["fast", "slow"] * (1 + WINDOWS)  # warm-ups, then a window of each per round
-
-
-def test_schedule_steps_both_schedules_quiet_and_beside_a_busy_core(capsys, tmp_path):
-    """A real, tiny run: each B timed quiet and beside the spinning child, the schedule
-    calt_env picks named, kernel.SHARED_FROM put back, the section written."""
-    from benchmarks import schedule
-    from calt_env.physics import kernel
-
-    shared_from = kernel.SHARED_FROM
-    doc = tmp_path / "bench.md"
-    args = ["--batches", f"{2 * kernel.CHUNK}", "--rounds", "1", "--steps", "2"]
-    assert schedule.main([*args, "--write", str(doc)]) == 0
-    section = capsys.readouterr().out.split("<!-- schedule:start -->")[1]
-    rows = [line for line in section.splitlines() if line.startswith(f"| {2 * kernel.CHUNK} x 4 |")]
-    assert [row.split(" | ")[1] for row in rows] == ["quiet", "busy core"]
-    used = "a share per thread" if kernel.use_threads(2 * kernel.CHUNK, 4) else "serial"
-    assert all(f"| {used}" in row for row in rows)
-    assert shared_from == kernel.SHARED_FROM
-    assert "<!-- schedule:start -->" in doc.read_text()
-
-
-@pytest.mark.parametrize("batches", ["", "0", "64,x"])
-def test_schedule_refuses_bad_batches(batches, capsys):
-    from benchmarks import schedule
-
-    assert schedule.main(["--batches", batches]) != 0
-    assert "--batches" in capsys.readouterr().err
 
 
 def test_steal_text_is_the_stolen_share_between_two_readings():

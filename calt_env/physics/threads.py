@@ -10,7 +10,7 @@ Linux x86-64), else `workqueue`, numba's own thread pool; never `omp`.
     But its workers sleep between launches, and a launch wakes them: on this project's
     2-core KVM machine a worker that slept through a gap of 5 ms between two launches took
     about 0.9 ms to start, so a threaded step of 1.6 ms of work ran no faster than the serial
-    one (python -m benchmarks.thread_wakeup prints it). Between two env steps there is
+    one (docs/architecture.md keeps the measurements). Between two env steps there is
     always such a gap (the policy, the caller's Python), so batches of 1024-4096
     environments lost most of the second core.
   * `tbb` runs a share of the loop on the calling thread and keeps its worker spinning for a
