@@ -14,6 +14,7 @@ from calt_env import scenarios
 from calt_env.config import TransportConfig
 from calt_env.envs.parallel import TransportParallelEnv
 from calt_env.registration import GYM_IDS, register
+from calt_env.registration import PAPER_5_1_STEPS as PAPER_5_1_STEPS  # the ids' horizon
 from calt_env.schedules import VelocitySchedule
 from calt_env.task import REASONS, TaskSpec
 
