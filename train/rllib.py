@@ -30,15 +30,17 @@ as train.ppo does. Without --address Ray starts locally with --num-cpus logical 
 
     from train.rllib import load_rllib_policy
     policy = load_rllib_policy("runs/rllib-mappo")   # a calt_env Policy, deterministic
+
+The parts live beside it: train.rllib_env (the MultiAgentEnv, the RLModule spec, the
+observation filter), train.rllib_cluster (probing and joining Ray), train.rllib_policy (a
+run as a calt_env Policy); this module builds the config, trains and holds the command line.
 """
 
 from __future__ import annotations
 
 import argparse
-import contextlib
 import json
 import os
-import socket
 import sys
 import time
 from pathlib import Path
@@ -46,263 +48,28 @@ from typing import Any
 
 import numpy as np
 
+# The `X as X` imports below re-export: train.rllib keeps offering every name it had before its
+# parts moved out (train.rllib_env, train.rllib_cluster, train.rllib_policy); callers and
+# tests use them, and RLlib pickled references such as train.rllib.observation_filter into
+# the checkpoints of runs written before.
 from train.ppo import add_overrides_argument, append_csv
+from train.rllib_cluster import (
+    RAY_GCS_CONNECT_TIMEOUT,
+    ClusterUnreachableError,
+    check_address,
+    init_ray,
+)
+from train.rllib_env import MODULE_ID, make_multi_agent_env, module_spec, observation_filter
+from train.rllib_policy import FILTER_DIR as FILTER_DIR
+from train.rllib_policy import LEGACY_FILTER_DIR as LEGACY_FILTER_DIR
+from train.rllib_policy import RLlibPolicy as RLlibPolicy
+from train.rllib_policy import _filter_stats as _filter_stats
+from train.rllib_policy import load_rllib_policy as load_rllib_policy
+from train.rllib_policy import policy_from_algorithm as policy_from_algorithm
 from train.rllib_settings import RLlibSettings, resolve_settings
 
 ALGOS = ("ippo", "mappo")
-MODULE_ID = "shared"
 ENV_NAME = "calt_env_rllib"
-# The connector directories of the observation statistics in a checkpoint's
-# env_runner/env_to_module_connector/: this module's, and RLlib's per-agent MeanStdFilter of
-# runs written before issue 27's fix (they still load, with their per-agent statistics).
-FILTER_DIR, LEGACY_FILTER_DIR = "SharedMeanStdFilter", "MeanStdFilter"
-
-
-class ClusterUnreachableError(ConnectionError):
-    """--address names no Ray cluster one can connect to: nothing answers there, something
-    that is not a Ray head answers, or ray.init could not connect."""
-
-
-# --- environment ------------------------------------------------------------------------
-def make_multi_agent_env(env_config: dict[str, Any]):
-    """An RLlib MultiAgentEnv over calt_env.parallel_env.
-
-    env_config: scenario, overrides (dict), critic ("local" or "state"), reward_scale
-    (default 1; rewards are multiplied by it, RLlib having no reward normalization of its
-    own). With critic "state", each agent's observation is its local observation followed by
-    env.state().
-    """
-    from ray.rllib.env.multi_agent_env import MultiAgentEnv
-
-    import calt_env
-    from calt_env.task import action_space, observation_space
-
-    class CaltMultiAgentEnv(MultiAgentEnv):
-        def __init__(self, config: dict[str, Any]) -> None:
-            super().__init__()
-            self.par_env = calt_env.parallel_env(
-                config.get("scenario", "paper-5.1"), **config.get("overrides", {})
-            )
-            self.with_state = config.get("critic", "local") == "state"
-            self.reward_scale = float(config.get("reward_scale", 1.0))
-            self.local_dim = self.par_env.task_spec.obs_dim
-            dim = self.local_dim + (self.par_env.state_space.shape[0] if self.with_state else 0)
-            self.possible_agents = list(self.par_env.possible_agents)
-            self.agents = list(self.possible_agents)
-            self.observation_spaces = {a: observation_space(dim) for a in self.possible_agents}
-            self.action_spaces = {a: action_space(3) for a in self.possible_agents}
-
-        def _obs(self, obs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-            if not self.with_state:
-                return obs
-            state = self.par_env.state()
-            return {a: np.concatenate([o, state]) for a, o in obs.items()}
-
-        def reset(self, *, seed=None, options=None):
-            obs, infos = self.par_env.reset(seed=seed, options=options)
-            self.agents = list(self.par_env.agents)
-            return self._obs(obs), infos
-
-        def step(self, action_dict):
-            actions = {a: np.asarray(v, dtype=np.float64) for a, v in action_dict.items()}
-            obs, rewards, terms, truncs, infos = self.par_env.step(actions)
-            if self.reward_scale != 1.0:
-                rewards = {a: r * self.reward_scale for a, r in rewards.items()}
-            terms["__all__"] = all(terms.values())
-            truncs["__all__"] = all(truncs.values())
-            self.agents = list(self.par_env.agents)
-            return self._obs(obs), rewards, terms, truncs, infos
-
-    return CaltMultiAgentEnv(env_config)
-
-
-# --- the RLModules -----------------------------------------------------------------------
-def module_spec(algo: str, local_dim: int, settings: RLlibSettings):
-    """RLModuleSpec of the shared module: IPPO's train.rllib_module.LocalCriticRLModule (actor
-    and critic apart, as SB3's MlpPolicy has them) or MAPPO's CentralCriticRLModule; hidden
-    layers settings.hiddens (tanh), log std starting at settings.log_std_init."""
-    from dataclasses import asdict
-
-    from ray.rllib.core.rl_module.default_model_config import DefaultModelConfig
-    from ray.rllib.core.rl_module.rl_module import RLModuleSpec
-
-    from train.rllib_module import CentralCriticRLModule, LocalCriticRLModule
-
-    if algo == "mappo":
-        return RLModuleSpec(
-            module_class=CentralCriticRLModule,
-            model_config={
-                "local_dim": local_dim,
-                "hiddens": list(settings.hiddens),
-                "log_std_init": settings.log_std_init,
-            },
-        )
-    default = DefaultModelConfig(
-        fcnet_hiddens=list(settings.hiddens), fcnet_activation="tanh", vf_share_layers=False
-    )
-    return RLModuleSpec(
-        module_class=LocalCriticRLModule,
-        model_config={**asdict(default), "log_std_init": settings.log_std_init},
-    )
-
-
-def observation_filter(env=None, spaces=None, device=None):
-    """The env-to-module connector of every run: one observation normalization for all
-    agents (train.rllib_module.SharedMeanStdFilter). The signature is RLlib's
-    env_to_module_connector factory's; its arguments are not needed."""
-    from train.rllib_module import SharedMeanStdFilter
-
-    return SharedMeanStdFilter()
-
-
-# --- Ray ----------------------------------------------------------------------------------
-# What a client sends first on an HTTP/2 connection (RFC 9113, section 3.4): the connection
-# preface and a SETTINGS frame, here an empty one (length 0, type 0x4, no flags, stream 0).
-HTTP2_PREFACE = b"PRI * HTTP/2.0\r\n\r\nSM\r\n\r\n"
-HTTP2_EMPTY_SETTINGS = b"\x00\x00\x00\x04\x00\x00\x00\x00\x00"
-HTTP2_SETTINGS = 0x4
-# Ray's own knobs that bound ray.init(address=HOST:PORT) once the probe passed, each set only
-# if the environment does not set it: one GCS connection attempt (Ray's default, 20 of them
-# about 40 s each, kept a driver waiting for minutes), and 10 s, not 30 s, for the GCS to
-# answer that attempt. RAY_py_gcs_connect_timeout_s is read when ray is imported: main()
-# sets it beforehand; RAY_gcs_server_port_wait_time_s is read by ray.init itself.
-RAY_CONNECT_ATTEMPTS = ("RAY_gcs_server_port_wait_time_s", "1")
-RAY_GCS_CONNECT_TIMEOUT = ("RAY_py_gcs_connect_timeout_s", "10")
-
-
-def _split_address(address: str) -> tuple[str, int]:
-    """(host, port) of HOST:PORT or ray://HOST:PORT; [IPv6] hosts lose their brackets."""
-    target = address.removeprefix("ray://")
-    host, sep, port = target.rpartition(":")
-    if not sep or not host or not port.isdigit():
-        raise ValueError(f"--address: expected HOST:PORT (or ray://HOST:PORT), got {address!r}")
-    return host.strip("[]"), int(port)
-
-
-def _read_upto(sock: socket.socket, n: int, deadline: float) -> bytes:
-    """Up to n bytes from sock: fewer if the peer closes first; raises TimeoutError when the
-    deadline (time.monotonic()) passes before n bytes came."""
-    data = b""
-    while len(data) < n:
-        remaining = deadline - time.monotonic()
-        if remaining <= 0:
-            raise TimeoutError
-        sock.settimeout(remaining)
-        chunk = sock.recv(n - len(data))
-        if not chunk:
-            break
-        data += chunk
-    return data
-
-
-def _is_http2_settings(header: bytes) -> bool:
-    """Whether 9 bytes are the header of a server's first HTTP/2 frame: SETTINGS (type 0x4),
-    not an acknowledgement (flag 0x1 clear), on stream 0, its length a multiple of 6."""
-    if len(header) != 9:
-        return False
-    length = int.from_bytes(header[:3], "big")
-    stream = int.from_bytes(header[5:9], "big") & 0x7FFF_FFFF
-    return header[3] == HTTP2_SETTINGS and not header[4] & 0x1 and stream == 0 and length % 6 == 0
-
-
-def _tls_enabled() -> bool:
-    """Whether Ray's gRPC uses TLS here (RAY_USE_TLS, read as Ray reads it)."""
-    return os.environ.get("RAY_USE_TLS", "0").lower() in ("1", "true")
-
-
-def _http2_refusal(sock: socket.socket, timeout: float) -> str | None:
-    """None when the peer of a connected sock answers the HTTP/2 client preface and an empty
-    SETTINGS frame with a SETTINGS frame within `timeout` seconds; else what it did instead."""
-    deadline = time.monotonic() + timeout
-    try:
-        sock.sendall(HTTP2_PREFACE + HTTP2_EMPTY_SETTINGS)
-        header = _read_upto(sock, 9, deadline)
-    except TimeoutError:
-        return f"it accepted a connection but sent nothing back within {timeout:g} s"
-    except OSError as exc:
-        return f"it broke the connection ({exc})"
-    if _is_http2_settings(header):
-        return None
-    if not header:
-        return "it closed the connection without answering"
-    sock.settimeout(0.2)
-    with contextlib.suppress(OSError):  # a little more of the answer, for the message
-        header += sock.recv(40 - len(header))
-    first_line = header.split(b"\n")[0].strip()
-    return f"it answered {first_line!r}"
-
-
-def check_address(address: str, timeout: float = 5.0) -> None:
-    """Raise ClusterUnreachableError within about 2 * `timeout` seconds (connection, answer)
-    unless host:port of a Ray address answers as a Ray head's port does; Ray is neither
-    started nor imported.
-
-    A Ray head's GCS port (and the Ray Client server of ray://) is a gRPC server, i.e. HTTP/2:
-    the probe sends the HTTP/2 client preface and an empty SETTINGS frame and requires the
-    first bytes back to be the header of a SETTINGS frame. A closed port, a listener that
-    answers otherwise (an HTTP/1.x server answers "HTTP/1." text or closes) or one that stays
-    silent fails here, in one message, where ray.init(address=...) would retry for minutes.
-    It tells gRPC from the rest, not a GCS from other gRPC servers (a raylet's port passes).
-    With RAY_USE_TLS set only the TCP connection is checked (the GCS then speaks TLS first).
-    "auto" and "local" are left to Ray.
-    """
-    if address in ("auto", "local"):
-        return
-    host, port = _split_address(address)
-    try:
-        sock = socket.create_connection((host, port), timeout=timeout)
-    except OSError as exc:
-        raise ClusterUnreachableError(
-            f"no Ray cluster answers at {address} ({exc}); start one with "
-            f"`ray start --head --port={port}` or leave out --address to run Ray locally"
-        ) from None
-    with sock:
-        refusal = None if _tls_enabled() else _http2_refusal(sock, timeout)
-    if refusal is not None:
-        raise ClusterUnreachableError(
-            f"{address} is not a Ray cluster: {refusal}, where a Ray head's GCS port answers "
-            f"gRPC (HTTP/2) at once; give the address `ray start --head` prints, or leave out "
-            f"--address to run Ray locally"
-        )
-
-
-def init_ray(address: str | None, num_cpus: int, env_vars: dict[str, str]) -> bool:
-    """Connect to the cluster at `address`, or start Ray locally; False when Ray was already
-    initialized in this process (then the caller leaves it running).
-
-    With an address, check_address probes it first, ray.init makes one connection attempt
-    (RAY_CONNECT_ATTEMPTS, unless the environment sets that knob) and a failure of ray.init
-    to connect raises ClusterUnreachableError with Ray's message.
-    """
-    import ray
-
-    if ray.is_initialized():
-        return False
-    runtime_env = {"env_vars": env_vars}
-    if address is None:
-        ray.init(
-            address="local",  # a new local instance, even if a cluster runs on this machine
-            num_cpus=num_cpus,
-            include_dashboard=False,
-            log_to_driver=False,
-            runtime_env=runtime_env,
-        )
-        return True
-    check_address(address)
-    knob, value = RAY_CONNECT_ATTEMPTS
-    preset = knob in os.environ
-    os.environ.setdefault(knob, value)
-    try:
-        ray.init(address=address, log_to_driver=False, runtime_env=runtime_env)
-    except (OSError, RuntimeError) as exc:  # Ray raises ConnectionError or RuntimeError
-        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        raise ClusterUnreachableError(
-            f"could not connect to the Ray cluster at {address}: {first}"
-        ) from None
-    finally:
-        if not preset:
-            del os.environ[knob]
-    return True
 
 
 # --- config -------------------------------------------------------------------------------
@@ -532,148 +299,6 @@ def _jsonable(value):
     if isinstance(value, tuple):
         return list(value)
     raise TypeError(f"not JSON serializable: {value!r}")
-
-
-# --- evaluation: a restored checkpoint as a calt_env Policy ---------------------------------
-class RLlibPolicy:
-    """The shared RLModule of an RLlib run acting for all B x N agents (deterministic: the
-    mean of its Gaussian, clipped to [-1, 1]).
-
-    Observations go through the run's frozen observation statistics, as in training: mean
-    and std (obs_dim,), one normalization for every agent (SharedMeanStdFilter), or
-    (N, obs_dim), one per agent, for a run written before issue 27's fix. The actor reads
-    only the local observation, so the policy runs from calt_env.evaluation.rollout's
-    (B, N, obs_dim) arrays (decentralized execution).
-    """
-
-    def __init__(
-        self, module, mean: np.ndarray, std: np.ndarray, clip: float | None, n_agents: int
-    ) -> None:
-        import torch
-
-        self.module, self.torch = module, torch
-        self.mean, self.std, self.clip = mean, std, clip  # (obs_dim,) or (N, obs_dim) each
-        self.n_agents = n_agents
-        self.local_dim = mean.shape[-1]
-        self.full_dim = int(module.observation_space.shape[0])
-        self.spec = None
-
-    def reset(self, spec, n_envs: int, seed: int | None = None) -> None:
-        if spec.obs_dim != self.local_dim or spec.n_agents != self.n_agents:
-            raise ValueError(
-                f"policy trained on N = {self.n_agents}, obs_dim = {self.local_dim}; "
-                f"got N = {spec.n_agents}, obs_dim = {spec.obs_dim}"
-            )
-        self.spec, self.n_envs = spec, n_envs
-
-    def reset_envs(self, mask: np.ndarray) -> None:  # memoryless
-        pass
-
-    def normalize(self, obs: np.ndarray) -> np.ndarray:
-        """(B, N, obs_dim) local observations as the module saw them in training:
-        clip((obs - mean) / std, -clip, clip)."""
-        x = (np.asarray(obs, dtype=np.float64) - self.mean) / self.std
-        return np.clip(x, -self.clip, self.clip) if self.clip else x
-
-    def act(self, obs: np.ndarray) -> np.ndarray:
-        from ray.rllib.core.columns import Columns
-
-        x = self.normalize(obs)
-        B, N, _ = x.shape
-        flat = np.zeros((B * N, self.full_dim), dtype=np.float32)
-        flat[:, : self.local_dim] = x.reshape(B * N, -1)  # the actor reads only this slice
-        with self.torch.no_grad():
-            out = self.module.forward_inference({Columns.OBS: self.torch.from_numpy(flat)})
-        logits = out[Columns.ACTION_DIST_INPUTS].numpy()
-        mean = logits[:, : logits.shape[1] // 2]
-        return np.clip(mean.astype(float), -1.0, 1.0).reshape(B, N, -1)
-
-
-def _filter_stats(filter_state: dict, agents: list[str], local_dim: int):
-    """(mean, std, clip) of an observation filter's state, the local slice only: (obs_dim,)
-    each for SharedMeanStdFilter's single entry, (N, obs_dim) for a per-agent MeanStdFilter's
-    (runs written before issue 27's fix). std has RLlib's SMALL_NUMBER added, as the filter
-    divides by it."""
-    from ray.rllib.utils.filter import RunningStat
-    from ray.rllib.utils.numpy import SMALL_NUMBER
-
-    from train.rllib_module import SharedMeanStdFilter
-
-    shared = SharedMeanStdFilter.KEY in filter_state
-    keys = [SharedMeanStdFilter.KEY] if shared else agents
-    means, stds = [], []
-    for key in keys:
-        (stats,) = filter_state[key]["running_stats"]
-        rs = RunningStat.from_state(stats)
-        means.append(np.asarray(rs.mean, dtype=np.float64)[:local_dim])
-        stds.append(np.asarray(rs.std, dtype=np.float64)[:local_dim] + SMALL_NUMBER)
-    mean, std = np.stack(means), np.stack(stds)
-    if shared:
-        mean, std = mean[0], std[0]
-    return mean, std, filter_state[keys[0]]["clip_by_value"]
-
-
-def _policy(module, filter_state: dict, env_config: dict) -> RLlibPolicy:
-    import calt_env
-    from train.ppo import as_tuples
-
-    par = calt_env.parallel_env(env_config["scenario"], **as_tuples(env_config["overrides"]))
-    mean, std, clip = _filter_stats(filter_state, par.possible_agents, par.task_spec.obs_dim)
-    return RLlibPolicy(module, mean, std, clip, len(par.possible_agents))
-
-
-def policy_from_algorithm(algorithm) -> RLlibPolicy:
-    """The RLlibPolicy of a live Algorithm: its learner's module, and the filter statistics
-    of its local env runner (synchronized with the remote ones after every iteration, and
-    the ones a checkpoint stores)."""
-    from ray.rllib.core import COMPONENT_ENV_TO_MODULE_CONNECTOR
-
-    module = algorithm.get_module(MODULE_ID)
-    runner = algorithm.env_runner_group.local_env_runner
-    pipeline = runner.get_state(components=COMPONENT_ENV_TO_MODULE_CONNECTOR)
-    (stats,) = [v for k, v in pipeline[COMPONENT_ENV_TO_MODULE_CONNECTOR].items() if "MeanStd" in k]
-    return _policy(module, stats, algorithm.config.env_config)
-
-
-def load_rllib_policy(run_dir: Path | str) -> RLlibPolicy:
-    """The calt_env Policy of a run folder written by train_rllib (no Ray cluster needed):
-    the shared RLModule and the observation statistics restored from the run's last
-    checkpoint (a run written before issue 27's fix: its per-agent MeanStdFilter's).
-    `policy.run` holds run.json and `policy.env_overrides` the config overrides its
-    observations need, as train.ppo's load_policy gives them.
-
-        policy = load_rllib_policy("runs/m")
-        record = rollout(policy, policy.run["scenario"], seed=0, n_envs=10,
-                         **policy.env_overrides)
-    """
-    from gymnasium import spaces
-    from ray.rllib.connectors.env_to_module import MeanStdFilter
-    from ray.rllib.core.rl_module.rl_module import RLModule
-
-    import calt_env
-    from train.ppo import as_tuples
-    from train.rllib_module import SharedMeanStdFilter
-
-    run_dir = Path(run_dir).resolve()  # RLlib reads a relative checkpoint path as a bad URI
-    run = json.loads((run_dir / "run.json").read_text())
-    ckpt = run_dir / run["checkpoint"]
-    module = RLModule.from_checkpoint(ckpt / "learner_group" / "learner" / "rl_module" / MODULE_ID)
-    module.eval()
-    agents = calt_env.parallel_env(run["scenario"], **as_tuples(run["overrides"])).possible_agents
-    space = spaces.Dict({a: module.observation_space for a in agents})
-    connectors = ckpt / "env_runner" / "env_to_module_connector"
-    if (connectors / FILTER_DIR).is_dir():
-        stats = SharedMeanStdFilter(input_observation_space=space)
-        stats.restore_from_path(connectors / FILTER_DIR)
-    else:
-        # (MeanStdFilter(input_observation_space=...) fails in RLlib 2.61: the space is set
-        # before clip_by_value; setting it afterwards works.)
-        stats = MeanStdFilter(multi_agent=True)
-        stats.input_observation_space = space
-        stats.restore_from_path(connectors / LEGACY_FILTER_DIR)
-    policy = _policy(module, stats.get_state(), run)
-    policy.run, policy.env_overrides = run, as_tuples(run["overrides"])
-    return policy
 
 
 # --- command line -------------------------------------------------------------------------
