@@ -256,7 +256,8 @@ def plan(args) -> list[Job]:
         timesteps = budget(asked, [rollout_size(hp, n_agents, name) for name, hp in params.items()])
         for learner in args.learners:
             residual = residual_settings(key) if learner == "residual" else None
-            for seed in TRAIN_SEEDS[: args.seeds]:
+            count = args.marl_seeds if learner in MARL_LEARNERS else args.seeds
+            for seed in TRAIN_SEEDS[:count]:
                 jobs.append(
                     Job(
                         setting=key,
@@ -328,6 +329,9 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         f"{','.join(MARL_LEARNERS)})",
     )
     parser.add_argument("--seeds", type=int, default=len(TRAIN_SEEDS), help="training seeds")
+    parser.add_argument(
+        "--marl-seeds", type=int, default=None, help="BenchMARL learners' seeds (default --seeds)"
+    )
     parser.add_argument("--scale", type=float, default=1.0, help="factor on every budget")
     parser.add_argument("--timesteps", type=int, default=0, help="one budget for every run")
     parser.add_argument("--workers", type=int, default=2, help="training processes")
@@ -369,12 +373,18 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
             parser.error(
                 f"--learners: unknown learner {learner!r}; known: {','.join(ALL_LEARNERS)}"
             )
-    if not 1 <= args.seeds <= len(TRAIN_SEEDS):
-        parser.error(f"--seeds: must lie in 1..{len(TRAIN_SEEDS)}, got {args.seeds}")
+    args.marl_seeds = args.seeds if args.marl_seeds is None else args.marl_seeds
+    for name in ("seeds", "marl_seeds"):
+        if not 1 <= getattr(args, name) <= len(TRAIN_SEEDS):
+            parser.error(
+                f"--{name.replace('_', '-')}: must lie in 1..{len(TRAIN_SEEDS)}, "
+                f"got {getattr(args, name)}"
+            )
     if not (math.isfinite(args.scale) and args.scale > 0.0):
         parser.error(f"--scale: must be finite and > 0, got {args.scale}")
     if args.quick:
         args.seeds = min(args.seeds, QUICK["seeds"])
+        args.marl_seeds = min(args.marl_seeds, QUICK["seeds"])
         args.episodes, args.eval_episodes = QUICK["episodes"], QUICK["eval_episodes"]
         args.timesteps = args.timesteps or QUICK["timesteps"]
         args.curve_points = 2

@@ -414,7 +414,9 @@ def write(args, results: list[dict], loads: list[float], wall: float, invocation
     body = TEMPLATE.read_text().format(
         command=(
             f"python -m benchmarks.rl --workers {args.workers} --only {','.join(args.only)} "
-            f"--learners {','.join(args.learners)} --seeds {args.seeds} --scale {args.scale:g}"
+            f"--learners {','.join(args.learners)} --seeds {args.seeds}"
+            + (f" --marl-seeds {args.marl_seeds}" if args.marl_seeds != args.seeds else "")
+            + f" --scale {args.scale:g}"
             f"{quick}"
         ),
         cores=os.cpu_count(),
@@ -436,7 +438,10 @@ def write(args, results: list[dict], loads: list[float], wall: float, invocation
             else "not read (every run reused)"
         ),
         commits=", ".join(c[:12] + ("+dirty" if c.endswith("+dirty") else "") for c in commits),
-        seeds=list(TRAIN_SEEDS[: args.seeds]),
+        seeds=list(TRAIN_SEEDS[: args.seeds])
+        if args.marl_seeds == args.seeds or not any(k in MARL_LEARNERS for k in args.learners)
+        else f"{list(TRAIN_SEEDS[: args.seeds])} (BenchMARL's learners: "
+        f"{list(TRAIN_SEEDS[: args.marl_seeds])})",
         validation_seed=VALIDATION_SEED,
         eval_episodes=args.eval_episodes,
         test_seed=TEST_SEED,

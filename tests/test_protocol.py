@@ -411,3 +411,18 @@ def test_invocation_records_over_several_sittings(tmp_path):
     assert [r["trained"] for r in records] == [["b_none_s0"], ["b_ippo_s0"]]
     with pytest.raises(ValueError, match="no run folder"):
         rl_store.adopt(tmp_path / "empty", models)
+
+
+def test_benchmarl_learners_take_their_own_seed_count_and_ppos_rollout():
+    from benchmarks import rl
+
+    args = rl.parse_args(["--only", "d", "--learners", "none,mappo", "--marl-seeds", "3"])
+    jobs = rl.plan(args)
+    seeds = {k: sorted(j.seed for j in jobs if j.learner == k) for k in ("none", "mappo")}
+    assert seeds == {"none": [0, 1, 2, 3, 4], "mappo": [0, 1, 2]}
+    assert len({j.timesteps for j in jobs}) == 1  # one budget, a whole number of rollouts
+    mappo = next(j for j in jobs if j.learner == "mappo").hyperparameters
+    ppo = next(j for j in jobs if j.learner == "none").hyperparameters
+    assert rl.rollout_size(mappo, 4, "mappo") == rl.rollout_size(ppo, 4, "none")
+    with pytest.raises(SystemExit):
+        rl.parse_args(["--marl-seeds", "9"])
