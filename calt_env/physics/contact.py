@@ -59,3 +59,8 @@ CONTACT_MODELS: dict[str, ContactModel] = {
         "stiffening", _stiffening_force, _stiffening_energy, _stiffening_stiffness
     ),
 }
+
+# The contact model as the numba kernels take it (physics[CONTACT_KIND]), by CONTACT_MODELS
+# name: f = k z (LINEAR) or f = b |z|^2 z (STIFFENING).
+LINEAR, STIFFENING = 0, 1
+CONTACT_KINDS: dict[str, int] = {"linear": LINEAR, "stiffening": STIFFENING}

@@ -13,9 +13,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from calt_env.physics.contact import ContactModel
+from calt_env.physics.contact import CONTACT_KINDS, ContactModel
 from calt_env.physics.kernel import (
-    CONTACT_KINDS,
     NO_CLOSED_FORM,
     closed_form_family,
     new_work,

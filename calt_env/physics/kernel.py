@@ -48,6 +48,7 @@ from numba.core import types
 from numba.extending import intrinsic
 
 from calt_env.physics import threads
+from calt_env.physics.contact import STIFFENING
 
 # Every kernel here and in task_kernel.py is compiled with error_model="numpy": a float
 # division by zero gives inf or NaN, as in numpy, and an integer // or % by zero 0, where
@@ -98,8 +99,6 @@ _EPS2 = np.finfo(np.float64).eps ** 2  # a column shorter than eps |other| count
 _TINY = 1e-200  # |(ca, cb)|^2 below it: the coupling (~1e-100) to the positions is dropped
 _JACOBI_SWEEPS = 30  # a 3 x 3 one-sided Jacobi SVD converges in 3 to 5 sweeps
 
-LINEAR, STIFFENING = 0, 1  # contact_kind
-CONTACT_KINDS = {"linear": LINEAR, "stiffening": STIFFENING}  # by CONTACT_MODELS name
 
 # Threads over environments pay from this many agents per call on. Under workqueue a launch
 # costs 0.1-0.3 ms here (waking its workers; about 1 ms after a few ms idle), a serial
