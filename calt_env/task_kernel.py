@@ -19,9 +19,7 @@ most of the cost, so the arguments come in a few tuples.
 
 from __future__ import annotations
 
-import hashlib
 import math
-from pathlib import Path
 
 import numba
 import numpy as np
@@ -205,15 +203,11 @@ def _reward_env(b, vc, velocity, force, v_d, action, squeeze, weights, code, ste
         reward[b, n] = -cost - end
 
 
-def _source_key(module) -> int:
-    """A number that changes with the module's source file."""
-    return int(hashlib.sha256(Path(module.__file__).read_bytes()).hexdigest()[:15], 16)
-
-
 # numba's cache checks only the calling function's own file, so a kernel cached here would
-# keep running the old physics after physics/kernel.py changes. Its source key is therefore
-# a closure variable of the step kernel: numba keys the cache on closure variables too.
-_PHYSICS_SOURCE = _source_key(kernel)
+# keep running the old physics after a file of physics/kernel/ changes. The physics' source
+# key (every file of the package, and contact.py) is therefore a closure variable of the step
+# kernel: numba keys the cache on closure variables too (the kernel package's cache rule).
+_PHYSICS_SOURCE = kernel.SOURCE_KEY
 
 
 # Not cached on their own: they inline or call physics/kernel.py, which numba's cache of this
