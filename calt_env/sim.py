@@ -79,9 +79,17 @@ class TransportSim(KeepsArrays):
         # the velocity observed at a step's start is the one held over that step.
         self.velocity_error_integral = np.zeros((B, N, 3))
         # Built once: the arrays in them are never replaced (KeepsArrays).
-        self._state = (self.q, self.payload_position, self.payload_velocity, self._v_ee)
-        self._derived = (self.ee_position, self.elbow_position, self.ee_velocity,
-                         self.deformation, self.contact_force, self.condition)  # fmt: skip
+        self._state = kernel.pack(
+            kernel.STATE_SIZE,
+            {kernel.Q: self.q, kernel.XC: self.payload_position,
+             kernel.VC: self.payload_velocity, kernel.VEE: self._v_ee},
+        )  # fmt: skip
+        self._derived = kernel.pack(
+            kernel.DERIVED_SIZE,
+            {kernel.END_EFFECTOR: self.ee_position, kernel.ELBOW: self.elbow_position,
+             kernel.VELOCITY: self.ee_velocity, kernel.DEFORMATION: self.deformation,
+             kernel.FORCE: self.contact_force, kernel.CONDITION: self.condition},
+        )  # fmt: skip
         self.params = DynamicsParams(
             contact=CONTACT_MODELS[config.contact_model],
             arm=self.arm,
@@ -108,7 +116,7 @@ class TransportSim(KeepsArrays):
         # Control steps per environment since construction, by path (counted by the kernel):
         # [:, kernel.EXACT] all in closed form, [:, kernel.RK4] all on the RK4 sub-steps,
         # [:, kernel.MIXED] some of each; [:, kernel.RK4_AGENTS] agent-steps on RK4.
-        self.path_counts = self._physics_arguments[-1]
+        self.path_counts = self._physics_arguments[kernel.PATH_COUNTS]
         self._layout_code = kernel.layout_code(
             config.coordinates, force_level=self.params.force_level
         )

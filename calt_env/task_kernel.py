@@ -129,7 +129,7 @@ def observe_env(b, row, sim, v_d, noise, task, obs):
                 obs[b, n, o_int + k] = _saturate(integral[b, n, k])
 
 
-@kernel.jit(cache=True, inline="always")
+@kernel.jit(cache=False, inline="always")  # reads the kernel's positions
 def _reason(b, state, derived, attached, limits):
     """Termination code of environment b (0 while the episode goes on). A non-finite state
     wins over a torn payload, that over a collision, that over a roll limit.
@@ -140,8 +140,8 @@ def _reason(b, state, derived, attached, limits):
     array: the early returns and the non-inlined finiteness checks this had before kept
     them in the step's loop, once per environment-step and array (docs/architecture.md,
     "Reference counts")."""
-    q, xc, vc, vee = state[0], state[1], state[2], state[3]
-    deformation, force = derived[3], derived[4]
+    q, xc, vc, vee = state[kernel.Q], state[kernel.XC], state[kernel.VC], state[kernel.VEE]
+    deformation, force = derived[kernel.DEFORMATION], derived[kernel.FORCE]
     max_deformation, max_roll, min_separation = limits[0], limits[1], limits[2]
     residue = (
         _rows_residue(q, b)
@@ -239,7 +239,7 @@ def _make_range(physics_range):
 def _command_env(b, action, scale, clipped, command, derived, extra):
     """Steps 1 and 2 of environment b: the clipped action, its command, the error integral."""
     integral, v_d_now, dt = extra[0], extra[2], extra[7]
-    velocity = derived[2]
+    velocity = derived[kernel.VELOCITY]
     for n in range(action.shape[1]):
         for k in range(3):
             a = min(max(action[b, n, k], -1.0), 1.0)
@@ -254,16 +254,16 @@ def _after_physics(b, clipped, state, derived, extra, task, out):
     the reward's float32 copy and the episode's return."""
     integral, attached, _, v_d_next, time, steps, noise, dt, max_steps = extra
     obs, reward, reason, reward32, episode_return = out
-    velocity, force = derived[2], derived[4]
+    velocity, force = derived[kernel.VELOCITY], derived[kernel.FORCE]
     time[b] += dt
     steps[b] += 1
-    sim = (state[0], velocity, force, time, integral)
+    sim = (state[kernel.Q], velocity, force, time, integral)
     observe_env(b, b, sim, v_d_next, noise, task, obs)
     code = _reason(b, state, derived, attached, task[3])
     reason[b] = MAX_STEPS if code == 0 and steps[b] >= max_steps else code
     steps_left = max(max_steps - steps[b] + 1, 1)
     _reward_env(
-        b, state[2], velocity, force, v_d_next, clipped, task[0], task[2], code,
+        b, state[kernel.VC], velocity, force, v_d_next, clipped, task[0], task[2], code,
         steps_left, reward,
     )  # fmt: skip
     N = reward.shape[1]

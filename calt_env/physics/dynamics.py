@@ -13,12 +13,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from calt_env.physics import kernel
 from calt_env.physics.contact import CONTACT_KINDS, ContactModel
-from calt_env.physics.kernel import (
-    NO_CLOSED_FORM,
-    closed_form_family,
-    new_work,
-)
 from calt_env.physics.manipulator import ArmGeometry
 
 
@@ -52,28 +48,33 @@ class DynamicsParams:
         linear contact and coordinates that admit it) and a fresh path_counts (B, 4) int64
         (columns kernel.EXACT, RK4, MIXED, RK4_AGENTS)."""
         B, N = self.stiffness.shape
-        structure = NO_CLOSED_FORM if self.force_level else closed_form_family(self.coordinates)
-        family = NO_CLOSED_FORM
+        k = kernel
+        family_of = k.closed_form_family(self.coordinates)
+        structure = k.NO_CLOSED_FORM if self.force_level else family_of
+        family = k.NO_CLOSED_FORM
         if exact and not self.force_level and self.contact.name == "linear":
-            family = closed_form_family(self.coordinates)
-        return (
-            self.offsets,
-            self.stiffness,
-            self.payload_mass,
-            self.agent_mass,
-            self.arm.axes,
-            self.arm.links,
-            np.asarray(self.coordinates, dtype=np.int64),
-            CONTACT_KINDS[self.contact.name],
-            bool(self.force_level),
-            bool(project_velocity),
-            float(self.gravity),
-            float(self.singular_threshold),
-            float(self.max_damping),
-            float(h),
-            int(n_substeps),
-            new_work(B, N),
-            int(structure),
-            int(family),
-            np.zeros((self.payload_mass.shape[0], 4), dtype=np.int64),
+            family = family_of
+        return k.pack(
+            k.PHYSICS_SIZE,
+            {
+                k.OFFSETS: self.offsets,
+                k.STIFFNESS: self.stiffness,
+                k.PAYLOAD_MASS: self.payload_mass,
+                k.AGENT_MASS: self.agent_mass,
+                k.AXES: self.arm.axes,
+                k.LINKS: self.arm.links,
+                k.COORDINATES: np.asarray(self.coordinates, dtype=np.int64),
+                k.CONTACT_KIND: CONTACT_KINDS[self.contact.name],
+                k.FORCE_LEVEL: bool(self.force_level),
+                k.PROJECT_VELOCITY: bool(project_velocity),
+                k.GRAVITY: float(self.gravity),
+                k.SINGULAR_THRESHOLD: float(self.singular_threshold),
+                k.MAX_DAMPING: float(self.max_damping),
+                k.SUBSTEP: float(h),
+                k.N_SUBSTEPS: int(n_substeps),
+                k.WORK: k.new_work(B, N),
+                k.STRUCTURE: int(structure),
+                k.FAMILY: int(family),
+                k.PATH_COUNTS: np.zeros((self.payload_mass.shape[0], 4), dtype=np.int64),
+            },
         )

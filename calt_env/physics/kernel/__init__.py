@@ -89,16 +89,50 @@ from __future__ import annotations
 from calt_env.physics import threads
 from calt_env.physics.kernel.angle import _angle_rates, _layout, _layout_of, layout_code
 from calt_env.physics.kernel.arguments import (
+    AGENT_MASS,
+    AXES,
+    CONDITION,
+    CONTACT_KIND,
+    COORDINATES,
+    DEFORMATION,
+    DERIVED_SIZE,
+    ELBOW,
+    END_EFFECTOR,
     EXACT,
+    FAMILY,
+    FORCE,
+    FORCE_LEVEL,
+    GRAVITY,
+    LINKS,
+    MAX_DAMPING,
     MIXED,
+    N_SUBSTEPS,
     NO_CLOSED_FORM,
+    OFFSETS,
+    PATH_COUNTS,
+    PAYLOAD_MASS,
+    PHYSICS_SIZE,
     POSITIONS,
+    PROJECT_VELOCITY,
     RK4,
     RK4_AGENTS,
     RUNTIME_LAYOUT,
+    SINGULAR_THRESHOLD,
+    STATE_SIZE,
+    STIFFNESS,
+    STRUCTURE,
+    SUBSTEP,
     TWO_POSITIONS_ONE_ANGLE,
+    VC,
+    VEE,
+    VELOCITY,
+    WORK,
+    WORK_COLUMNS,
+    XC,
+    Q,
     closed_form_family,
     new_work,
+    pack,
 )
 from calt_env.physics.kernel.codegen import SOURCE_KEY, fma, jit
 from calt_env.physics.kernel.loops import SERIAL, THREADED, reset_rows, step_loops
@@ -141,6 +175,40 @@ __all__ = [  # the kernel's API; _angle_rates, _layout, _layout_of, _sin_versine
     "step_angle_range",
     "step_range",
     "use_threads",
+    "Q",
+    "XC",
+    "VC",
+    "VEE",
+    "STATE_SIZE",
+    "OFFSETS",
+    "STIFFNESS",
+    "PAYLOAD_MASS",
+    "AGENT_MASS",
+    "AXES",
+    "LINKS",
+    "COORDINATES",
+    "CONTACT_KIND",
+    "FORCE_LEVEL",
+    "PROJECT_VELOCITY",
+    "GRAVITY",
+    "SINGULAR_THRESHOLD",
+    "MAX_DAMPING",
+    "SUBSTEP",
+    "N_SUBSTEPS",
+    "WORK",
+    "STRUCTURE",
+    "FAMILY",
+    "PATH_COUNTS",
+    "PHYSICS_SIZE",
+    "END_EFFECTOR",
+    "ELBOW",
+    "VELOCITY",
+    "DEFORMATION",
+    "FORCE",
+    "CONDITION",
+    "DERIVED_SIZE",
+    "WORK_COLUMNS",
+    "pack",
 ]
 
 # Threads over environments pay from this many agents per call on. Under workqueue a launch
@@ -182,7 +250,7 @@ def check_layout(layout: int, physics: tuple, runtime_angle: bool = True) -> Non
     path (the only physics its kernels step); with runtime_angle=False also where it is
     RUNTIME_LAYOUT for physics that take it (the task kernels of RUNTIME_LAYOUT step only
     the other paths)."""
-    angle = physics[16] == TWO_POSITIONS_ONE_ANGLE
+    angle = physics[STRUCTURE] == TWO_POSITIONS_ONE_ANGLE
     if layout != RUNTIME_LAYOUT and not angle:
         raise ValueError(
             f"layout: code {layout} is for coordinates with two positions and one angle at "
@@ -228,5 +296,5 @@ def advance_observe(state, command, physics, derived, layout: int = RUNTIME_LAYO
     take the angle path; a code of other coordinates would move the wrong ones, and a code
     for physics off the angle path is refused: ValueError, check_layout)."""
     check_layout(layout, physics)
-    loops = step_loops(layout, physics[16] == TWO_POSITIONS_ONE_ANGLE)  # the path
+    loops = step_loops(layout, physics[STRUCTURE] == TWO_POSITIONS_ONE_ANGLE)  # the path
     run(loops, command.shape, state, command, physics, derived)

@@ -8,7 +8,31 @@ import numpy as np
 
 from calt_env.physics.contact import STIFFENING
 from calt_env.physics.kernel.angle import _angle_observed, _layout, _layout_of
-from calt_env.physics.kernel.arguments import NO_CLOSED_FORM, RUNTIME_LAYOUT
+from calt_env.physics.kernel.arguments import (
+    AXES,
+    CONTACT_KIND,
+    COORDINATES,
+    DEFORMATION,
+    END_EFFECTOR,
+    FAMILY,
+    FORCE,
+    GRAVITY,
+    LINKS,
+    MAX_DAMPING,
+    N_SUBSTEPS,
+    NO_CLOSED_FORM,
+    OFFSETS,
+    PATH_COUNTS,
+    PAYLOAD_MASS,
+    RUNTIME_LAYOUT,
+    SINGULAR_THRESHOLD,
+    STIFFNESS,
+    SUBSTEP,
+    VC,
+    WORK,
+    XC,
+    Q,
+)
 from calt_env.physics.kernel.codegen import jit
 from calt_env.physics.kernel.kinematics import _agent_geometry, _configuration, _trig
 from calt_env.physics.kernel.lanes import (
@@ -122,17 +146,14 @@ def _angle_range(start, stop, state, command, physics, derived, write, layout):
     in closed form if every agent is on its line (_exact_payload), else on RK4 against the
     agents' anchors (_payload_rk4). path_counts[b] counts each step and its agent-steps on
     RK4, as advance_env."""
-    q, xc, vc = state[0], state[1], state[2]
-    offsets, stiffness, payload_mass = physics[0], physics[1], physics[2]
-    axes, links, coords, contact_kind = physics[4], physics[5], physics[6], physics[7]
-    gravity, thr, md, h, n_substeps = (
-        physics[10],
-        physics[11],
-        physics[12],
-        physics[13],
-        physics[14],
-    )
-    work, family, path_counts = physics[15], physics[17], physics[18]
+    q, xc, vc = state[Q], state[XC], state[VC]
+    offsets, stiffness = physics[OFFSETS], physics[STIFFNESS]
+    payload_mass, gravity = physics[PAYLOAD_MASS], physics[GRAVITY]
+    axes, links, coords = physics[AXES], physics[LINKS], physics[COORDINATES]
+    thr, md = physics[SINGULAR_THRESHOLD], physics[MAX_DAMPING]
+    h, n_substeps = physics[SUBSTEP], physics[N_SUBSTEPS]
+    work, family, path_counts = physics[WORK], physics[FAMILY], physics[PATH_COUNTS]
+    stiffening = physics[CONTACT_KIND] == STIFFENING
     N = q.shape[1]
     lay = _layout_of(layout, coords)
     pa, pb, j = lay[0], lay[1], lay[3]
@@ -196,7 +217,6 @@ def _angle_range(start, stop, state, command, physics, derived, write, layout):
             for i in range(m):
                 r = queue[first + i]
                 _scatter_observed(block, i, start + r // N, r % N, derived)
-    stiffening = contact_kind == STIFFENING
     for b in range(start, stop):
         r0 = (b - start) * N
         on_line = 0
@@ -214,7 +234,8 @@ def _angle_range(start, stop, state, command, physics, derived, write, layout):
             )  # fmt: skip
         if write:
             _contact_derived(
-                b, xc, offsets, stiffness, stiffening, derived[0], derived[3], derived[4]
+                b, xc, offsets, stiffness, stiffening, derived[END_EFFECTOR],
+                derived[DEFORMATION], derived[FORCE],
             )
 
 
@@ -222,16 +243,17 @@ def _angle_range(start, stop, state, command, physics, derived, write, layout):
 def _angle_advance(start, stop, state, command, physics):
     """_angle_range without observing: `derived` is a stand-in of the right types (numba
     compiles one signature), never touched with write=False."""
-    q, xc = state[0], state[1]
+    q, xc = state[Q], state[XC]  # (q, q, q, q, q, xc): arrays of derived's types
     _angle_range(start, stop, state, command, physics, (q, q, q, q, q, xc), False, RUNTIME_LAYOUT)
 
 
 @jit(cache=False)
-def _angle_observe_env(
-    b, q, xc, command, offsets, stiffness, axes, links, coords, contact_kind, thr, md, derived
-):
-    """observe_env for TWO_POSITIONS_ONE_ANGLE at the velocity level (the arguments as
-    observe_env unpacks them)."""
+def _angle_observe_env(b, state, command, physics, derived):
+    """observe_env for TWO_POSITIONS_ONE_ANGLE at the velocity level."""
+    q, xc = state[Q], state[XC]
+    offsets, stiffness = physics[OFFSETS], physics[STIFFNESS]
+    axes, links, coords = physics[AXES], physics[LINKS], physics[COORDINATES]
+    thr, md = physics[SINGULAR_THRESHOLD], physics[MAX_DAMPING]
     lay = _layout(coords)
     limit2 = (1.1 * thr) ** 2
     for n in range(q.shape[1]):
@@ -241,5 +263,8 @@ def _angle_observe_env(
         p = (q[b, n, 0], q[b, n, 1], q[b, n, 2])
         elbow, velocity, cond = _angle_observed(p, R, arm, c, u, lay, limit2, thr, md)
         _write_observed(b, n, x, elbow, velocity, cond, derived)
-    stiffening = contact_kind == STIFFENING
-    _contact_derived(b, xc, offsets, stiffness, stiffening, derived[0], derived[3], derived[4])
+    stiffening = physics[CONTACT_KIND] == STIFFENING
+    _contact_derived(
+        b, xc, offsets, stiffness, stiffening, derived[END_EFFECTOR], derived[DEFORMATION],
+        derived[FORCE],
+    )  # fmt: skip

@@ -10,6 +10,26 @@ import math
 import numpy as np
 
 from calt_env.physics.contact import STIFFENING
+from calt_env.physics.kernel.arguments import (
+    AXES,
+    CONDITION,
+    CONTACT_KIND,
+    COORDINATES,
+    DEFORMATION,
+    ELBOW,
+    END_EFFECTOR,
+    FORCE,
+    FORCE_LEVEL,
+    LINKS,
+    MAX_DAMPING,
+    OFFSETS,
+    SINGULAR_THRESHOLD,
+    STIFFNESS,
+    VEE,
+    VELOCITY,
+    XC,
+    Q,
+)
 from calt_env.physics.kernel.codegen import jit
 from calt_env.physics.kernel.inverse import (
     CONDITION_CAP,
@@ -328,28 +348,19 @@ def _advance_env(
 
 
 @jit(cache=False)
-def _observe_env(
-    b,
-    q,
-    xc,
-    vee,
-    command,
-    offsets,
-    stiffness,
-    axes,
-    links,
-    coords,
-    contact_kind,
-    force_level,
-    singular_threshold,
-    max_damping,
-    out_x,
-    out_elbow,
-    out_velocity,
-    out_deformation,
-    out_force,
-    out_condition,
-):
+def _observe_env(b, state, command, physics, derived):
+    """observe_env off the angle path: per agent the end-effector (42) and the elbow, the
+    velocity J_s J_s^+ v realized (v = vee in force mode, else the command), the condition
+    number of J_s (the damped inverse's where sigma_min < 1.1 singular_threshold); then the
+    contact."""
+    q, xc, vee = state[Q], state[XC], state[VEE]
+    offsets, stiffness = physics[OFFSETS], physics[STIFFNESS]
+    axes, links, coords = physics[AXES], physics[LINKS], physics[COORDINATES]
+    contact_kind, force_level = physics[CONTACT_KIND], physics[FORCE_LEVEL]
+    singular_threshold, max_damping = physics[SINGULAR_THRESHOLD], physics[MAX_DAMPING]
+    out_x, out_elbow, out_velocity = derived[END_EFFECTOR], derived[ELBOW], derived[VELOCITY]
+    out_deformation, out_force = derived[DEFORMATION], derived[FORCE]
+    out_condition = derived[CONDITION]
     limit2 = (1.1 * singular_threshold) ** 2
     c0, c1, c2 = coords[0], coords[1], coords[2]
     for n in range(q.shape[1]):

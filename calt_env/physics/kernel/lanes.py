@@ -6,6 +6,7 @@ from __future__ import annotations
 import math
 
 from calt_env.physics.kernel.angle import _angle_observed, _layout_of, _observed_at, _with
+from calt_env.physics.kernel.arguments import CONDITION, ELBOW, END_EFFECTOR, VELOCITY
 from calt_env.physics.kernel.codegen import jit
 from calt_env.physics.kernel.kinematics import _agent_geometry
 from calt_env.physics.kernel.turn import _exact_end, _exact_turn, _pose_from
@@ -77,10 +78,12 @@ def _gather(block, i, q, b, n, t, command, axes, links):
         _set_lane3(block, row, i, v)
 
 
-@jit(cache=True, inline="always")
+@jit(cache=False, inline="always")
 def _write_observed(b, n, x, elbow, velocity, condition, derived):
-    """derived[0:3][b, n] = x, elbow, velocity; derived[5][b, n] = condition."""
-    out_x, out_elbow, out_velocity, out_condition = derived[0], derived[1], derived[2], derived[5]
+    """derived's END_EFFECTOR, ELBOW, VELOCITY [b, n] = x, elbow, velocity (3-tuples) and
+    CONDITION [b, n] = condition."""
+    out_x, out_elbow = derived[END_EFFECTOR], derived[ELBOW]
+    out_velocity, out_condition = derived[VELOCITY], derived[CONDITION]
     for k in range(3):
         out_x[b, n, k] = x[k]
         out_elbow[b, n, k] = elbow[k]
@@ -88,7 +91,7 @@ def _write_observed(b, n, x, elbow, velocity, condition, derived):
     out_condition[b, n] = condition
 
 
-@jit(cache=True, inline="always")
+@jit(cache=False, inline="always")
 def _scatter_observed(block, i, b, n, derived):
     """What observe stores of entry i of a group's block (_EXE, _EELBOW, _EVEL, _ECOND) into
     derived[b, n]."""

@@ -8,6 +8,18 @@ import math
 from numba import prange
 
 from calt_env.physics.contact import STIFFENING
+from calt_env.physics.kernel.arguments import (
+    CONTACT_KIND,
+    DEFORMATION,
+    END_EFFECTOR,
+    FORCE,
+    OFFSETS,
+    STIFFNESS,
+    VC,
+    VEE,
+    XC,
+    Q,
+)
 from calt_env.physics.kernel.codegen import SOURCE_KEY, jit
 from calt_env.physics.kernel.paths import (
     CHUNK,
@@ -82,11 +94,11 @@ def _make_reset_rows():
         (the same result, bit for bit)."""
         if source == 0:  # a closure cell: part of numba's cache key
             pass
-        q, xc, vc, vee = state
-        offsets = physics[0]
-        x = derived[0]
+        q, xc, vc, vee = state[Q], state[XC], state[VC], state[VEE]
+        offsets, stiffness = physics[OFFSETS], physics[STIFFNESS]
+        x = derived[END_EFFECTOR]
         N = q.shape[1]
-        stiffening = physics[7] == STIFFENING
+        stiffening = physics[CONTACT_KIND] == STIFFENING
         for i in range(rows.size):
             b = rows[i]
             for n in range(N):
@@ -109,7 +121,8 @@ def _make_reset_rows():
                     offsets[b, n, k] = x[b, n, k] - xc[b, k]
                 if start_noise.shape[0] > 0:
                     xc[b, k] = xc[b, k] + start_noise[i, k]
-            _contact_derived(b, xc, offsets, physics[1], stiffening, x, derived[3], derived[4])
+            deformation, force = derived[DEFORMATION], derived[FORCE]
+            _contact_derived(b, xc, offsets, stiffness, stiffening, x, deformation, force)
 
     return reset_rows
 

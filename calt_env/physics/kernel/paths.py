@@ -6,7 +6,32 @@ from __future__ import annotations
 import numpy as np
 
 from calt_env.physics.kernel.angle_path import _angle_advance, _angle_observe_env, _angle_range
-from calt_env.physics.kernel.arguments import NO_CLOSED_FORM, TWO_POSITIONS_ONE_ANGLE
+from calt_env.physics.kernel.arguments import (
+    AGENT_MASS,
+    AXES,
+    CONTACT_KIND,
+    COORDINATES,
+    FAMILY,
+    FORCE_LEVEL,
+    GRAVITY,
+    LINKS,
+    MAX_DAMPING,
+    N_SUBSTEPS,
+    NO_CLOSED_FORM,
+    OFFSETS,
+    PATH_COUNTS,
+    PAYLOAD_MASS,
+    PROJECT_VELOCITY,
+    SINGULAR_THRESHOLD,
+    STIFFNESS,
+    STRUCTURE,
+    SUBSTEP,
+    TWO_POSITIONS_ONE_ANGLE,
+    VC,
+    VEE,
+    XC,
+    Q,
+)
 from calt_env.physics.kernel.codegen import jit
 from calt_env.physics.kernel.general import _advance_env, _exact_agent, _observe_env
 from calt_env.physics.kernel.payload import LINE_NEW, LINE_ON, _count_path, _exact_payload
@@ -28,13 +53,18 @@ def advance_env(b, state, command, physics):
     closed form does not: no spring left, or an overflow), or everything takes RK4 (RK4), as
     without `family`. path_counts[b] counts the step and its agent-steps on RK4.
 
-    Not for physics whose structure (physics[16]) is TWO_POSITIONS_ONE_ANGLE: those take
+    Not for physics whose STRUCTURE is TWO_POSITIONS_ONE_ANGLE: those take
     `_angle_range`, which every caller here dispatches to first (so that this function,
     compiled into the kernels of every other path, holds no copy of it)."""
-    q, xc, vc, vee = state
-    offsets, stiffness, payload_mass, agent_mass, axes, links, coords = physics[:7]
-    contact_kind, force_level, project_velocity, gravity = physics[7:11]
-    thr, md, h, n_substeps, _, _, family, path_counts = physics[11:]
+    q, xc, vc, vee = state[Q], state[XC], state[VC], state[VEE]
+    offsets, stiffness = physics[OFFSETS], physics[STIFFNESS]
+    payload_mass, agent_mass = physics[PAYLOAD_MASS], physics[AGENT_MASS]
+    axes, links, coords = physics[AXES], physics[LINKS], physics[COORDINATES]
+    contact_kind, force_level = physics[CONTACT_KIND], physics[FORCE_LEVEL]
+    project_velocity, gravity = physics[PROJECT_VELOCITY], physics[GRAVITY]
+    thr, md = physics[SINGULAR_THRESHOLD], physics[MAX_DAMPING]
+    h, n_substeps = physics[SUBSTEP], physics[N_SUBSTEPS]
+    family, path_counts = physics[FAMILY], physics[PATH_COUNTS]
     N = q.shape[1]
     line = np.zeros((N, 7))  # columns: see LINE_ON, LINE_NEW
     on_line = 0
@@ -64,33 +94,16 @@ def advance_env(b, state, command, physics):
 @jit(cache=False)
 def observe_env(b, state, command, physics, derived):
     """The derived quantities of environment b from its state, into `derived`."""
-    q, xc, vee = state[0], state[1], state[3]
-    offsets, stiffness, axes, links, coords = (
-        physics[0],
-        physics[1],
-        physics[4],
-        physics[5],
-        physics[6],
-    )
-    contact_kind, force_level, thr, md = physics[7], physics[8], physics[11], physics[12]
-    if physics[16] == TWO_POSITIONS_ONE_ANGLE:
-        _angle_observe_env(
-            b, q, xc, command, offsets, stiffness, axes, links, coords, contact_kind, thr, md,
-            derived,
-        )  # fmt: skip
-        return
-    out_x, out_elbow, out_velocity, out_deformation, out_force, out_condition = derived
-    _observe_env(
-        b, q, xc, vee, command, offsets, stiffness, axes, links, coords, contact_kind,
-        force_level, thr, md, out_x, out_elbow, out_velocity, out_deformation, out_force,
-        out_condition,
-    )  # fmt: skip
+    if physics[STRUCTURE] == TWO_POSITIONS_ONE_ANGLE:
+        _angle_observe_env(b, state, command, physics, derived)
+    else:
+        _observe_env(b, state, command, physics, derived)
 
 
 @jit(cache=False)
 def advance_range(start, stop, state, command, physics):
     """advance_env for the environments start..stop - 1."""
-    if physics[16] == TWO_POSITIONS_ONE_ANGLE:
+    if physics[STRUCTURE] == TWO_POSITIONS_ONE_ANGLE:
         _angle_advance(start, stop, state, command, physics)
         return
     for b in range(start, stop):
@@ -100,7 +113,7 @@ def advance_range(start, stop, state, command, physics):
 @jit(cache=False)
 def step_range(start, stop, state, command, physics, derived, layout):
     """advance_env then observe_env for the environments start..stop - 1: the simulation's
-    step for physics off the angle path (physics[16] is not TWO_POSITIONS_ONE_ANGLE: force
+    step for physics off the angle path (STRUCTURE is not TWO_POSITIONS_ONE_ANGLE: force
     mode, other coordinates; `layout`, RUNTIME_LAYOUT there, is not read). The kernels of
     those physics call it, and hold no copy of the angle path (in force mode a first batch
     step compiled in 44 s of CPU with it, 14 s without: benchmarks.compile_time)."""
