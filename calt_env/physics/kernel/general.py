@@ -11,6 +11,7 @@ import numpy as np
 
 from calt_env.physics.contact import STIFFENING
 from calt_env.physics.kernel.arguments import (
+    AGENT_MASS,
     AXES,
     CONDITION,
     CONTACT_KIND,
@@ -20,11 +21,17 @@ from calt_env.physics.kernel.arguments import (
     END_EFFECTOR,
     FORCE,
     FORCE_LEVEL,
+    GRAVITY,
     LINKS,
     MAX_DAMPING,
+    N_SUBSTEPS,
     OFFSETS,
+    PAYLOAD_MASS,
+    PROJECT_VELOCITY,
     SINGULAR_THRESHOLD,
     STIFFNESS,
+    SUBSTEP,
+    VC,
     VEE,
     VELOCITY,
     XC,
@@ -81,86 +88,148 @@ def _exact_agent(b, n, q, command, axes, links, coords, limit2, dt, line):
     return math.isfinite(x[0]) and math.isfinite(x[1]) and math.isfinite(x[2])
 
 
-# Columns of the per-environment scratch array (N, _NCOL).
+# Columns of an agent's row of _advance_env's scratch (N, _NCOL): its chosen coordinates y at
+# the sub-step's start (_YC), at the stage (_SC), their k1 + 2 k2 + 2 k3 + k4 so far (_AC); in
+# force mode its end-effector velocity at the stage (_SV) and the sum of its stages (_AV); x
+# and J_s kept by the projection stage (_X, _JS); the cos and sin of q[3:8] (_CS), the
+# rotation (_RM), the body-frame arm of _arm (_BD) and q (_QA) at the stage; V of its last
+# damped inverse, the next one's start (_VW, 3 columns).
 _YC, _SC, _AC, _SV, _AV, _X, _JS = 0, 3, 6, 9, 12, 15, 18  # 3, 3, 3, 3, 3, 3, 9 wide
-_CS, _RM, _BD, _QA = 27, 37, 46, 58  # trig of q[3:8] (cos, sin), R, _arm, q: 10, 9, 12, 8
-_VW = 66  # V of the agent's last damped inverse (3 columns), the next one's start: 9
+_CS, _RM, _BD, _QA = 27, 37, 46, 58  # 10, 9, 12, 8 wide
+_VW = 66  # 9 wide
 _NCOL = 75
 
 
+@jit(cache=True, inline="always")
+def _row3(s, n, o):
+    """s[n, o:o + 3] as a 3-tuple."""
+    return s[n, o], s[n, o + 1], s[n, o + 2]
+
+
+@jit(cache=True, inline="always")
+def _row9(s, n, o):
+    """s[n, o:o + 9] as a 9-tuple."""
+    return (
+        s[n, o], s[n, o + 1], s[n, o + 2], s[n, o + 3], s[n, o + 4], s[n, o + 5],
+        s[n, o + 6], s[n, o + 7], s[n, o + 8],
+    )  # fmt: skip
+
+
+@jit(cache=True, inline="always")
+def _row12(s, n, o):
+    """s[n, o:o + 12] as a 12-tuple."""
+    return (
+        s[n, o], s[n, o + 1], s[n, o + 2], s[n, o + 3], s[n, o + 4], s[n, o + 5],
+        s[n, o + 6], s[n, o + 7], s[n, o + 8], s[n, o + 9], s[n, o + 10], s[n, o + 11],
+    )  # fmt: skip
+
+
+@jit(cache=True, inline="always")
+def _accumulate(s, n, col, d, stage, w):
+    """s[n, col] = d at the first stage, else s[n, col] + w d: the stages' k1 + 2 k2 + 2 k3
+    + k4 so far (w the stage's weight). Returns it."""
+    total = d if stage == 0 else s[n, col] + w * d
+    s[n, col] = total
+    return total
+
+
+@jit(cache=False, inline="always")
+def _rk4_start(s, n, b, q, coords, axes, links):
+    """Agent n's scratch row at the start of a control step: q[b, n], the cos and sin of
+    its angles, its arm and rotation, its chosen coordinates y and V = I (each control step
+    starts its damped inverse afresh, so that a step never depends on the last)."""
+    for i in range(8):
+        s[n, _QA + i] = q[b, n, i]
+    for i in range(5):
+        s[n, _CS + 2 * i] = math.cos(q[b, n, 3 + i])
+        s[n, _CS + 2 * i + 1] = math.sin(q[b, n, 3 + i])
+    a1, a2, p12, p2T = _agent_geometry(n, axes, links)
+    arm = _arm(a1, a2, p12, p2T, s[n, _CS + 6], s[n, _CS + 7], s[n, _CS + 8], s[n, _CS + 9])
+    for i in range(12):
+        s[n, _BD + i] = arm[i]
+    R = _rotation(
+        s[n, _CS], s[n, _CS + 1], s[n, _CS + 2], s[n, _CS + 3], s[n, _CS + 4], s[n, _CS + 5]
+    )
+    for i in range(9):
+        s[n, _RM + i] = R[i]
+    for k in range(3):
+        s[n, _YC + k] = q[b, n, coords[k]]
+    for i in range(9):
+        s[n, _VW + i] = 1.0 if i % 4 == 0 else 0.0
+
+
+@jit(cache=False, inline="always")
+def _stage_pose(s, n, c0, c1, c2, arm_moves, body_turns, axes, links):
+    """(x (m), J_s row-major) of agent n at its stage state s[n, _SC:]: the stage's
+    coordinates c0, c1, c2 written into its q and trigonometry first, the arm recomputed
+    only where a joint angle moves, the rotation only where an Euler angle does."""
+    for k in range(3):
+        j = c0 if k == 0 else c1 if k == 1 else c2
+        val = s[n, _SC + k]
+        s[n, _QA + j] = val
+        if j >= 3:
+            s[n, _CS + 2 * (j - 3)] = math.cos(val)
+            s[n, _CS + 2 * (j - 3) + 1] = math.sin(val)
+    if arm_moves:
+        a1, a2, p12, p2T = _agent_geometry(n, axes, links)
+        arm = _arm(a1, a2, p12, p2T, s[n, _CS + 6], s[n, _CS + 7], s[n, _CS + 8], s[n, _CS + 9])
+    else:
+        arm = _row12(s, n, _BD)
+    if body_turns:
+        R = _rotation(
+            s[n, _CS], s[n, _CS + 1], s[n, _CS + 2], s[n, _CS + 3], s[n, _CS + 4], s[n, _CS + 5]
+        )
+    else:
+        R = _row9(s, n, _RM)
+    p = _row3(s, n, _QA)
+    return _outer(p, R, arm, s[n, _CS], s[n, _CS + 1], s[n, _CS + 2], s[n, _CS + 3], c0, c1, c2)
+
+
+@jit(cache=False, inline="always")
+def _stage_rates(s, n, J, v0, v1, v2, limit2, thr, md):
+    """J_s^+ v (3-tuple) for agent n: near a singularity (_is_near) the damped least-squares
+    rates, their Jacobi iteration started from the agent's last V (s[n, _VW:], then updated),
+    else J_s^-1 v."""
+    if _is_near(J, limit2):
+        V = (_row3(s, n, _VW), _row3(s, n, _VW + 3), _row3(s, n, _VW + 6))
+        r, _, _, V = _damped_from(J, v0, v1, v2, thr, md, V)
+        for i in range(3):
+            s[n, _VW + i], s[n, _VW + 3 + i], s[n, _VW + 6 + i] = V[0][i], V[1][i], V[2][i]
+    else:
+        r = _solve3(J, v0, v1, v2)
+    return r
+
+
 @jit(cache=False)
-def _advance_env(
-    b,
-    q,
-    xc,
-    vc,
-    vee,
-    command,
-    offsets,
-    stiffness,
-    payload_mass,
-    agent_mass,
-    axes,
-    links,
-    coords,
-    contact_kind,
-    force_level,
-    project_velocity,
-    gravity,
-    singular_threshold,
-    max_damping,
-    h,
-    n_substeps,
-    line,
-):
-    """advance() for environment b. Per stage the ODE's right side (tests/reference.py::
-    derivatives), combined as classical RK4: y + (h / 6) (k1 + 2 k2 + 2 k3 + k4), in that order.
+def _advance_env(b, state, command, physics, line):
+    """n_substeps classical RK4 steps of environment b's coupled ODE, in place: per stage the
+    ODE's right side (tests/reference.py::derivatives), combined as y + (h / 6) (k1 + 2 k2 +
+    2 k3 + k4), in that order; in force mode with project_velocity a fifth stage after each
+    sub-step sets vee <- J_s J_s^+ vee at the new y.
 
     line (N, 7): an agent with line[n, LINE_ON] > 0 moves on its exact line, its end-effector at
     line[n, 0:3] + command[b, n] t (the velocity level, _exact_agent): its kinematics is not
     integrated and its q is not written here, only its spring pulls on the payload; the
     others' rates are integrated as they would be alone (at the velocity level no agent
-    depends on the payload or on another agent).
-
-    Arrays are only indexed here, never passed on (that would cost reference counting)."""
+    depends on the payload or on another agent). The arrays are indexed here and in the
+    inlined helpers, never passed to a call (that would cost reference counting)."""
+    q, xc, vc, vee = state[Q], state[XC], state[VC], state[VEE]
+    offsets, stiffness, agent_mass = physics[OFFSETS], physics[STIFFNESS], physics[AGENT_MASS]
+    axes, links, coords = physics[AXES], physics[LINKS], physics[COORDINATES]
+    force_level, project_velocity = physics[FORCE_LEVEL], physics[PROJECT_VELOCITY]
+    gravity, thr, md = physics[GRAVITY], physics[SINGULAR_THRESHOLD], physics[MAX_DAMPING]
+    h, n_substeps = physics[SUBSTEP], physics[N_SUBSTEPS]
+    stiffening = physics[CONTACT_KIND] == STIFFENING
+    mass = physics[PAYLOAD_MASS][b]
     N = q.shape[1]
-    thr, md = singular_threshold, max_damping
     limit2 = (1.1 * thr) ** 2
     c0, c1, c2 = coords[0], coords[1], coords[2]
-    body_var = c0 >= 6 or c1 >= 6 or c2 >= 6  # the arm moves
-    rot_var = 3 <= c0 < 6 or 3 <= c1 < 6 or 3 <= c2 < 6  # the body rotates
-    stiffening = contact_kind == STIFFENING
-    mass = payload_mass[b]
+    arm_moves = c0 >= 6 or c1 >= 6 or c2 >= 6
+    body_turns = 3 <= c0 < 6 or 3 <= c1 < 6 or 3 <= c2 < 6
     s = np.empty((N, _NCOL))
     for n in range(N):
-        if line[n, LINE_ON] > 0.0:
-            continue
-        for i in range(8):
-            s[n, _QA + i] = q[b, n, i]
-        for i in range(5):
-            s[n, _CS + 2 * i] = math.cos(q[b, n, 3 + i])
-            s[n, _CS + 2 * i + 1] = math.sin(q[b, n, 3 + i])
-        arm = _arm(
-            (axes[n, 0, 0], axes[n, 0, 1], axes[n, 0, 2]),
-            (axes[n, 1, 0], axes[n, 1, 1], axes[n, 1, 2]),
-            (links[n, 0, 0], links[n, 0, 1], links[n, 0, 2]),
-            (links[n, 1, 0], links[n, 1, 1], links[n, 1, 2]),
-            s[n, _CS + 6],
-            s[n, _CS + 7],
-            s[n, _CS + 8],
-            s[n, _CS + 9],
-        )
-        for i in range(12):
-            s[n, _BD + i] = arm[i]
-        R = _rotation(
-            s[n, _CS], s[n, _CS + 1], s[n, _CS + 2], s[n, _CS + 3], s[n, _CS + 4], s[n, _CS + 5]
-        )
-        for i in range(9):
-            s[n, _RM + i] = R[i]
-        for k in range(3):
-            s[n, _YC + k] = q[b, n, coords[k]]
-        for i in range(9):  # V = I at each control step, so a step never depends on the last
-            s[n, _VW + i] = 1.0 if i % 4 == 0 else 0.0
+        if not line[n, LINE_ON] > 0.0:
+            _rk4_start(s, n, b, q, coords, axes, links)
     half, sixth = 0.5 * h, h / 6.0
     yp = (xc[b, 0], xc[b, 1], xc[b, 2], vc[b, 0], vc[b, 1], vc[b, 2])  # the payload: x_c, x_c'
     n_stages = 5 if project_velocity else 4  # stage 4: vee <- J_s J_s^+ vee at the new y
@@ -187,111 +256,18 @@ def _advance_env(
                     f1 += kf * (line[n, 1] + command[b, n, 1] * tau - (yps[1] + offsets[b, n, 1]))
                     f2 += kf * (line[n, 2] + command[b, n, 2] * tau - (yps[2] + offsets[b, n, 2]))
                     continue
-                # --- kinematics at the stage state (only the chosen coordinates move)
-                if have_kin and stage == 0:
-                    x = (s[n, _X], s[n, _X + 1], s[n, _X + 2])
-                    o = _JS
-                    J = (
-                        s[n, o],
-                        s[n, o + 1],
-                        s[n, o + 2],
-                        s[n, o + 3],
-                        s[n, o + 4],
-                        s[n, o + 5],
-                        s[n, o + 6],
-                        s[n, o + 7],
-                        s[n, o + 8],
-                    )
+                if have_kin and stage == 0:  # x, J_s at y, as the projection left them
+                    x, J = _row3(s, n, _X), _row9(s, n, _JS)
                 else:
-                    for k in range(3):
-                        j = c0 if k == 0 else c1 if k == 1 else c2
-                        val = s[n, _SC + k]
-                        s[n, _QA + j] = val
-                        if j >= 3:
-                            s[n, _CS + 2 * (j - 3)] = math.cos(val)
-                            s[n, _CS + 2 * (j - 3) + 1] = math.sin(val)
-                    if body_var:
-                        arm = _arm(
-                            (axes[n, 0, 0], axes[n, 0, 1], axes[n, 0, 2]),
-                            (axes[n, 1, 0], axes[n, 1, 1], axes[n, 1, 2]),
-                            (links[n, 0, 0], links[n, 0, 1], links[n, 0, 2]),
-                            (links[n, 1, 0], links[n, 1, 1], links[n, 1, 2]),
-                            s[n, _CS + 6],
-                            s[n, _CS + 7],
-                            s[n, _CS + 8],
-                            s[n, _CS + 9],
-                        )
-                    else:
-                        o = _BD
-                        arm = (
-                            s[n, o],
-                            s[n, o + 1],
-                            s[n, o + 2],
-                            s[n, o + 3],
-                            s[n, o + 4],
-                            s[n, o + 5],
-                            s[n, o + 6],
-                            s[n, o + 7],
-                            s[n, o + 8],
-                            s[n, o + 9],
-                            s[n, o + 10],
-                            s[n, o + 11],
-                        )
-                    if rot_var:
-                        R = _rotation(
-                            s[n, _CS],
-                            s[n, _CS + 1],
-                            s[n, _CS + 2],
-                            s[n, _CS + 3],
-                            s[n, _CS + 4],
-                            s[n, _CS + 5],
-                        )
-                    else:
-                        o = _RM
-                        R = (
-                            s[n, o],
-                            s[n, o + 1],
-                            s[n, o + 2],
-                            s[n, o + 3],
-                            s[n, o + 4],
-                            s[n, o + 5],
-                            s[n, o + 6],
-                            s[n, o + 7],
-                            s[n, o + 8],
-                        )
-                    p = (s[n, _QA], s[n, _QA + 1], s[n, _QA + 2])
-                    x, J = _outer(
-                        p,
-                        R,
-                        arm,
-                        s[n, _CS],
-                        s[n, _CS + 1],
-                        s[n, _CS + 2],
-                        s[n, _CS + 3],
-                        c0,
-                        c1,
-                        c2,
-                    )
-                # --- the velocity to realize: vee (projection stage, force level) or the
-                # command; rates J_s^+ v, damped near a singularity
+                    x, J = _stage_pose(s, n, c0, c1, c2, arm_moves, body_turns, axes, links)
+                # the velocity to realize: vee (projection stage, force level) or the command
                 if stage == 4:
                     v0, v1, v2 = vee[b, n, 0], vee[b, n, 1], vee[b, n, 2]
                 elif force_level:
                     v0, v1, v2 = s[n, _SV], s[n, _SV + 1], s[n, _SV + 2]
                 else:
                     v0, v1, v2 = command[b, n, 0], command[b, n, 1], command[b, n, 2]
-                if _is_near(J, limit2):
-                    o = _VW
-                    V = (
-                        (s[n, o], s[n, o + 1], s[n, o + 2]),
-                        (s[n, o + 3], s[n, o + 4], s[n, o + 5]),
-                        (s[n, o + 6], s[n, o + 7], s[n, o + 8]),
-                    )
-                    r, _, _, V = _damped_from(J, v0, v1, v2, thr, md, V)
-                    for i in range(3):
-                        s[n, o + i], s[n, o + 3 + i], s[n, o + 6 + i] = V[0][i], V[1][i], V[2][i]
-                else:
-                    r = _solve3(J, v0, v1, v2)
+                r = _stage_rates(s, n, J, v0, v1, v2, limit2, thr, md)
                 if stage == 4:  # the projection; keep x, J_s for the next first stage
                     v = _apply(J, r)
                     for k in range(3):
@@ -300,8 +276,7 @@ def _advance_env(
                     for i in range(9):
                         s[n, _JS + i] = J[i]
                     continue
-                # --- contact force (3)-(4)
-                z0 = x[0] - (yps[0] + offsets[b, n, 0])
+                z0 = x[0] - (yps[0] + offsets[b, n, 0])  # the contact force (3)-(4)
                 z1 = x[1] - (yps[1] + offsets[b, n, 1])
                 z2 = x[2] - (yps[2] + offsets[b, n, 2])
                 kf = stiffness[b, n]
@@ -311,37 +286,29 @@ def _advance_env(
                 f0 += g0
                 f1 += g1
                 f2 += g2
-                # --- rates q' = J_s^+ v, and in force mode m_i v_ee' = F_i - f_i (8)
-                if force_level:
-                    m = agent_mass[n]
+                if force_level:  # m_i v_ee' = F_i - f_i (8)
                     for k in range(3):
-                        d = (command[b, n, k] - (g0 if k == 0 else g1 if k == 1 else g2)) / m
-                        if stage == 0:
-                            s[n, _AV + k] = d
-                        else:
-                            s[n, _AV + k] = s[n, _AV + k] + w * d
+                        d = (command[b, n, k] - (g0 if k == 0 else g1 if k == 1 else g2)) / (
+                            agent_mass[n]
+                        )
+                        total = _accumulate(s, n, _AV + k, d, stage, w)
                         if stage < 3:
                             s[n, _SV + k] = vee[b, n, k] + step * d
                         else:
-                            vee[b, n, k] = vee[b, n, k] + sixth * s[n, _AV + k]
-                for k in range(3):
-                    if stage == 0:
-                        s[n, _AC + k] = r[k]
-                    else:
-                        s[n, _AC + k] = s[n, _AC + k] + w * r[k]
+                            vee[b, n, k] = vee[b, n, k] + sixth * total
+                for k in range(3):  # q' = J_s^+ v
+                    total = _accumulate(s, n, _AC + k, r[k], stage, w)
                     if stage < 3:
                         s[n, _SC + k] = s[n, _YC + k] + step * r[k]
                     else:  # the sub-step's result y + (h / 6) (k1 + 2 k2 + 2 k3 + k4)
-                        y = s[n, _YC + k] + sixth * s[n, _AC + k]
+                        y = s[n, _YC + k] + sixth * total
                         s[n, _YC + k] = y
                         s[n, _SC + k] = y  # for the projection stage
                         q[b, n, coords[k]] = y
-            if stage == 4:
-                continue
-            # --- payload (7): x_c' = v_c, v_c' = sum_i f_i / M_c - g e3
-            yp, yps, acc = _payload_stage(
-                stage, w, step, sixth, f0, f1, f2, mass, gravity, yp, yps, acc
-            )
+            if stage < 4:  # the payload (7): x_c' = v_c, v_c' = sum_i f_i / M_c - g e3
+                yp, yps, acc = _payload_stage(
+                    stage, w, step, sixth, f0, f1, f2, mass, gravity, yp, yps, acc
+                )
         have_kin = project_velocity
     xc[b, 0], xc[b, 1], xc[b, 2] = yp[0], yp[1], yp[2]
     vc[b, 0], vc[b, 1], vc[b, 2] = yp[3], yp[4], yp[5]

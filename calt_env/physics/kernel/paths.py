@@ -7,28 +7,22 @@ import numpy as np
 
 from calt_env.physics.kernel.angle_path import _angle_advance, _angle_observe_env, _angle_range
 from calt_env.physics.kernel.arguments import (
-    AGENT_MASS,
     AXES,
-    CONTACT_KIND,
     COORDINATES,
     FAMILY,
-    FORCE_LEVEL,
     GRAVITY,
     LINKS,
-    MAX_DAMPING,
     N_SUBSTEPS,
     NO_CLOSED_FORM,
     OFFSETS,
     PATH_COUNTS,
     PAYLOAD_MASS,
-    PROJECT_VELOCITY,
     SINGULAR_THRESHOLD,
     STIFFNESS,
     STRUCTURE,
     SUBSTEP,
     TWO_POSITIONS_ONE_ANGLE,
     VC,
-    VEE,
     XC,
     Q,
 )
@@ -56,13 +50,10 @@ def advance_env(b, state, command, physics):
     Not for physics whose STRUCTURE is TWO_POSITIONS_ONE_ANGLE: those take
     `_angle_range`, which every caller here dispatches to first (so that this function,
     compiled into the kernels of every other path, holds no copy of it)."""
-    q, xc, vc, vee = state[Q], state[XC], state[VC], state[VEE]
-    offsets, stiffness = physics[OFFSETS], physics[STIFFNESS]
-    payload_mass, agent_mass = physics[PAYLOAD_MASS], physics[AGENT_MASS]
+    q, xc, vc = state[Q], state[XC], state[VC]
+    offsets, stiffness, payload_mass = physics[OFFSETS], physics[STIFFNESS], physics[PAYLOAD_MASS]
     axes, links, coords = physics[AXES], physics[LINKS], physics[COORDINATES]
-    contact_kind, force_level = physics[CONTACT_KIND], physics[FORCE_LEVEL]
-    project_velocity, gravity = physics[PROJECT_VELOCITY], physics[GRAVITY]
-    thr, md = physics[SINGULAR_THRESHOLD], physics[MAX_DAMPING]
+    gravity, thr = physics[GRAVITY], physics[SINGULAR_THRESHOLD]
     h, n_substeps = physics[SUBSTEP], physics[N_SUBSTEPS]
     family, path_counts = physics[FAMILY], physics[PATH_COUNTS]
     N = q.shape[1]
@@ -80,11 +71,7 @@ def advance_env(b, state, command, physics):
     )
     _count_path(path_counts, b, N, on_line, exact)
     if not exact:
-        _advance_env(
-            b, q, xc, vc, vee, command, offsets, stiffness, payload_mass, agent_mass, axes,
-            links, coords, contact_kind, force_level, project_velocity, gravity, thr, md, h,
-            n_substeps, line,
-        )  # fmt: skip
+        _advance_env(b, state, command, physics, line)
     for n in range(N):  # the agents on their lines: their closed-form coordinates
         if line[n, LINE_ON] > 0.0:
             for m in range(3):
