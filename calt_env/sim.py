@@ -86,9 +86,9 @@ class TransportSim(KeepsArrays):
         )  # fmt: skip
         self._derived = kernel.pack(
             kernel.DERIVED_SIZE,
-            {kernel.END_EFFECTOR: self.ee_position, kernel.ELBOW: self.elbow_position,
-             kernel.VELOCITY: self.ee_velocity, kernel.DEFORMATION: self.deformation,
-             kernel.FORCE: self.contact_force, kernel.CONDITION: self.condition},
+            {kernel.OUT_X: self.ee_position, kernel.OUT_ELBOW: self.elbow_position,
+             kernel.OUT_VELOCITY: self.ee_velocity, kernel.OUT_DEFORMATION: self.deformation,
+             kernel.OUT_FORCE: self.contact_force, kernel.OUT_CONDITION: self.condition},
         )  # fmt: skip
         self.params = DynamicsParams(
             contact=CONTACT_MODELS[config.contact_model],

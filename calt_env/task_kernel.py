@@ -141,7 +141,7 @@ def _reason(b, state, derived, attached, limits):
     them in the step's loop, once per environment-step and array (docs/architecture.md,
     "Reference counts")."""
     q, xc, vc, vee = state[kernel.Q], state[kernel.XC], state[kernel.VC], state[kernel.VEE]
-    deformation, force = derived[kernel.DEFORMATION], derived[kernel.FORCE]
+    deformation, force = derived[kernel.OUT_DEFORMATION], derived[kernel.OUT_FORCE]
     max_deformation, max_roll, min_separation = limits[0], limits[1], limits[2]
     residue = (
         _rows_residue(q, b)
@@ -218,7 +218,7 @@ _PHYSICS_SOURCE = kernel.SOURCE_KEY
 def _make_range(physics_range):
     """The task step of the environments start..stop - 1 (the arguments as in `step`;
     layout: the literal layout code the step kernel was made for), with `physics_range`
-    (kernel.step_range, or kernel.step_angle_range for a literal layout) for the physics of
+    (kernel.physics_range, or kernel.angle_physics_range for a literal layout) for the physics of
     the range: one function, with the commands before it and everything after it inlined
     (a call passing these tuples costs more than some of the work). The physics is a call,
     compiled once per layout for this kernel and TransportSim's alike."""
@@ -239,7 +239,7 @@ def _make_range(physics_range):
 def _command_env(b, action, scale, clipped, command, derived, extra):
     """Steps 1 and 2 of environment b: the clipped action, its command, the error integral."""
     integral, v_d_now, dt = extra[0], extra[2], extra[7]
-    velocity = derived[kernel.VELOCITY]
+    velocity = derived[kernel.OUT_VELOCITY]
     for n in range(action.shape[1]):
         for k in range(3):
             a = min(max(action[b, n, k], -1.0), 1.0)
@@ -254,7 +254,7 @@ def _after_physics(b, clipped, state, derived, extra, task, out):
     the reward's float32 copy and the episode's return."""
     integral, attached, _, v_d_next, time, steps, noise, dt, max_steps = extra
     obs, reward, reason, reward32, episode_return = out
-    velocity, force = derived[kernel.VELOCITY], derived[kernel.FORCE]
+    velocity, force = derived[kernel.OUT_VELOCITY], derived[kernel.OUT_FORCE]
     time[b] += dt
     steps[b] += 1
     sim = (state[kernel.Q], velocity, force, time, integral)
@@ -311,8 +311,8 @@ def _make_step(parallel: bool, layout_code: int):
     return step_envs
 
 
-_step_range = _make_range(kernel.step_range)
-_step_angle_range = _make_range(kernel.step_angle_range)
+_step_range = _make_range(kernel.physics_range)
+_step_angle_range = _make_range(kernel.angle_physics_range)
 _KERNELS: dict[int, tuple] = {}
 
 

@@ -78,7 +78,7 @@ def kernel_observe(q, xc, vee, command, p: DynamicsParams):
     out["condition"] = np.empty((B, N))
     state = (q, xc, np.zeros_like(xc), vee)
     derived = tuple(out[k] for k in ("x", "elbow", "velocity", "deformation", "force"))
-    kernel.observe(state, command, p.kernel_arguments(False, 0.0, 1), derived + (out["condition"],))
+    kernel.derive(state, command, p.kernel_arguments(False, 0.0, 1), derived + (out["condition"],))
     return out
 
 

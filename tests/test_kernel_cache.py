@@ -166,7 +166,7 @@ def test_every_cached_function_that_reaches_another_file_is_keyed_on_the_package
             )
             keyed.append(d.py_func.__qualname__)
     assert len(checked) > 50
-    for name in ("advance_envs", "observe_envs", "step_envs", "reset_rows"):
+    for name in ("advance_envs", "derive_envs", "step_envs", "reset_rows"):
         assert any(k.endswith(name) for k in keyed), name  # the rule has something to check
 
 
@@ -216,7 +216,7 @@ for name, overrides in (("angle", {}), ("general", {"action_mode": "force"})):
     sim.reset(np.random.default_rng(0))  # reset_rows
     out[name + " reset"] = sim.ee_position.tolist()
     sim.q[:, :, 5] += 0.1
-    kernel.observe(sim.state_arrays(), np.zeros((2, 2, 3)), sim.physics_arguments(),
+    kernel.derive(sim.state_arrays(), np.zeros((2, 2, 3)), sim.physics_arguments(),
                    sim.derived_arrays())
     out[name + " observe"] = sim.ee_position.tolist()
 print(json.dumps(out))

@@ -1,12 +1,12 @@
 """Fused numba kernels of the simulation's step: `TransportSim.step` (`advance_observe`),
 `TransportSim.reset` (`reset_rows`) and the physics of the fused task step
-(calt_env/task_kernel.py calls `step_range` / `step_angle_range` per range of CHUNK
+(calt_env/task_kernel.py calls `physics_range` / `angle_physics_range` per range of CHUNK
 environments).
 
 `advance` integrates the coupled ODE (tests/reference.py::derivatives states it in numpy)
 with `n_substeps` classical RK4 steps (and, in force mode with angular coordinates, the
 projection vee <- J_s J_s^+ vee after each sub-step, so the velocity state never outruns a
-singular arm), in place; `observe` derives what TransportSim exposes besides the state
+singular arm), in place; `derive` computes what TransportSim exposes besides the state
 (end-effector and elbow positions, realized velocity, deformation, contact force, condition
 number). Both follow the numpy code of `manipulator.kinematics` /
 `manipulator.partial_inverse` / `contact` operation by operation where it matters, so
@@ -25,7 +25,7 @@ Differences in method, none of which changes a result beyond round-off:
     over a control step: their trigonometry, the body-frame arm (if neither joint angle is
     chosen) and the body rotation (if no Euler angle is chosen) are computed once per call.
   * The damped branch uses a one-sided (Hestenes) Jacobi SVD of J_s (inverse.py).
-  * `observe` decides between the exact and the damped inverse with the closed-form Gram
+  * `derive` decides between the exact and the damped inverse with the closed-form Gram
     eigenvalues of `_gram_eigenvalues`, exactly as `partial_inverse` does (the decision also
     selects how the condition number is computed). `advance` needs only the decision, and
     takes it with Sylvester's test of J_s^T J_s - (1.1 threshold)^2 I for positive
@@ -48,24 +48,24 @@ Modules, each importing only those above it:
   lanes        closed-form agents of the angle path, GROUP at a time (SIMD)
   rk4_lanes    RK4 agents of the angle path, GROUP at a time (SIMD)
   angle_path   the angle path's driver over a range of environments
-  general      the other paths: exact agents of three positions, classical RK4, observe
+  general      the other paths: exact agents of three positions, classical RK4, derive
   paths        one environment's and one range's step, by path
   loops        the loops over environments (serial and threaded): the entry points
   __init__     threading policy and the Python entry points below
 
 Call chain, from the entry points down (a function calls those indented under it):
   advance_observe -> loops.step_envs (per layout code and path)
-  advance, observe -> loops.advance_envs, loops.observe_envs; reset_rows -> loops.reset_rows
-  task_kernel.step -> its ranges -> paths.step_range or paths.step_angle_range
-    paths.step_angle_range (a literal layout code) -> angle_path._angle_range
+  advance, derive -> loops.advance_envs, loops.derive_envs; reset_rows -> loops.reset_rows
+  task_kernel.step -> its ranges -> paths.physics_range or paths.angle_physics_range
+    paths.angle_physics_range (a literal layout code) -> angle_path._angle_range
       lanes._exact_lanes -> turn._exact_turn, turn._exact_end, angle._observed_at
       rk4_lanes._rk4_lanes -> _lane_turns, _lane_stage -> angle._angle_rates
-      lanes._observe_lanes -> turn._pose_from, angle._angle_observed
+      lanes._derive_lanes -> turn._pose_from, angle._angle_observed
       payload._exact_payload, or angle_path._payload_rk4 -> payload._payload_stage
-    paths.step_range, paths.advance_range (the angle path's advance: _angle_advance)
+    paths.physics_range, paths.advance_range (the angle path's advance: _angle_advance)
       paths.advance_env -> general._exact_agent, payload._exact_payload,
                            general._advance_env -> payload._payload_stage
-      paths.observe_env -> general._observe_env, or angle_path._angle_observe_env
+      paths.derive_env -> general._derive_env, or angle_path._angle_derive_env
   and at the leaves: kinematics (_arm, _rotation, _outer), inverse (_is_near, _solve3,
   _damped_from, _gram_low_top), codegen.fma.
 
@@ -91,16 +91,11 @@ from calt_env.physics.kernel.angle import _angle_rates, _layout, _layout_of, lay
 from calt_env.physics.kernel.arguments import (
     AGENT_MASS,
     AXES,
-    CONDITION,
     CONTACT_KIND,
     COORDINATES,
-    DEFORMATION,
     DERIVED_SIZE,
-    ELBOW,
-    END_EFFECTOR,
     EXACT,
     FAMILY,
-    FORCE,
     FORCE_LEVEL,
     GRAVITY,
     LINKS,
@@ -109,6 +104,12 @@ from calt_env.physics.kernel.arguments import (
     N_SUBSTEPS,
     NO_CLOSED_FORM,
     OFFSETS,
+    OUT_CONDITION,
+    OUT_DEFORMATION,
+    OUT_ELBOW,
+    OUT_FORCE,
+    OUT_VELOCITY,
+    OUT_X,
     PATH_COUNTS,
     PAYLOAD_MASS,
     PHYSICS_SIZE,
@@ -125,7 +126,6 @@ from calt_env.physics.kernel.arguments import (
     TWO_POSITIONS_ONE_ANGLE,
     VC,
     VEE,
-    VELOCITY,
     WORK,
     WORK_COLUMNS,
     XC,
@@ -136,7 +136,7 @@ from calt_env.physics.kernel.arguments import (
 )
 from calt_env.physics.kernel.codegen import SOURCE_KEY, fma, jit
 from calt_env.physics.kernel.loops import SERIAL, THREADED, reset_rows, step_loops
-from calt_env.physics.kernel.paths import CHUNK, step_angle_range, step_range
+from calt_env.physics.kernel.paths import CHUNK, angle_physics_range, physics_range
 from calt_env.physics.kernel.turn import SERIES_TURN, _sin_versine, _turn_angle
 
 __all__ = [  # the kernel's API; _angle_rates, _layout, _layout_of, _sin_versine and
@@ -168,12 +168,12 @@ __all__ = [  # the kernel's API; _angle_rates, _layout, _layout_of, _sin_versine
     "jit",
     "layout_code",
     "new_work",
-    "observe",
+    "derive",
     "range_chunk",
     "reset_rows",
     "run",
-    "step_angle_range",
-    "step_range",
+    "angle_physics_range",
+    "physics_range",
     "use_threads",
     "Q",
     "XC",
@@ -200,12 +200,12 @@ __all__ = [  # the kernel's API; _angle_rates, _layout, _layout_of, _sin_versine
     "FAMILY",
     "PATH_COUNTS",
     "PHYSICS_SIZE",
-    "END_EFFECTOR",
-    "ELBOW",
-    "VELOCITY",
-    "DEFORMATION",
-    "FORCE",
-    "CONDITION",
+    "OUT_X",
+    "OUT_ELBOW",
+    "OUT_VELOCITY",
+    "OUT_DEFORMATION",
+    "OUT_FORCE",
+    "OUT_CONDITION",
     "DERIVED_SIZE",
     "WORK_COLUMNS",
     "pack",
@@ -283,14 +283,15 @@ def advance(state, command, physics) -> None:
     run((THREADED[0], SERIAL[0]), command.shape, state, command, physics)
 
 
-def observe(state, command, physics, derived) -> None:
-    """What TransportSim._observe stores, for every environment, into `derived`."""
+def derive(state, command, physics, derived) -> None:
+    """The derived quantities (arguments.py) of every environment from its state, into
+    `derived`, as TransportSim.step leaves them."""
     run((THREADED[1], SERIAL[1]), command.shape, state, command, physics, derived,
         over_ranges=False)  # fmt: skip
 
 
 def advance_observe(state, command, physics, derived, layout: int = RUNTIME_LAYOUT) -> None:
-    """advance then observe per environment, in one call (one dispatch, one pass over
+    """advance then derive per environment, in one call (one dispatch, one pass over
     memory): TransportSim.step. layout: layout_code of the physics' coordinates and level,
     for the step compiled for it (RUNTIME_LAYOUT reads them from physics, slower where they
     take the angle path; a code of other coordinates would move the wrong ones, and a code

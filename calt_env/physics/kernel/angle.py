@@ -1,6 +1,6 @@
 """Two positions and one angle (TWO_POSITIONS_ONE_ANGLE) at the velocity level: the layout
 of the coordinates, the closed-form inverse and damped rates, the condition number and what
-observe stores of an agent."""
+derive_env writes of an agent."""
 
 from __future__ import annotations
 
@@ -54,7 +54,7 @@ def layout_code(coordinates, *, force_level: bool) -> int:
     """The compile-time layout of coordinates with two positions and one angle at the
     velocity level, whose steps take the angle path (`_angle_range`); RUNTIME_LAYOUT for
     any other coordinates and in force mode, whose paths do not use it. A literal code
-    also selects the kernels compiled for that path alone (step_angle_range)."""
+    also selects the kernels compiled for that path alone (angle_physics_range)."""
     if force_level or closed_form_family(coordinates) != TWO_POSITIONS_ONE_ANGLE:
         return RUNTIME_LAYOUT
     pa, pb, _, j = _layout(np.asarray(coordinates, dtype=np.int64))
@@ -194,7 +194,7 @@ def _angle_condition(ca, cb, ck):
 @jit(cache=False, inline="always")
 def _angle_observed(p, R, arm, c, u, lay, limit2, thr, md):
     """(elbow, realized velocity J_s J_s^+ u, condition number) of an agent at position p
-    with rotation R, arm and angle column c: what observe stores besides x and the contact."""
+    with rotation R, arm and angle column c: what derive_env writes besides x and the contact."""
     near = _angle_near(_pick(c, lay[0]), _pick(c, lay[1]), _pick(c, lay[2]), limit2)
     return _observed_at(p, R, arm, c, u, lay, near, thr, md)
 

@@ -12,16 +12,16 @@ from calt_env.physics.kernel.arguments import (
     AXES,
     CONTACT_KIND,
     COORDINATES,
-    DEFORMATION,
-    END_EFFECTOR,
     FAMILY,
-    FORCE,
     GRAVITY,
     LINKS,
     MAX_DAMPING,
     N_SUBSTEPS,
     NO_CLOSED_FORM,
     OFFSETS,
+    OUT_DEFORMATION,
+    OUT_FORCE,
+    OUT_X,
     PATH_COUNTS,
     PAYLOAD_MASS,
     RUNTIME_LAYOUT,
@@ -45,11 +45,11 @@ from calt_env.physics.kernel.lanes import (
     _EXACT_ROWS,
     _EXB,
     GROUP,
+    _derive_lanes,
     _exact_inputs,
     _exact_lanes,
     _gather,
     _lane3,
-    _observe_lanes,
     _scatter_observed,
     _write_observed,
 )
@@ -139,7 +139,7 @@ def _payload_rk4(b, xc, vc, command, own, r0, offsets, stiffness, mass, gravity,
 @jit(cache=False)
 def _angle_range(start, stop, state, command, physics, derived, write, layout):
     """advance_env for TWO_POSITIONS_ONE_ANGLE at the velocity level, for the environments
-    start..stop - 1, and where `write` observe_env too, from the poses the step computed:
+    start..stop - 1, and where `write` derive_env too, from the poses the step computed:
     each agent in closed form where `family` admits it and it holds (_exact_lanes, GROUP
     agents at a time), else on
     its own RK4 sub-steps, all such agents of the range together (_rk4_lanes); the payload
@@ -213,7 +213,7 @@ def _angle_range(start, stop, state, command, physics, derived, write, layout):
             if write:
                 _gather(block, i, q, b, n, te, command, axes, links)
         if write:
-            _observe_lanes(block, m, layout, coords, limit2, thr, md)
+            _derive_lanes(block, m, layout, coords, limit2, thr, md)
             for i in range(m):
                 r = queue[first + i]
                 _scatter_observed(block, i, start + r // N, r % N, derived)
@@ -234,8 +234,8 @@ def _angle_range(start, stop, state, command, physics, derived, write, layout):
             )  # fmt: skip
         if write:
             _contact_derived(
-                b, xc, offsets, stiffness, stiffening, derived[END_EFFECTOR],
-                derived[DEFORMATION], derived[FORCE],
+                b, xc, offsets, stiffness, stiffening, derived[OUT_X],
+                derived[OUT_DEFORMATION], derived[OUT_FORCE],
             )
 
 
@@ -248,8 +248,8 @@ def _angle_advance(start, stop, state, command, physics):
 
 
 @jit(cache=False)
-def _angle_observe_env(b, state, command, physics, derived):
-    """observe_env for TWO_POSITIONS_ONE_ANGLE at the velocity level."""
+def _angle_derive_env(b, state, command, physics, derived):
+    """derive_env for TWO_POSITIONS_ONE_ANGLE at the velocity level."""
     q, xc = state[Q], state[XC]
     offsets, stiffness = physics[OFFSETS], physics[STIFFNESS]
     axes, links, coords = physics[AXES], physics[LINKS], physics[COORDINATES]
@@ -265,6 +265,6 @@ def _angle_observe_env(b, state, command, physics, derived):
         _write_observed(b, n, x, elbow, velocity, cond, derived)
     stiffening = physics[CONTACT_KIND] == STIFFENING
     _contact_derived(
-        b, xc, offsets, stiffness, stiffening, derived[END_EFFECTOR], derived[DEFORMATION],
-        derived[FORCE],
+        b, xc, offsets, stiffness, stiffening, derived[OUT_X], derived[OUT_DEFORMATION],
+        derived[OUT_FORCE],
     )  # fmt: skip

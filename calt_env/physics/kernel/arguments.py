@@ -32,12 +32,12 @@ physics, the per-episode parameters and constants (PHYSICS_SIZE entries):
                  only (force mode and the stiffening contact always take RK4)
   PATH_COUNTS    (B, 4) int64, counted up by advance: the columns EXACT, RK4, MIXED,
                  RK4_AGENTS
-derived, written by observe (DERIVED_SIZE entries):
-  END_EFFECTOR, ELBOW   (B, N, 3) m: the end-effector (42) and the elbow
-  VELOCITY       (B, N, 3) m/s: J_s J_s^+ v realized, v = vee (force mode) or the command
-  DEFORMATION    (B, N, 3) m: z = x - (x_c + r_i)
-  FORCE          (B, N, 3) N: the contact force on the payload, f = grad P(z)
-  CONDITION      (B, N): the condition number of J_s, capped at inverse.CONDITION_CAP
+derived, written by derive_env (DERIVED_SIZE entries):
+  OUT_X, OUT_ELBOW   (B, N, 3) m: the end-effector (42) and the elbow
+  OUT_VELOCITY       (B, N, 3) m/s: J_s J_s^+ v realized, v = vee (force mode) or the command
+  OUT_DEFORMATION    (B, N, 3) m: z = x - (x_c + r_i)
+  OUT_FORCE          (B, N, 3) N: the contact force on the payload, f = grad P(z)
+  OUT_CONDITION      (B, N): the condition number of J_s, capped at inverse.CONDITION_CAP
 """
 
 from __future__ import annotations
@@ -68,7 +68,7 @@ STATE_SIZE = 4
     PATH_COUNTS,
 ) = range(19)
 PHYSICS_SIZE = 19
-END_EFFECTOR, ELBOW, VELOCITY, DEFORMATION, FORCE, CONDITION = range(6)
+OUT_X, OUT_ELBOW, OUT_VELOCITY, OUT_DEFORMATION, OUT_FORCE, OUT_CONDITION = range(6)
 DERIVED_SIZE = 6
 
 

@@ -8,7 +8,7 @@ numpy, and an integer // or % by zero 0, where numba's default ("python") raises
 ZeroDivisionError. No divisor whose quotient is used is zero on a valid input: the integer
 divisions are by N >= 1 or by constants, and the float ones are guarded by a test beside
 them or by the config's validation (thresholds, damping and masses finite and > 0). The
-branch-free code of the groups (`_lane_stage`, `_exact_lanes`, `_observe_lanes`, and
+branch-free code of the groups (`_lane_stage`, `_exact_lanes`, `_derive_lanes`, and
 `_turn_series`, `_exact_turn` and `_angle_rates` in them) also computes the cases it then
 drops, which may divide by zero: there the numpy model is needed for the result, not only
 for speed. Were a used divisor ever zero, the task step would end that episode as
@@ -33,7 +33,7 @@ from numba.extending import intrinsic
 # zero on a valid input: the integer divisions are by N >= 1 or by constants, and the float
 # ones are guarded by a test beside them or by the config's validation (thresholds, damping
 # and masses finite and > 0). The branch-free code of the groups (_lane_stage, _exact_lanes,
-# _observe_lanes, and _turn_series, _exact_turn and _angle_rates in them) also computes the
+# _derive_lanes, and _turn_series, _exact_turn and _angle_rates in them) also computes the
 # cases it then drops, which may divide by zero: there the numpy model is needed for the
 # result, not only for speed. Were a used divisor ever zero, the task step
 # would end that episode as

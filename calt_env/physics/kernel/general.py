@@ -1,7 +1,7 @@
 """The general path: coordinates other than two positions and one angle, and force mode.
 Agents of three chosen positions step in closed form where they may (`_exact_agent`); the
-rest take classical RK4 sub-steps of the coupled ODE (`_advance_env`); `_observe_env`
-derives what is observed."""
+rest take classical RK4 sub-steps of the coupled ODE (`_advance_env`); `_derive_env`
+derives the rest (`_derive_env`)."""
 
 from __future__ import annotations
 
@@ -13,19 +13,20 @@ from calt_env.physics.contact import STIFFENING
 from calt_env.physics.kernel.arguments import (
     AGENT_MASS,
     AXES,
-    CONDITION,
     CONTACT_KIND,
     COORDINATES,
-    DEFORMATION,
-    ELBOW,
-    END_EFFECTOR,
-    FORCE,
     FORCE_LEVEL,
     GRAVITY,
     LINKS,
     MAX_DAMPING,
     N_SUBSTEPS,
     OFFSETS,
+    OUT_CONDITION,
+    OUT_DEFORMATION,
+    OUT_ELBOW,
+    OUT_FORCE,
+    OUT_VELOCITY,
+    OUT_X,
     PAYLOAD_MASS,
     PROJECT_VELOCITY,
     SINGULAR_THRESHOLD,
@@ -33,7 +34,6 @@ from calt_env.physics.kernel.arguments import (
     SUBSTEP,
     VC,
     VEE,
-    VELOCITY,
     XC,
     Q,
 )
@@ -315,8 +315,8 @@ def _advance_env(b, state, command, physics, line):
 
 
 @jit(cache=False)
-def _observe_env(b, state, command, physics, derived):
-    """observe_env off the angle path: per agent the end-effector (42) and the elbow, the
+def _derive_env(b, state, command, physics, derived):
+    """derive_env off the angle path: per agent the end-effector (42) and the elbow, the
     velocity J_s J_s^+ v realized (v = vee in force mode, else the command), the condition
     number of J_s (the damped inverse's where sigma_min < 1.1 singular_threshold); then the
     contact."""
@@ -325,9 +325,9 @@ def _observe_env(b, state, command, physics, derived):
     axes, links, coords = physics[AXES], physics[LINKS], physics[COORDINATES]
     contact_kind, force_level = physics[CONTACT_KIND], physics[FORCE_LEVEL]
     singular_threshold, max_damping = physics[SINGULAR_THRESHOLD], physics[MAX_DAMPING]
-    out_x, out_elbow, out_velocity = derived[END_EFFECTOR], derived[ELBOW], derived[VELOCITY]
-    out_deformation, out_force = derived[DEFORMATION], derived[FORCE]
-    out_condition = derived[CONDITION]
+    out_x, out_elbow, out_velocity = derived[OUT_X], derived[OUT_ELBOW], derived[OUT_VELOCITY]
+    out_deformation, out_force = derived[OUT_DEFORMATION], derived[OUT_FORCE]
+    out_condition = derived[OUT_CONDITION]
     limit2 = (1.1 * singular_threshold) ** 2
     c0, c1, c2 = coords[0], coords[1], coords[2]
     for n in range(q.shape[1]):

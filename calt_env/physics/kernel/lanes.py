@@ -6,7 +6,7 @@ from __future__ import annotations
 import math
 
 from calt_env.physics.kernel.angle import _angle_observed, _layout_of, _observed_at, _with
-from calt_env.physics.kernel.arguments import CONDITION, ELBOW, END_EFFECTOR, VELOCITY
+from calt_env.physics.kernel.arguments import OUT_CONDITION, OUT_ELBOW, OUT_VELOCITY, OUT_X
 from calt_env.physics.kernel.codegen import jit
 from calt_env.physics.kernel.kinematics import _agent_geometry
 from calt_env.physics.kernel.turn import _exact_end, _exact_turn, _pose_from
@@ -80,10 +80,10 @@ def _gather(block, i, q, b, n, t, command, axes, links):
 
 @jit(cache=False, inline="always")
 def _write_observed(b, n, x, elbow, velocity, condition, derived):
-    """derived's END_EFFECTOR, ELBOW, VELOCITY [b, n] = x, elbow, velocity (3-tuples) and
-    CONDITION [b, n] = condition."""
-    out_x, out_elbow = derived[END_EFFECTOR], derived[ELBOW]
-    out_velocity, out_condition = derived[VELOCITY], derived[CONDITION]
+    """derived's OUT_X, OUT_ELBOW, OUT_VELOCITY [b, n] = x, elbow, velocity (3-tuples) and
+    OUT_CONDITION [b, n] = condition."""
+    out_x, out_elbow = derived[OUT_X], derived[OUT_ELBOW]
+    out_velocity, out_condition = derived[OUT_VELOCITY], derived[OUT_CONDITION]
     for k in range(3):
         out_x[b, n, k] = x[k]
         out_elbow[b, n, k] = elbow[k]
@@ -93,7 +93,7 @@ def _write_observed(b, n, x, elbow, velocity, condition, derived):
 
 @jit(cache=False, inline="always")
 def _scatter_observed(block, i, b, n, derived):
-    """What observe stores of entry i of a group's block (_EXE, _EELBOW, _EVEL, _ECOND) into
+    """What derive_env writes of entry i of a group's block (_EXE, _EELBOW, _EVEL, _ECOND) into
     derived[b, n]."""
     _write_observed(
         b, n, _lane3(block, _EXE, i), _lane3(block, _EELBOW, i), _lane3(block, _EVEL, i),
@@ -102,8 +102,8 @@ def _scatter_observed(block, i, b, n, derived):
 
 
 @jit(cache=False)
-def _observe_lanes(block, m, layout, coords, limit2, thr, md):
-    """What observe stores of the m agents of a group's block at their configurations (q and
+def _derive_lanes(block, m, layout, coords, limit2, thr, md):
+    """What derive_env writes of the m agents of a group's block at their configurations (q and
     t its trigonometry, as _gather leaves them; the agents after their RK4), into its rows
     _EXE, _EELBOW, _EVEL, _ECOND: one loop without a branch (both rates computed, the one
     `_angle_near` asks for kept), which LLVM vectorizes. A function of its own, as
@@ -123,7 +123,7 @@ def _observe_lanes(block, m, layout, coords, limit2, thr, md):
 @jit(cache=False)
 def _exact_lanes(block, m, layout, coords, limit2, thr, md, dt, closed):
     """The closed-form step (`_exact_turn`, `_exact_end`) of the m agents of an exact group's
-    block, and where it holds what observe stores of them at the end (`_observed_at`; not
+    block, and where it holds what derive_env writes of them at the end (`_observed_at`; not
     near there, so the inverse rates): two loops over the agents without a branch, which
     LLVM vectorizes (four agents per AVX2 instruction), and between them one with the libm
     calls (the end angle's sine and cosine, atan2 for the few turns beyond the series) for

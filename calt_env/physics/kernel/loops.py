@@ -10,10 +10,10 @@ from numba import prange
 from calt_env.physics.contact import STIFFENING
 from calt_env.physics.kernel.arguments import (
     CONTACT_KIND,
-    DEFORMATION,
-    END_EFFECTOR,
-    FORCE,
     OFFSETS,
+    OUT_DEFORMATION,
+    OUT_FORCE,
+    OUT_X,
     STIFFNESS,
     VC,
     VEE,
@@ -24,16 +24,16 @@ from calt_env.physics.kernel.codegen import SOURCE_KEY, jit
 from calt_env.physics.kernel.paths import (
     CHUNK,
     advance_range,
-    observe_env,
-    step_angle_range,
-    step_range,
+    angle_physics_range,
+    derive_env,
+    physics_range,
 )
 from calt_env.physics.kernel.payload import _contact_derived
 
 
 def _make_loops(parallel: bool):
-    """The loops over environments of advance and observe, compiled with or without numba's
-    threads: over ranges of CHUNK environments (observe over single ones: it has no RK4 to
+    """The loops over environments of advance and derive, compiled with or without numba's
+    threads: over ranges of CHUNK environments (derive over single ones: it has no RK4 to
     batch)."""
     source = SOURCE_KEY
 
@@ -46,13 +46,13 @@ def _make_loops(parallel: bool):
             advance_range(c * CHUNK, min(B, (c + 1) * CHUNK), state, command, physics)
 
     @jit(cache=True, parallel=parallel)
-    def observe_envs(state, command, physics, derived):
+    def derive_envs(state, command, physics, derived):
         if parallel or source == 0:
             pass
         for b in prange(command.shape[0]):
-            observe_env(b, state, command, physics, derived)
+            derive_env(b, state, command, physics, derived)
 
-    return advance_envs, observe_envs
+    return advance_envs, derive_envs
 
 
 def _make_step_loop(parallel: bool, layout_code: int, angle_only: bool):
@@ -60,7 +60,7 @@ def _make_step_loop(parallel: bool, layout_code: int, angle_only: bool):
     `layout_code` (a closure cell, so numba types it as a literal and compiles the step for
     that layout, as the task kernel does: the groups of `_exact_lanes` vectorize only where
     the angle is a constant), with or without numba's threads; `angle_only`: whether the
-    physics take the angle path (step_angle_range) or the others (step_range)."""
+    physics take the angle path (angle_physics_range) or the others (physics_range)."""
     source = SOURCE_KEY
 
     @jit(cache=True, parallel=parallel)
@@ -72,9 +72,9 @@ def _make_step_loop(parallel: bool, layout_code: int, angle_only: bool):
         for c in prange((B + CHUNK - 1) // CHUNK):
             start, stop = c * CHUNK, min(B, (c + 1) * CHUNK)
             if angle_only:  # a closure constant: numba drops the other call before typing
-                step_angle_range(start, stop, state, command, physics, derived, layout)
+                angle_physics_range(start, stop, state, command, physics, derived, layout)
             else:
-                step_range(start, stop, state, command, physics, derived, layout)
+                physics_range(start, stop, state, command, physics, derived, layout)
 
     return step_envs
 
@@ -89,14 +89,14 @@ def _make_reset_rows():
         rest; the load undeformed, r_i = x_i(0) - x_c(0) (PAPER.md Sec. 1), x_c(0) = start (3,)
         m, or where start is NaN the agents' mean end-effector; then the payload offset by
         start_noise (n, 3) m where start_noise is not empty; the derived quantities observed
-        under command (B, N, 3), zero (one observe_env, its contact redone once x_c and r_i are
+        under command (B, N, 3), zero (one derive_env, its contact redone once x_c and r_i are
         known). What TransportSim.reset computed in numpy, in one pass with the same operations
         (the same result, bit for bit)."""
         if source == 0:  # a closure cell: part of numba's cache key
             pass
         q, xc, vc, vee = state[Q], state[XC], state[VC], state[VEE]
         offsets, stiffness = physics[OFFSETS], physics[STIFFNESS]
-        x = derived[END_EFFECTOR]
+        x = derived[OUT_X]
         N = q.shape[1]
         stiffening = physics[CONTACT_KIND] == STIFFENING
         for i in range(rows.size):
@@ -108,7 +108,7 @@ def _make_reset_rows():
                     vee[b, n, k] = 0.0
             for k in range(3):
                 vc[b, k] = 0.0
-            observe_env(b, state, command, physics, derived)  # all but the contact is final
+            derive_env(b, state, command, physics, derived)  # all but the contact is final
             for k in range(3):
                 if math.isnan(start[k]):
                     total = x[b, 0, k]
@@ -121,14 +121,14 @@ def _make_reset_rows():
                     offsets[b, n, k] = x[b, n, k] - xc[b, k]
                 if start_noise.shape[0] > 0:
                     xc[b, k] = xc[b, k] + start_noise[i, k]
-            deformation, force = derived[DEFORMATION], derived[FORCE]
+            deformation, force = derived[OUT_DEFORMATION], derived[OUT_FORCE]
             _contact_derived(b, xc, offsets, stiffness, stiffening, x, deformation, force)
 
     return reset_rows
 
 
 reset_rows = _make_reset_rows()
-THREADED, SERIAL = _make_loops(True), _make_loops(False)  # (advance, observe) each
+THREADED, SERIAL = _make_loops(True), _make_loops(False)  # (advance, derive) each
 _STEP_LOOPS: dict[tuple, tuple] = {}  # (layout code, angle path): (threaded, serial) loops
 
 

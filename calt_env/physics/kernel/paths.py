@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from calt_env.physics.kernel.angle_path import _angle_advance, _angle_observe_env, _angle_range
+from calt_env.physics.kernel.angle_path import _angle_advance, _angle_derive_env, _angle_range
 from calt_env.physics.kernel.arguments import (
     AXES,
     COORDINATES,
@@ -27,7 +27,7 @@ from calt_env.physics.kernel.arguments import (
     Q,
 )
 from calt_env.physics.kernel.codegen import jit
-from calt_env.physics.kernel.general import _advance_env, _exact_agent, _observe_env
+from calt_env.physics.kernel.general import _advance_env, _derive_env, _exact_agent
 from calt_env.physics.kernel.payload import LINE_NEW, LINE_ON, _count_path, _exact_payload
 
 # Environments per call of the range functions below (and of the task kernel's): a call
@@ -79,12 +79,12 @@ def advance_env(b, state, command, physics):
 
 
 @jit(cache=False)
-def observe_env(b, state, command, physics, derived):
+def derive_env(b, state, command, physics, derived):
     """The derived quantities of environment b from its state, into `derived`."""
     if physics[STRUCTURE] == TWO_POSITIONS_ONE_ANGLE:
-        _angle_observe_env(b, state, command, physics, derived)
+        _angle_derive_env(b, state, command, physics, derived)
     else:
-        _observe_env(b, state, command, physics, derived)
+        _derive_env(b, state, command, physics, derived)
 
 
 @jit(cache=False)
@@ -98,24 +98,24 @@ def advance_range(start, stop, state, command, physics):
 
 
 @jit(cache=False)
-def step_range(start, stop, state, command, physics, derived, layout):
-    """advance_env then observe_env for the environments start..stop - 1: the simulation's
+def physics_range(start, stop, state, command, physics, derived, layout):
+    """advance_env then derive_env for the environments start..stop - 1: the simulation's
     step for physics off the angle path (STRUCTURE is not TWO_POSITIONS_ONE_ANGLE: force
     mode, other coordinates; `layout`, RUNTIME_LAYOUT there, is not read). The kernels of
     those physics call it, and hold no copy of the angle path (in force mode a first batch
     step compiled in 44 s of CPU with it, 14 s without: benchmarks.compile_time)."""
     for b in range(start, stop):
         advance_env(b, state, command, physics)
-        observe_env(b, state, command, physics, derived)
+        derive_env(b, state, command, physics, derived)
 
 
 @jit(cache=False)
-def step_angle_range(start, stop, state, command, physics, derived, layout):
-    """step_range for physics whose structure is TWO_POSITIONS_ONE_ANGLE: the angle path,
+def angle_physics_range(start, stop, state, command, physics, derived, layout):
+    """physics_range for physics whose structure is TWO_POSITIONS_ONE_ANGLE: the angle path,
     for a literal layout code (layout_code; RUNTIME_LAYOUT reads the layout from physics,
     as kernel.advance_observe may be asked to). numba compiles it once per code, and
     TransportSim's step loop and the fused task step of that code both call it.
-    Without the other paths (advance_env, observe_env) in it and compiled once for both
+    Without the other paths (advance_env, derive_env) in it and compiled once for both
     (rather than inlined into each), the ring's first task step compiles in 29 s of CPU
     against 111-149 s (two runs of benchmarks.compile_time)."""
     _angle_range(start, stop, state, command, physics, derived, True, layout)
