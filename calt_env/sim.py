@@ -235,7 +235,7 @@ class TransportSim(KeepsArrays):
         The command (end-effector velocity in m/s, or applied force in N) is held over dt;
         the coupled ODE is integrated with n_substeps RK4 steps, so the contact force seen
         after the step is the force acting on the payload at that instant. The integration
-        is the fused kernel of physics/kernel.py (the numpy derivatives of tests/reference.py
+        is the fused kernel of physics/kernel/ (the numpy derivatives of tests/reference.py
         are its reference, tested equal to round-off).
         """
         command = np.ascontiguousarray(command, dtype=float)
@@ -289,7 +289,8 @@ class TransportSim(KeepsArrays):
         return self._derived
 
     def physics_arguments(self) -> tuple:
-        """The kernel's per-episode parameters and constants (physics/kernel.py's `physics`)."""
+        """The kernel's per-episode parameters and constants (`physics`: see
+        physics/kernel/arguments.py)."""
         return self._physics_arguments
 
     def advance_clock(self) -> None:

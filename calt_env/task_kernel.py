@@ -5,7 +5,7 @@ a numpy statement of the observation, reward and termination as this kernel's or
 1-2, 3 and 4-5 each run over a range of kernel.CHUNK environments before the next):
   1. clip the normalized action to [-1, 1] and scale it to the command (m/s or N);
   2. add dt (x_i' - v_d(t)) to the velocity-error integral (rectangle rule);
-  3. the physics step of calt_env/physics/kernel.py (RK4 sub-steps, then the derived
+  3. the physics step of calt_env/physics/kernel/ (RK4 sub-steps, then the derived
      quantities: end-effector position and velocity, deformation, contact force, condition);
   4. the clock (t += dt, steps += 1), then the observation (B, N, obs_dim) float32 at
      t + dt, saturated at +-OBS_LIMIT (a non-finite entry reads 0);
@@ -27,7 +27,7 @@ from numba import prange
 
 from calt_env.physics import kernel
 
-# Every kernel is compiled by kernel.jit: numba with the error model physics/kernel.py explains.
+# Every kernel is compiled by kernel.jit: numba with the error model kernel/codegen.py explains.
 
 # Observation bound, in SI units, for every field: far beyond any state an episode survives
 # (a force of 1e6 N, a speed of 1e6 m/s); observations saturate there, like a sensor's range.
@@ -210,7 +210,7 @@ def _reward_env(b, vc, velocity, force, v_d, action, squeeze, weights, code, ste
 _PHYSICS_SOURCE = kernel.SOURCE_KEY
 
 
-# Not cached on their own: they inline or call physics/kernel.py, which numba's cache of this
+# Not cached on their own: they inline or call physics/kernel/, which numba's cache of this
 # file would not see change, and _make_range's functions hold a dispatcher in their closure,
 # which numba pickles with a uuid that differs in every process (a cache key that never
 # hits). They are compiled, and cached, as part of the step kernel that calls them, whose

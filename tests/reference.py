@@ -76,7 +76,7 @@ def closed_loop_rhs(config, offsets, command_fn):
     return rhs
 
 
-# --- the coupled ODE in numpy: the oracle of the fused kernel (calt_env/physics/kernel.py) ---
+# --- the coupled ODE in numpy: the oracle of the fused kernel (calt_env/physics/kernel/) -
 State = tuple[np.ndarray, ...]
 
 

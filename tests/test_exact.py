@@ -1,5 +1,5 @@
-"""The exact velocity-level propagator (calt_env/physics/kernel.py::_exact_agent and
-_exact_payload, per agent and environment, with RK4 for the rest) against RK4
+"""The exact velocity-level propagator (calt_env/physics/kernel/: general._exact_agent and
+payload._exact_payload, per agent and environment, with RK4 for the rest) against RK4
 at many sub-steps and against solve_ivp; where it falls back; the switch at the singularity.
 
 docs/physics.md ("The exact propagator") states the closed forms tested here.

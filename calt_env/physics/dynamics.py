@@ -1,7 +1,7 @@
 """Per-episode physical parameters of the coupled payload-agent ODE.
 
 The ODE (payload (7), kinematic agents (54)-(56) or force agents (8)) is integrated by the
-fused kernel of physics/kernel.py; tests/reference.py keeps a slow numpy statement of it as
+fused kernel of physics/kernel/; tests/reference.py keeps a slow numpy statement of it as
 the oracle the kernel is tested against. State y = (q (B, N, 8), x_c (B, 3), v_c (B, 3),
 v_ee (B, N, 3)); in both modes q follows the end-effector velocity through the partial
 inverse of J_t, so x_i = FK(q_i) is the single source of the end-effector position.
@@ -42,11 +42,11 @@ class DynamicsParams:
     def kernel_arguments(
         self, project_velocity: bool, h: float, n_substeps: int, exact: bool = False
     ) -> tuple:
-        """The `physics` tuple of physics/kernel.py: these parameters, the sub-step h (s) and
-        count, whether force mode projects vee onto the realizable velocity, the closed-form
-        family of the exact propagator (NO_CLOSED_FORM unless `exact`, velocity mode, the
-        linear contact and coordinates that admit it) and a fresh path_counts (B, 4) int64
-        (columns kernel.EXACT, RK4, MIXED, RK4_AGENTS)."""
+        """The `physics` tuple of physics/kernel/arguments.py: these parameters, the sub-step
+        h (s) and count, whether force mode projects vee onto the realizable velocity, the
+        closed-form family of the exact propagator (NO_CLOSED_FORM unless `exact`, velocity
+        mode, the linear contact and coordinates that admit it) and a fresh path_counts
+        (B, 4) int64 (columns kernel.EXACT, RK4, MIXED, RK4_AGENTS)."""
         B, N = self.stiffness.shape
         k = kernel
         family_of = k.closed_form_family(self.coordinates)

@@ -54,15 +54,17 @@ Modules, each importing only those above it:
   __init__     threading policy and the Python entry points below
 
 Call chain, from the entry points down (a function calls those indented under it):
-  advance_observe -> loops.step_envs (per layout code and path)
-  advance, derive -> loops.advance_envs, loops.derive_envs; reset_rows -> loops.reset_rows
-  task_kernel.step -> its ranges -> paths.physics_range or paths.angle_physics_range
+  advance_observe -> loops.step_envs (per layout code and path) -> paths.angle_physics_range
+    or paths.physics_range, which task_kernel.step's ranges call as well
+  advance -> loops.advance_envs -> paths.advance_range
+  derive -> loops.derive_envs -> paths.derive_env; loops.reset_rows -> paths.derive_env
     paths.angle_physics_range (a literal layout code) -> angle_path._angle_range
       lanes._exact_lanes -> turn._exact_turn, turn._exact_end, angle._observed_at
       rk4_lanes._rk4_lanes -> _lane_turns, _lane_stage -> angle._angle_rates
       lanes._derive_lanes -> turn._pose_from, angle._angle_observed
       payload._exact_payload, or angle_path._payload_rk4 -> payload._payload_stage
-    paths.physics_range, paths.advance_range (the angle path's advance: _angle_advance)
+    paths.physics_range -> paths.advance_env, paths.derive_env
+    paths.advance_range -> paths.advance_env, or angle_path._angle_advance -> _angle_range
       paths.advance_env -> general._exact_agent, payload._exact_payload,
                            general._advance_env -> payload._payload_stage
       paths.derive_env -> general._derive_env, or angle_path._angle_derive_env
@@ -77,14 +79,19 @@ compiled with cache=True either reaches nothing outside its own module (but numb
 and numpy), or is made by a factory that closes over codegen.SOURCE_KEY, the hash of every
 file of this package and of contact.py (whose contact-kind codes the kernels read), which
 numba's cache key includes: the loops and reset_rows of loops.py, and task_kernel's step
-(its _PHYSICS_SOURCE is this key). Every other function is compiled with cache=False: it
-is compiled into the cached entry points that call it, once per process that compiles one.
+(its _PHYSICS_SOURCE is this key). Every other function that reaches another module is
+compiled with cache=False: it is compiled into the cached entry points that call it, once
+per process that compiles one (none where they all load from the cache).
 tests/test_kernel_cache.py checks the rule on every jitted function, and edits a callee in
 a copy of the package to see the entry points follow. A change to `jit`'s options reaches
 the cached leaves only with the cache cleared (numba's key holds no compiler options).
 """
 
 from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
 
 from calt_env.physics import threads
 from calt_env.physics.kernel.angle import _angle_rates, _layout, _layout_of, layout_code
@@ -141,20 +148,53 @@ from calt_env.physics.kernel.turn import SERIES_TURN, _sin_versine, _turn_angle
 
 __all__ = [  # the kernel's API; _angle_rates, _layout, _layout_of, _sin_versine and
     # _turn_angle are here for the tests, which compile them into kernels of their own
+    "AGENT_MASS",
+    "AXES",
     "CHUNK",
+    "CONTACT_KIND",
+    "COORDINATES",
+    "DERIVED_SIZE",
     "EXACT",
+    "FAMILY",
+    "FORCE_LEVEL",
+    "GRAVITY",
+    "LINKS",
+    "MAX_DAMPING",
     "MIXED",
     "NO_CLOSED_FORM",
+    "N_SUBSTEPS",
+    "OFFSETS",
+    "OUT_CONDITION",
+    "OUT_DEFORMATION",
+    "OUT_ELBOW",
+    "OUT_FORCE",
+    "OUT_VELOCITY",
+    "OUT_X",
     "PARALLEL_MIN_AGENTS",
+    "PATH_COUNTS",
+    "PAYLOAD_MASS",
+    "PHYSICS_SIZE",
     "POSITIONS",
+    "PROJECT_VELOCITY",
+    "Q",
     "RK4",
     "RK4_AGENTS",
     "RUNTIME_LAYOUT",
     "SERIES_TURN",
     "SHARED_FROM",
     "SHARE_RANGES",
+    "SINGULAR_THRESHOLD",
     "SOURCE_KEY",
+    "STATE_SIZE",
+    "STIFFNESS",
+    "STRUCTURE",
+    "SUBSTEP",
     "TWO_POSITIONS_ONE_ANGLE",
+    "VC",
+    "VEE",
+    "WORK",
+    "WORK_COLUMNS",
+    "XC",
     "_angle_rates",
     "_layout",
     "_layout_of",
@@ -162,74 +202,34 @@ __all__ = [  # the kernel's API; _angle_rates, _layout, _layout_of, _sin_versine
     "_turn_angle",
     "advance",
     "advance_observe",
+    "angle_physics_range",
     "check_layout",
     "closed_form_family",
+    "derive",
     "fma",
     "jit",
     "layout_code",
     "new_work",
-    "derive",
+    "pack",
+    "physics_range",
     "range_chunk",
     "reset_rows",
     "run",
-    "angle_physics_range",
-    "physics_range",
     "use_threads",
-    "Q",
-    "XC",
-    "VC",
-    "VEE",
-    "STATE_SIZE",
-    "OFFSETS",
-    "STIFFNESS",
-    "PAYLOAD_MASS",
-    "AGENT_MASS",
-    "AXES",
-    "LINKS",
-    "COORDINATES",
-    "CONTACT_KIND",
-    "FORCE_LEVEL",
-    "PROJECT_VELOCITY",
-    "GRAVITY",
-    "SINGULAR_THRESHOLD",
-    "MAX_DAMPING",
-    "SUBSTEP",
-    "N_SUBSTEPS",
-    "WORK",
-    "STRUCTURE",
-    "FAMILY",
-    "PATH_COUNTS",
-    "PHYSICS_SIZE",
-    "OUT_X",
-    "OUT_ELBOW",
-    "OUT_VELOCITY",
-    "OUT_DEFORMATION",
-    "OUT_FORCE",
-    "OUT_CONDITION",
-    "DERIVED_SIZE",
-    "WORK_COLUMNS",
-    "pack",
 ]
 
-# Threads over environments pay from this many agents per call on. Under workqueue a launch
-# costs 0.1-0.3 ms here (waking its workers; about 1 ms after a few ms idle), a serial
-# agent-step of the task 0.3-0.6 us: serial was faster in 9 of 10 runs at 512 and 1024
-# agents, even at 2048 agents in 4 of 6, threaded faster from 4096 agents on. Under tbb
-# (calt_env/physics/threads.py) the worker is awake and the caller works too: threaded over
-# serial, ring, random actions, medians of 3 paired runs, 1.50x at 128 x 4 and 1.94x at
-# 512 x 2 (docs/architecture.md).
+# Threads over environments pay from this many agents per call on: below it a launch (waking
+# workqueue's workers; tbb's are awake and the caller works too) costs more than the second
+# core gains (docs/architecture.md, "Physics kernel package", has the measurements).
 PARALLEL_MIN_AGENTS = 512 if threads.LAYER == "tbb" else 2048
 
 
 # A threaded loop over ranges of CHUNK environments is cut into pieces of SHARE_RANGES
 # ranges from SHARED_FROM agents per call on (threads.call's chunk), which tbb balances
-# between the threads (workqueue: equal shares still); below that it is split into one share
-# per thread up front. In two runs of python -m benchmarks.schedule (N = 4), 8192 x 4 and
-# 16384 x 4 task steps ran 1.15-1.34x faster in pieces with a process spinning on one of the
-# two cores, and 1.00-1.17x faster without one (this VM's two cores run at uneven speeds at
-# times: a one-thread step pinned to each took 4.2-6.1 ms in four runs in a row); at
-# 4096 x 4 pieces gained nothing measurable. The threshold counts agents: a range's work
-# grows with N.
+# between the threads (workqueue: equal shares still), so that a step does not wait on the
+# slower of two cores (one busy with another process, or the VM's cores at uneven speeds);
+# below that it is split into one share per thread up front. The threshold counts agents: a
+# range's work grows with N.
 SHARE_RANGES = 8
 SHARED_FROM = 8192 * 4
 
@@ -264,7 +264,7 @@ def check_layout(layout: int, physics: tuple, runtime_angle: bool = True) -> Non
         )
 
 
-def run(loops: tuple, shape: tuple, *args, over_ranges: bool = True):
+def run(loops: tuple, shape: tuple[int, ...], *args: Any, over_ranges: bool = True) -> Any:
     """One of the (threaded, serial) loops over the environments of command shape (B, N,
     ...): threaded where use_threads (below its threshold a launch costs more than it
     gains), one threaded caller at a time (calt_env.physics.threads), a loop over ranges
@@ -278,19 +278,27 @@ def run(loops: tuple, shape: tuple, *args, over_ranges: bool = True):
     return loops[1](*args)
 
 
-def advance(state, command, physics) -> None:
-    """In place: n_substeps RK4 steps of the coupled ODE for every environment."""
+def advance(state: tuple, command: np.ndarray, physics: tuple) -> None:
+    """In place: one control step (n_substeps sub-steps of h s) of the coupled ODE for every
+    environment, under command (B, N, 3) m/s or N held over it; the tuples as in
+    arguments.py."""
     run((THREADED[0], SERIAL[0]), command.shape, state, command, physics)
 
 
-def derive(state, command, physics, derived) -> None:
+def derive(state: tuple, command: np.ndarray, physics: tuple, derived: tuple) -> None:
     """The derived quantities (arguments.py) of every environment from its state, into
     `derived`, as TransportSim.step leaves them."""
     run((THREADED[1], SERIAL[1]), command.shape, state, command, physics, derived,
         over_ranges=False)  # fmt: skip
 
 
-def advance_observe(state, command, physics, derived, layout: int = RUNTIME_LAYOUT) -> None:
+def advance_observe(
+    state: tuple,
+    command: np.ndarray,
+    physics: tuple,
+    derived: tuple,
+    layout: int = RUNTIME_LAYOUT,
+) -> None:
     """advance then derive per environment, in one call (one dispatch, one pass over
     memory): TransportSim.step. layout: layout_code of the physics' coordinates and level,
     for the step compiled for it (RUNTIME_LAYOUT reads them from physics, slower where they

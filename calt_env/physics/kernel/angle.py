@@ -5,6 +5,7 @@ derive_env writes of an agent."""
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -50,7 +51,7 @@ def _layout(coords):
     return pa, pb, 3 - pa - pb, j
 
 
-def layout_code(coordinates, *, force_level: bool) -> int:
+def layout_code(coordinates: Sequence[int], *, force_level: bool) -> int:
     """The compile-time layout of coordinates with two positions and one angle at the
     velocity level, whose steps take the angle path (`_angle_range`); RUNTIME_LAYOUT for
     any other coordinates and in force mode, whose paths do not use it. A literal code

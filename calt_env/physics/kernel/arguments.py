@@ -42,6 +42,8 @@ derived, written by derive_env (DERIVED_SIZE entries):
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 
 Q, XC, VC, VEE = range(4)
@@ -98,7 +100,7 @@ def new_work(n_envs: int, n_agents: int) -> np.ndarray:
     return np.full((n_envs, n_agents, WORK_COLUMNS), np.nan)
 
 
-def closed_form_family(coordinates) -> int:
+def closed_form_family(coordinates: Sequence[int]) -> int:
     """Which closed-form inverse kinematics the coordinates admit: POSITIONS (all three are
     quadrotor-position indices), TWO_POSITIONS_ONE_ANGLE (two positions and one angle: the
     third axis is a cos + b sin = c in that angle), else NO_CLOSED_FORM."""
@@ -113,5 +115,5 @@ def closed_form_family(coordinates) -> int:
 # A layout known when the kernel is compiled: (pa, pb, kk, j) as pa + 3 pb + 9 j (layout_code),
 # passed down from a closure constant of the task kernel, which numba types as a literal, so
 # that each kernel is compiled for one layout and LLVM folds every _pick and _with of it away
-# (1.04-1.12x per step, paired, bit-identical). RUNTIME_LAYOUT: read from coords instead.
+# (docs/architecture.md). RUNTIME_LAYOUT: read from coords instead.
 RUNTIME_LAYOUT = -1

@@ -21,34 +21,16 @@ division, past which numba's reference-count pruning gives up (docs/architecture
 from __future__ import annotations
 
 import hashlib
+from collections.abc import Iterable
 from pathlib import Path
 
 from numba import njit
 from numba.core import types
 from numba.extending import intrinsic
 
-# Every kernel here and in task_kernel.py is compiled with error_model="numpy": a float
-# division by zero gives inf or NaN, as in numpy, and an integer // or % by zero 0, where
-# numba's default ("python") raises ZeroDivisionError. No divisor whose quotient is used is
-# zero on a valid input: the integer divisions are by N >= 1 or by constants, and the float
-# ones are guarded by a test beside them or by the config's validation (thresholds, damping
-# and masses finite and > 0). The branch-free code of the groups (_lane_stage, _exact_lanes,
-# _derive_lanes, and _turn_series, _exact_turn and _angle_rates in them) also computes the
-# cases it then drops, which may divide by zero: there the numpy model is needed for the
-# result, not only for speed. Were a used divisor ever zero, the task step
-# would end that episode as
-# NON_FINITE rather than stop halfway through its environments (the bare simulation
-# carries the NaN in its state). The default also put a branch to a raise after every
-# division, and past those branches numba's reference-count pruning gave up: the arrays
-# handed to inlined helpers were incref'd and decref'd on every call (NRT_incref /
-# NRT_decref took 17 % of a step's perf samples at 16384 x 4, 1.8 % with the numpy model).
-# Paired on one thread, bit-identical: 1.05-1.21x per step at 1024 environments (512 at
-# N = 8) (docs/architecture.md).
-
 
 def jit(**options):
-    """numba's njit with the error model above: the decorator of every kernel here and in
-    task_kernel.py (options: cache, inline, parallel)."""
+    """numba's njit with the error model above (options: cache, inline, parallel)."""
     return njit(error_model="numpy", **options)
 
 
@@ -74,7 +56,7 @@ def fma(typingctx, a, b, c):
 SOURCES = (*sorted(Path(__file__).parent.glob("*.py")), Path(__file__).parents[1] / "contact.py")
 
 
-def source_key(paths) -> int:
+def source_key(paths: Iterable[Path]) -> int:
     """A number that changes with the names and contents of the files `paths` (a positive
     int64, so that numba can hold it in a closure cell)."""
     digest = hashlib.sha256()

@@ -16,7 +16,7 @@ from calt_env.physics.kernel.turn import _exact_end, _exact_turn, _pose_from
 # would not.
 GROUP = 32
 # Rows of an exact group's block (_exact_lanes), one entry per agent in each (row-major,
-# flat, so that every row's offset is a constant: see _BS below): the inputs q (8), its
+# flat, so that every row's offset is a constant, as in rk4_lanes' block): the inputs q (8), its
 # trigonometry t (10, _trig), the command u (3, m/s) and the geometry a1, a2, p12, p2T (3
 # each); the turn's (X, Y) and delta (_exact_turn), 1.0 where it may hold and where delta
 # needs atan2; the (cos, sin) of the end angle; the results: 1.0 where the step holds, the
@@ -136,7 +136,7 @@ def _exact_lanes(block, m, layout, coords, limit2, thr, md, dt, closed):
     A function of its own, called once per group: numba compiles it once per layout code
     (`layout` is a literal where the caller's is, so that j is a constant and the loops
     vectorize), where inlined it was copied into every kernel that steps the range, and
-    numba's inliner took most of a compile that grew 2-3x."""
+    numba's inliner took most of the compile."""
     lay = _layout_of(layout, coords)
     j = lay[3]
     for i in range(m):

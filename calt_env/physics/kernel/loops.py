@@ -6,6 +6,7 @@ from __future__ import annotations
 import math
 
 from numba import prange
+from numba.core.registry import CPUDispatcher
 
 from calt_env.physics.contact import STIFFENING
 from calt_env.physics.kernel.arguments import (
@@ -31,7 +32,7 @@ from calt_env.physics.kernel.paths import (
 from calt_env.physics.kernel.payload import _contact_derived
 
 
-def _make_loops(parallel: bool):
+def _make_loops(parallel: bool) -> tuple:
     """The loops over environments of advance and derive, compiled with or without numba's
     threads: over ranges of CHUNK environments (derive over single ones: it has no RK4 to
     batch)."""
@@ -55,7 +56,7 @@ def _make_loops(parallel: bool):
     return advance_envs, derive_envs
 
 
-def _make_step_loop(parallel: bool, layout_code: int, angle_only: bool):
+def _make_step_loop(parallel: bool, layout_code: int, angle_only: bool) -> CPUDispatcher:
     """The loop of advance_observe over ranges of CHUNK environments, for the layout code
     `layout_code` (a closure cell, so numba types it as a literal and compiles the step for
     that layout, as the task kernel does: the groups of `_exact_lanes` vectorize only where
@@ -79,7 +80,7 @@ def _make_step_loop(parallel: bool, layout_code: int, angle_only: bool):
     return step_envs
 
 
-def _make_reset_rows():
+def _make_reset_rows() -> CPUDispatcher:
     """reset_rows, keyed on SOURCE_KEY."""
     source = SOURCE_KEY
 

@@ -102,8 +102,8 @@ def physics_range(start, stop, state, command, physics, derived, layout):
     """advance_env then derive_env for the environments start..stop - 1: the simulation's
     step for physics off the angle path (STRUCTURE is not TWO_POSITIONS_ONE_ANGLE: force
     mode, other coordinates; `layout`, RUNTIME_LAYOUT there, is not read). The kernels of
-    those physics call it, and hold no copy of the angle path (in force mode a first batch
-    step compiled in 44 s of CPU with it, 14 s without: benchmarks.compile_time)."""
+    those physics call it, and hold no copy of the angle path, which would triple their
+    compile time."""
     for b in range(start, stop):
         advance_env(b, state, command, physics)
         derive_env(b, state, command, physics, derived)
@@ -115,7 +115,7 @@ def angle_physics_range(start, stop, state, command, physics, derived, layout):
     for a literal layout code (layout_code; RUNTIME_LAYOUT reads the layout from physics,
     as kernel.advance_observe may be asked to). numba compiles it once per code, and
     TransportSim's step loop and the fused task step of that code both call it.
-    Without the other paths (advance_env, derive_env) in it and compiled once for both
-    (rather than inlined into each), the ring's first task step compiles in 29 s of CPU
-    against 111-149 s (two runs of benchmarks.compile_time)."""
+    Without the other paths (advance_env, derive_env) in it, and compiled once for both
+    rather than inlined into each: numba's inliner copies a callee's IR at every call site,
+    which made a first task step compile four times as long."""
     _angle_range(start, stop, state, command, physics, derived, True, layout)

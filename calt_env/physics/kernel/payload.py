@@ -36,7 +36,7 @@ def _exact_payload(b, xc, vc, command, line, r0, offsets, stiffness, payload_mas
         ku0 += k * command[b, n, 0]
         ku1 += k * command[b, n, 1]
         ku2 += k * command[b, n, 2]
-    ok = False  # one exit (see _cached_trig)
+    ok = False  # one exit (see angle_path._cached_trig)
     if K > 0.0:
         mass = payload_mass[b]
         omega = math.sqrt(K / mass)

@@ -16,8 +16,7 @@ from calt_env.physics.kernel.turn import SERIES_TURN, _sin_versine, _sin_versine
 # runs in _rk4_lanes' block); then from _ANCHOR the end-effector at each RK4 stage of an
 # agent off its line (3 per stage). Allocated per range, not kept in `work`: a wider `work`
 # is streamed through the caches whole at every step, which costs more at large B than the
-# allocation (measured: 24 lane columns in `work` took 11 % more per agent-step at
-# B = 16384 than at 1024).
+# allocation.
 _LANE = 4
 # An RK4 agent's columns from _LANE: its end-effector x0 (m) and angle column c0 at the
 # start, d0 = n x c0 (n the angle's axis), the command u (m/s), all four in the order
