@@ -79,9 +79,17 @@ class TransportSim(KeepsArrays):
         # the velocity observed at a step's start is the one held over that step.
         self.velocity_error_integral = np.zeros((B, N, 3))
         # Built once: the arrays in them are never replaced (KeepsArrays).
-        self._state = (self.q, self.payload_position, self.payload_velocity, self._v_ee)
-        self._derived = (self.ee_position, self.elbow_position, self.ee_velocity,
-                         self.deformation, self.contact_force, self.condition)  # fmt: skip
+        self._state = kernel.pack(
+            kernel.STATE_SIZE,
+            {kernel.Q: self.q, kernel.XC: self.payload_position,
+             kernel.VC: self.payload_velocity, kernel.VEE: self._v_ee},
+        )  # fmt: skip
+        self._derived = kernel.pack(
+            kernel.DERIVED_SIZE,
+            {kernel.OUT_X: self.ee_position, kernel.OUT_ELBOW: self.elbow_position,
+             kernel.OUT_VELOCITY: self.ee_velocity, kernel.OUT_DEFORMATION: self.deformation,
+             kernel.OUT_FORCE: self.contact_force, kernel.OUT_CONDITION: self.condition},
+        )  # fmt: skip
         self.params = DynamicsParams(
             contact=CONTACT_MODELS[config.contact_model],
             arm=self.arm,
@@ -108,7 +116,7 @@ class TransportSim(KeepsArrays):
         # Control steps per environment since construction, by path (counted by the kernel):
         # [:, kernel.EXACT] all in closed form, [:, kernel.RK4] all on the RK4 sub-steps,
         # [:, kernel.MIXED] some of each; [:, kernel.RK4_AGENTS] agent-steps on RK4.
-        self.path_counts = self._physics_arguments[-1]
+        self.path_counts = self._physics_arguments[kernel.PATH_COUNTS]
         self._layout_code = kernel.layout_code(
             config.coordinates, force_level=self.params.force_level
         )
@@ -227,7 +235,7 @@ class TransportSim(KeepsArrays):
         The command (end-effector velocity in m/s, or applied force in N) is held over dt;
         the coupled ODE is integrated with n_substeps RK4 steps, so the contact force seen
         after the step is the force acting on the payload at that instant. The integration
-        is the fused kernel of physics/kernel.py (the numpy derivatives of tests/reference.py
+        is the fused kernel of physics/kernel/ (the numpy derivatives of tests/reference.py
         are its reference, tested equal to round-off).
         """
         command = np.ascontiguousarray(command, dtype=float)
@@ -281,7 +289,8 @@ class TransportSim(KeepsArrays):
         return self._derived
 
     def physics_arguments(self) -> tuple:
-        """The kernel's per-episode parameters and constants (physics/kernel.py's `physics`)."""
+        """The kernel's per-episode parameters and constants (`physics`: see
+        physics/kernel/arguments.py)."""
         return self._physics_arguments
 
     def advance_clock(self) -> None:

@@ -5,7 +5,7 @@ a numpy statement of the observation, reward and termination as this kernel's or
 1-2, 3 and 4-5 each run over a range of kernel.CHUNK environments before the next):
   1. clip the normalized action to [-1, 1] and scale it to the command (m/s or N);
   2. add dt (x_i' - v_d(t)) to the velocity-error integral (rectangle rule);
-  3. the physics step of calt_env/physics/kernel.py (RK4 sub-steps, then the derived
+  3. the physics step of calt_env/physics/kernel/ (RK4 sub-steps, then the derived
      quantities: end-effector position and velocity, deformation, contact force, condition);
   4. the clock (t += dt, steps += 1), then the observation (B, N, obs_dim) float32 at
      t + dt, saturated at +-OBS_LIMIT (a non-finite entry reads 0);
@@ -19,9 +19,7 @@ most of the cost, so the arguments come in a few tuples.
 
 from __future__ import annotations
 
-import hashlib
 import math
-from pathlib import Path
 
 import numba
 import numpy as np
@@ -29,7 +27,7 @@ from numba import prange
 
 from calt_env.physics import kernel
 
-# Every kernel is compiled by kernel.jit: numba with the error model physics/kernel.py explains.
+# Every kernel is compiled by kernel.jit: numba with the error model kernel/codegen.py explains.
 
 # Observation bound, in SI units, for every field: far beyond any state an episode survives
 # (a force of 1e6 N, a speed of 1e6 m/s); observations saturate there, like a sensor's range.
@@ -131,7 +129,7 @@ def observe_env(b, row, sim, v_d, noise, task, obs):
                 obs[b, n, o_int + k] = _saturate(integral[b, n, k])
 
 
-@kernel.jit(cache=True, inline="always")
+@kernel.jit(cache=False, inline="always")  # reads the kernel's positions
 def _reason(b, state, derived, attached, limits):
     """Termination code of environment b (0 while the episode goes on). A non-finite state
     wins over a torn payload, that over a collision, that over a roll limit.
@@ -142,8 +140,8 @@ def _reason(b, state, derived, attached, limits):
     array: the early returns and the non-inlined finiteness checks this had before kept
     them in the step's loop, once per environment-step and array (docs/architecture.md,
     "Reference counts")."""
-    q, xc, vc, vee = state[0], state[1], state[2], state[3]
-    deformation, force = derived[3], derived[4]
+    q, xc, vc, vee = state[kernel.Q], state[kernel.XC], state[kernel.VC], state[kernel.VEE]
+    deformation, force = derived[kernel.OUT_DEFORMATION], derived[kernel.OUT_FORCE]
     max_deformation, max_roll, min_separation = limits[0], limits[1], limits[2]
     residue = (
         _rows_residue(q, b)
@@ -205,18 +203,14 @@ def _reward_env(b, vc, velocity, force, v_d, action, squeeze, weights, code, ste
         reward[b, n] = -cost - end
 
 
-def _source_key(module) -> int:
-    """A number that changes with the module's source file."""
-    return int(hashlib.sha256(Path(module.__file__).read_bytes()).hexdigest()[:15], 16)
-
-
 # numba's cache checks only the calling function's own file, so a kernel cached here would
-# keep running the old physics after physics/kernel.py changes. Its source key is therefore
-# a closure variable of the step kernel: numba keys the cache on closure variables too.
-_PHYSICS_SOURCE = _source_key(kernel)
+# keep running the old physics after a file of physics/kernel/ changes. The physics' source
+# key (every file of the package, and contact.py) is therefore a closure variable of the step
+# kernel: numba keys the cache on closure variables too (the kernel package's cache rule).
+_PHYSICS_SOURCE = kernel.SOURCE_KEY
 
 
-# Not cached on their own: they inline or call physics/kernel.py, which numba's cache of this
+# Not cached on their own: they inline or call physics/kernel/, which numba's cache of this
 # file would not see change, and _make_range's functions hold a dispatcher in their closure,
 # which numba pickles with a uuid that differs in every process (a cache key that never
 # hits). They are compiled, and cached, as part of the step kernel that calls them, whose
@@ -224,7 +218,7 @@ _PHYSICS_SOURCE = _source_key(kernel)
 def _make_range(physics_range):
     """The task step of the environments start..stop - 1 (the arguments as in `step`;
     layout: the literal layout code the step kernel was made for), with `physics_range`
-    (kernel.step_range, or kernel.step_angle_range for a literal layout) for the physics of
+    (kernel.physics_range, or kernel.angle_physics_range for a literal layout) for the physics of
     the range: one function, with the commands before it and everything after it inlined
     (a call passing these tuples costs more than some of the work). The physics is a call,
     compiled once per layout for this kernel and TransportSim's alike."""
@@ -245,7 +239,7 @@ def _make_range(physics_range):
 def _command_env(b, action, scale, clipped, command, derived, extra):
     """Steps 1 and 2 of environment b: the clipped action, its command, the error integral."""
     integral, v_d_now, dt = extra[0], extra[2], extra[7]
-    velocity = derived[2]
+    velocity = derived[kernel.OUT_VELOCITY]
     for n in range(action.shape[1]):
         for k in range(3):
             a = min(max(action[b, n, k], -1.0), 1.0)
@@ -260,16 +254,16 @@ def _after_physics(b, clipped, state, derived, extra, task, out):
     the reward's float32 copy and the episode's return."""
     integral, attached, _, v_d_next, time, steps, noise, dt, max_steps = extra
     obs, reward, reason, reward32, episode_return = out
-    velocity, force = derived[2], derived[4]
+    velocity, force = derived[kernel.OUT_VELOCITY], derived[kernel.OUT_FORCE]
     time[b] += dt
     steps[b] += 1
-    sim = (state[0], velocity, force, time, integral)
+    sim = (state[kernel.Q], velocity, force, time, integral)
     observe_env(b, b, sim, v_d_next, noise, task, obs)
     code = _reason(b, state, derived, attached, task[3])
     reason[b] = MAX_STEPS if code == 0 and steps[b] >= max_steps else code
     steps_left = max(max_steps - steps[b] + 1, 1)
     _reward_env(
-        b, state[2], velocity, force, v_d_next, clipped, task[0], task[2], code,
+        b, state[kernel.VC], velocity, force, v_d_next, clipped, task[0], task[2], code,
         steps_left, reward,
     )  # fmt: skip
     N = reward.shape[1]
@@ -317,8 +311,8 @@ def _make_step(parallel: bool, layout_code: int):
     return step_envs
 
 
-_step_range = _make_range(kernel.step_range)
-_step_angle_range = _make_range(kernel.step_angle_range)
+_step_range = _make_range(kernel.physics_range)
+_step_angle_range = _make_range(kernel.angle_physics_range)
 _KERNELS: dict[int, tuple] = {}
 
 
