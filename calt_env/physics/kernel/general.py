@@ -1,7 +1,7 @@
 """The general path: coordinates other than two positions and one angle, and force mode.
 Agents of three chosen positions step in closed form where they may (`_exact_agent`); the
 rest take classical RK4 sub-steps of the coupled ODE (`_advance_env`); `_derive_env`
-derives the rest (`_derive_env`)."""
+computes the derived quantities (arguments.py) of an environment."""
 
 from __future__ import annotations
 
@@ -124,83 +124,7 @@ def _row12(s, n, o):
     )  # fmt: skip
 
 
-@jit(cache=True, inline="always")
-def _accumulate(s, n, col, d, stage, w):
-    """s[n, col] = d at the first stage, else s[n, col] + w d: the stages' k1 + 2 k2 + 2 k3
-    + k4 so far (w the stage's weight). Returns it."""
-    total = d if stage == 0 else s[n, col] + w * d
-    s[n, col] = total
-    return total
-
-
-@jit(cache=False, inline="always")
-def _rk4_start(s, n, b, q, coords, axes, links):
-    """Agent n's scratch row at the start of a control step: q[b, n], the cos and sin of
-    its angles, its arm and rotation, its chosen coordinates y and V = I (each control step
-    starts its damped inverse afresh, so that a step never depends on the last)."""
-    for i in range(8):
-        s[n, _QA + i] = q[b, n, i]
-    for i in range(5):
-        s[n, _CS + 2 * i] = math.cos(q[b, n, 3 + i])
-        s[n, _CS + 2 * i + 1] = math.sin(q[b, n, 3 + i])
-    a1, a2, p12, p2T = _agent_geometry(n, axes, links)
-    arm = _arm(a1, a2, p12, p2T, s[n, _CS + 6], s[n, _CS + 7], s[n, _CS + 8], s[n, _CS + 9])
-    for i in range(12):
-        s[n, _BD + i] = arm[i]
-    R = _rotation(
-        s[n, _CS], s[n, _CS + 1], s[n, _CS + 2], s[n, _CS + 3], s[n, _CS + 4], s[n, _CS + 5]
-    )
-    for i in range(9):
-        s[n, _RM + i] = R[i]
-    for k in range(3):
-        s[n, _YC + k] = q[b, n, coords[k]]
-    for i in range(9):
-        s[n, _VW + i] = 1.0 if i % 4 == 0 else 0.0
-
-
-@jit(cache=False, inline="always")
-def _stage_pose(s, n, c0, c1, c2, arm_moves, body_turns, axes, links):
-    """(x (m), J_s row-major) of agent n at its stage state s[n, _SC:]: the stage's
-    coordinates c0, c1, c2 written into its q and trigonometry first, the arm recomputed
-    only where a joint angle moves, the rotation only where an Euler angle does."""
-    for k in range(3):
-        j = c0 if k == 0 else c1 if k == 1 else c2
-        val = s[n, _SC + k]
-        s[n, _QA + j] = val
-        if j >= 3:
-            s[n, _CS + 2 * (j - 3)] = math.cos(val)
-            s[n, _CS + 2 * (j - 3) + 1] = math.sin(val)
-    if arm_moves:
-        a1, a2, p12, p2T = _agent_geometry(n, axes, links)
-        arm = _arm(a1, a2, p12, p2T, s[n, _CS + 6], s[n, _CS + 7], s[n, _CS + 8], s[n, _CS + 9])
-    else:
-        arm = _row12(s, n, _BD)
-    if body_turns:
-        R = _rotation(
-            s[n, _CS], s[n, _CS + 1], s[n, _CS + 2], s[n, _CS + 3], s[n, _CS + 4], s[n, _CS + 5]
-        )
-    else:
-        R = _row9(s, n, _RM)
-    p = _row3(s, n, _QA)
-    return _outer(p, R, arm, s[n, _CS], s[n, _CS + 1], s[n, _CS + 2], s[n, _CS + 3], c0, c1, c2)
-
-
-@jit(cache=False, inline="always")
-def _stage_rates(s, n, J, v0, v1, v2, limit2, thr, md):
-    """J_s^+ v (3-tuple) for agent n: near a singularity (_is_near) the damped least-squares
-    rates, their Jacobi iteration started from the agent's last V (s[n, _VW:], then updated),
-    else J_s^-1 v."""
-    if _is_near(J, limit2):
-        V = (_row3(s, n, _VW), _row3(s, n, _VW + 3), _row3(s, n, _VW + 6))
-        r, _, _, V = _damped_from(J, v0, v1, v2, thr, md, V)
-        for i in range(3):
-            s[n, _VW + i], s[n, _VW + 3 + i], s[n, _VW + 6 + i] = V[0][i], V[1][i], V[2][i]
-    else:
-        r = _solve3(J, v0, v1, v2)
-    return r
-
-
-@jit(cache=False)
+@jit(cache=False, inline="always")  # a call would count its arrays again
 def _advance_env(b, state, command, physics, line):
     """n_substeps classical RK4 steps of environment b's coupled ODE, in place: per stage the
     ODE's right side (tests/reference.py::derivatives), combined as y + (h / 6) (k1 + 2 k2 +
@@ -211,8 +135,10 @@ def _advance_env(b, state, command, physics, line):
     line[n, 0:3] + command[b, n] t (the velocity level, _exact_agent): its kinematics is not
     integrated and its q is not written here, only its spring pulls on the payload; the
     others' rates are integrated as they would be alone (at the velocity level no agent
-    depends on the payload or on another agent). The arrays are indexed here and in the
-    inlined helpers, never passed to a call (that would cost reference counting)."""
+    depends on the payload or on another agent). Arrays are only indexed here and in the
+    straight-line readers _row3/9/12, never handed to a helper with branches or loops or to
+    a call: numba's pruning leaves a reference count per call on those, once per agent and
+    stage here (docs/architecture.md, "Physics kernel package")."""
     q, xc, vc, vee = state[Q], state[XC], state[VC], state[VEE]
     offsets, stiffness, agent_mass = physics[OFFSETS], physics[STIFFNESS], physics[AGENT_MASS]
     axes, links, coords = physics[AXES], physics[LINKS], physics[COORDINATES]
@@ -227,9 +153,26 @@ def _advance_env(b, state, command, physics, line):
     arm_moves = c0 >= 6 or c1 >= 6 or c2 >= 6
     body_turns = 3 <= c0 < 6 or 3 <= c1 < 6 or 3 <= c2 < 6
     s = np.empty((N, _NCOL))
-    for n in range(N):
-        if not line[n, LINE_ON] > 0.0:
-            _rk4_start(s, n, b, q, coords, axes, links)
+    for n in range(N):  # the agents off their lines: q, its trigonometry, arm, rotation, y
+        if line[n, LINE_ON] > 0.0:
+            continue
+        for i in range(8):
+            s[n, _QA + i] = q[b, n, i]
+        for i in range(5):
+            s[n, _CS + 2 * i] = math.cos(q[b, n, 3 + i])
+            s[n, _CS + 2 * i + 1] = math.sin(q[b, n, 3 + i])
+        a1, a2, p12, p2T = _agent_geometry(n, axes, links)
+        arm = _arm(a1, a2, p12, p2T, s[n, _CS + 6], s[n, _CS + 7], s[n, _CS + 8], s[n, _CS + 9])
+        for i in range(12):
+            s[n, _BD + i] = arm[i]
+        R = _rotation(s[n, _CS], s[n, _CS + 1], s[n, _CS + 2], s[n, _CS + 3], s[n, _CS + 4],
+                      s[n, _CS + 5])  # fmt: skip
+        for i in range(9):
+            s[n, _RM + i] = R[i]
+        for k in range(3):
+            s[n, _YC + k] = q[b, n, coords[k]]
+        for i in range(9):  # V = I at each control step, so a step never depends on the last
+            s[n, _VW + i] = 1.0 if i % 4 == 0 else 0.0
     half, sixth = 0.5 * h, h / 6.0
     yp = (xc[b, 0], xc[b, 1], xc[b, 2], vc[b, 0], vc[b, 1], vc[b, 2])  # the payload: x_c, x_c'
     n_stages = 5 if project_velocity else 4  # stage 4: vee <- J_s J_s^+ vee at the new y
@@ -258,8 +201,27 @@ def _advance_env(b, state, command, physics, line):
                     continue
                 if have_kin and stage == 0:  # x, J_s at y, as the projection left them
                     x, J = _row3(s, n, _X), _row9(s, n, _JS)
-                else:
-                    x, J = _stage_pose(s, n, c0, c1, c2, arm_moves, body_turns, axes, links)
+                else:  # the kinematics at the stage state (only the chosen coordinates move)
+                    for k in range(3):
+                        j = c0 if k == 0 else c1 if k == 1 else c2
+                        val = s[n, _SC + k]
+                        s[n, _QA + j] = val
+                        if j >= 3:
+                            s[n, _CS + 2 * (j - 3)] = math.cos(val)
+                            s[n, _CS + 2 * (j - 3) + 1] = math.sin(val)
+                    if arm_moves:
+                        a1, a2, p12, p2T = _agent_geometry(n, axes, links)
+                        arm = _arm(a1, a2, p12, p2T, s[n, _CS + 6], s[n, _CS + 7], s[n, _CS + 8],
+                                   s[n, _CS + 9])  # fmt: skip
+                    else:
+                        arm = _row12(s, n, _BD)
+                    if body_turns:
+                        R = _rotation(s[n, _CS], s[n, _CS + 1], s[n, _CS + 2], s[n, _CS + 3],
+                                      s[n, _CS + 4], s[n, _CS + 5])  # fmt: skip
+                    else:
+                        R = _row9(s, n, _RM)
+                    x, J = _outer(_row3(s, n, _QA), R, arm, s[n, _CS], s[n, _CS + 1],
+                                  s[n, _CS + 2], s[n, _CS + 3], c0, c1, c2)  # fmt: skip
                 # the velocity to realize: vee (projection stage, force level) or the command
                 if stage == 4:
                     v0, v1, v2 = vee[b, n, 0], vee[b, n, 1], vee[b, n, 2]
@@ -267,7 +229,14 @@ def _advance_env(b, state, command, physics, line):
                     v0, v1, v2 = s[n, _SV], s[n, _SV + 1], s[n, _SV + 2]
                 else:
                     v0, v1, v2 = command[b, n, 0], command[b, n, 1], command[b, n, 2]
-                r = _stage_rates(s, n, J, v0, v1, v2, limit2, thr, md)
+                if _is_near(J, limit2):  # damped: Jacobi from the agent's last V (_VW)
+                    V = (_row3(s, n, _VW), _row3(s, n, _VW + 3), _row3(s, n, _VW + 6))
+                    r, _, _, V = _damped_from(J, v0, v1, v2, thr, md, V)
+                    for i in range(3):
+                        s[n, _VW + i], s[n, _VW + 3 + i] = V[0][i], V[1][i]
+                        s[n, _VW + 6 + i] = V[2][i]
+                else:
+                    r = _solve3(J, v0, v1, v2)
                 if stage == 4:  # the projection; keep x, J_s for the next first stage
                     v = _apply(J, r)
                     for k in range(3):
@@ -287,21 +256,20 @@ def _advance_env(b, state, command, physics, line):
                 f1 += g1
                 f2 += g2
                 if force_level:  # m_i v_ee' = F_i - f_i (8)
+                    m = agent_mass[n]
                     for k in range(3):
-                        d = (command[b, n, k] - (g0 if k == 0 else g1 if k == 1 else g2)) / (
-                            agent_mass[n]
-                        )
-                        total = _accumulate(s, n, _AV + k, d, stage, w)
+                        d = (command[b, n, k] - (g0 if k == 0 else g1 if k == 1 else g2)) / m
+                        s[n, _AV + k] = d if stage == 0 else s[n, _AV + k] + w * d
                         if stage < 3:
                             s[n, _SV + k] = vee[b, n, k] + step * d
                         else:
-                            vee[b, n, k] = vee[b, n, k] + sixth * total
+                            vee[b, n, k] = vee[b, n, k] + sixth * s[n, _AV + k]
                 for k in range(3):  # q' = J_s^+ v
-                    total = _accumulate(s, n, _AC + k, r[k], stage, w)
+                    s[n, _AC + k] = r[k] if stage == 0 else s[n, _AC + k] + w * r[k]
                     if stage < 3:
                         s[n, _SC + k] = s[n, _YC + k] + step * r[k]
                     else:  # the sub-step's result y + (h / 6) (k1 + 2 k2 + 2 k3 + k4)
-                        y = s[n, _YC + k] + sixth * total
+                        y = s[n, _YC + k] + sixth * s[n, _AC + k]
                         s[n, _YC + k] = y
                         s[n, _SC + k] = y  # for the projection stage
                         q[b, n, coords[k]] = y
@@ -314,7 +282,7 @@ def _advance_env(b, state, command, physics, line):
     vc[b, 0], vc[b, 1], vc[b, 2] = yp[3], yp[4], yp[5]
 
 
-@jit(cache=False)
+@jit(cache=False, inline="always")  # a call would count its arrays again
 def _derive_env(b, state, command, physics, derived):
     """derive_env off the angle path: per agent the end-effector (42) and the elbow, the
     velocity J_s J_s^+ v realized (v = vee in force mode, else the command), the condition
