@@ -223,15 +223,19 @@ class TransportBatch(KeepsArrays):
         noise = self.task.force_noise(self.rng, action.shape)
         obs = np.empty(self._obs_shape, np.float32)
         scale, dt, max_steps = self._scalars
+        # The tuples at task_kernel's positions, INTEGRAL ... STEP_LIMIT and OBS ...
+        # EPISODE_RETURN, written out (a tuple built per step by name would cost a
+        # microsecond; tests/test_kernel_arguments.py holds the order to the positions).
         extra = (sim.velocity_error_integral, sim.attached_bytes, sim.desired_velocity_buffer(),
                  v_d_next, sim.time, sim.steps, noise, dt, max_steps)  # fmt: skip
+        out = (obs, reward, reason, reward32, self.episode_return)
+        task = self.task.kernel_arguments
         args = (action, scale, clipped, self._command, sim.physics_arguments(),
-                sim.state_arrays(), sim.derived_arrays(), extra, self.task.kernel_arguments,
-                (obs, reward, reason, reward32, self.episode_return))  # fmt: skip
+                sim.state_arrays(), sim.derived_arrays(), extra, task, out)  # fmt: skip
         # Every array here is this batch's, of types that never change (KeepsArrays, and
         # the callers' contract above), so the kernel found for them once serves every
         # step, while the simulation and the task's arguments are the ones it was found for.
-        if self._direct_sim is sim and self._direct_task is args[8]:
+        if self._direct_sim is sim and self._direct_task is task:
             ended = self._direct(*args)
         else:
             ended = task_kernel.step(*args, sim.layout_code)
@@ -239,7 +243,7 @@ class TransportBatch(KeepsArrays):
             if not kernel.use_threads(*action.shape[:2]):  # else: threads, and dispatch
                 self._direct = task_kernel.compiled_step(sim.layout_code, args)
                 if self._direct is not None:
-                    self._direct_sim, self._direct_task = sim, args[8]
+                    self._direct_sim, self._direct_task = sim, task
         if ended == task_kernel.REFUSED:
             raise ValueError(NOT_FINITE)
         sim.set_desired_velocity(v_d_next)

@@ -12,6 +12,7 @@ import numpy as np
 
 from calt_env import task_kernel
 from calt_env.config import TransportConfig
+from calt_env.physics import kernel
 from calt_env.sim import TransportSim
 from calt_env.task_kernel import (  # noqa: F401 (re-exported)
     COLLISION,
@@ -174,12 +175,15 @@ class TransportTask:
         )
         limits = np.array([config.max_deformation, config.max_roll, config.min_separation])
         self.has_noise = config.force_noise > 0.0
-        self.kernel_arguments = (
-            np.ascontiguousarray(self.squeeze, dtype=float),
-            offsets,
-            weights,
-            limits,
-            self.has_noise,
+        self.kernel_arguments = kernel.pack(
+            task_kernel.TASK_SIZE,
+            {
+                task_kernel.SQUEEZE: np.ascontiguousarray(self.squeeze, dtype=float),
+                task_kernel.OBS_LAYOUT: offsets,
+                task_kernel.WEIGHTS: weights,
+                task_kernel.LIMITS: limits,
+                task_kernel.HAS_NOISE: self.has_noise,
+            },
         )
 
     def force_noise(self, rng: np.random.Generator, shape: tuple[int, ...]) -> np.ndarray:
@@ -210,8 +214,12 @@ class TransportTask:
             if rows.size and not (rows.min() >= 0 and rows.max() < B):
                 raise ValueError(f"rows: must lie in [0, {B}), got {rows.min()}..{rows.max()}")
         obs = np.empty((B, N, self.spec.obs_dim), np.float32) if out is None else out
-        arrays = (sim.q, sim.ee_velocity, sim.contact_force, sim.time,
-                  sim.velocity_error_integral)  # fmt: skip
+        arrays = kernel.pack(
+            task_kernel.SIM_SIZE,
+            {task_kernel.SIM_Q: sim.q, task_kernel.SIM_VELOCITY: sim.ee_velocity,
+             task_kernel.SIM_FORCE: sim.contact_force, task_kernel.SIM_TIME: sim.time,
+             task_kernel.SIM_INTEGRAL: sim.velocity_error_integral},
+        )  # fmt: skip
         noise = self.force_noise(rng, (rows.size, N, 3))
         v_d = sim.desired_velocity_buffer()
         task_kernel.observe(rows, arrays, v_d, noise, self.kernel_arguments, obs)

@@ -35,6 +35,17 @@ OBS_LIMIT = 1e6
 REFUSED = -1  # what `step` returns for an action with a NaN or an inf: nothing has changed
 DEFORMATION, COLLISION, ROLL, NON_FINITE, MAX_STEPS = 1, 2, 3, 4, 5  # of task.REASONS
 
+# Positions of the task kernel's argument tuples, as kernel/arguments.py names the physics'
+# (read as compile-time constants; `step`'s docstring says what each entry holds).
+SQUEEZE, OBS_LAYOUT, WEIGHTS, LIMITS, HAS_NOISE = range(5)  # task
+TASK_SIZE = 5
+SIM_Q, SIM_VELOCITY, SIM_FORCE, SIM_TIME, SIM_INTEGRAL = range(5)  # sim, what observe_env reads
+SIM_SIZE = 5
+INTEGRAL, ATTACHED, V_D_NOW, V_D_NEXT, TIME, STEPS, NOISE, DT, STEP_LIMIT = range(9)  # extra
+EXTRA_SIZE = 9
+OBS, REWARD, REASON, REWARD32, EPISODE_RETURN = range(5)  # out
+OUT_SIZE = 5
+
 
 @kernel.jit(cache=True)
 def _saturate(value):
@@ -104,8 +115,9 @@ def observe_env(b, row, sim, v_d, noise, task, obs):
     contact force (B, N, 3), t (B,) s, velocity-error integral (B, N, 3); v_d (B, 3) m/s;
     noise[row] (N, 3) N is added to the force when task's has_noise; task as in `step`.
     """
-    q, velocity, force, time, integral = sim
-    squeeze, layout, has_noise = task[0], task[1], task[4]
+    q, velocity, force = sim[SIM_Q], sim[SIM_VELOCITY], sim[SIM_FORCE]
+    time, integral = sim[SIM_TIME], sim[SIM_INTEGRAL]
+    squeeze, layout, has_noise = task[SQUEEZE], task[OBS_LAYOUT], task[HAS_NOISE]
     o_vel, o_force, o_vd, o_sq = layout[0], layout[1], layout[2], layout[3]
     o_q, o_t, o_int, o_att = layout[4], layout[5], layout[6], layout[7]
     for n in range(q.shape[1]):
@@ -238,7 +250,7 @@ def _make_range(physics_range):
 @kernel.jit(cache=False, inline="always")
 def _command_env(b, action, scale, clipped, command, derived, extra):
     """Steps 1 and 2 of environment b: the clipped action, its command, the error integral."""
-    integral, v_d_now, dt = extra[0], extra[2], extra[7]
+    integral, v_d_now, dt = extra[INTEGRAL], extra[V_D_NOW], extra[DT]
     velocity = derived[kernel.OUT_VELOCITY]
     for n in range(action.shape[1]):
         for k in range(3):
@@ -252,19 +264,22 @@ def _command_env(b, action, scale, clipped, command, derived, extra):
 def _after_physics(b, clipped, state, derived, extra, task, out):
     """Steps 4 and 5 of environment b: the clock, observation, termination and reward, and
     the reward's float32 copy and the episode's return."""
-    integral, attached, _, v_d_next, time, steps, noise, dt, max_steps = extra
-    obs, reward, reason, reward32, episode_return = out
+    integral, attached, v_d_next = extra[INTEGRAL], extra[ATTACHED], extra[V_D_NEXT]
+    time, steps, noise = extra[TIME], extra[STEPS], extra[NOISE]
+    dt, max_steps = extra[DT], extra[STEP_LIMIT]
+    obs, reward, reason = out[OBS], out[REWARD], out[REASON]
+    reward32, episode_return = out[REWARD32], out[EPISODE_RETURN]
     velocity, force = derived[kernel.OUT_VELOCITY], derived[kernel.OUT_FORCE]
     time[b] += dt
     steps[b] += 1
-    sim = (state[kernel.Q], velocity, force, time, integral)
+    sim = (state[kernel.Q], velocity, force, time, integral)  # SIM_Q, ... SIM_INTEGRAL
     observe_env(b, b, sim, v_d_next, noise, task, obs)
-    code = _reason(b, state, derived, attached, task[3])
+    code = _reason(b, state, derived, attached, task[LIMITS])
     reason[b] = MAX_STEPS if code == 0 and steps[b] >= max_steps else code
     steps_left = max(max_steps - steps[b] + 1, 1)
     _reward_env(
-        b, state[kernel.VC], velocity, force, v_d_next, clipped, task[0], task[2], code,
-        steps_left, reward,
+        b, state[kernel.VC], velocity, force, v_d_next, clipped, task[SQUEEZE], task[WEIGHTS],
+        code, steps_left, reward,
     )  # fmt: skip
     N = reward.shape[1]
     first = steps[b] == 1  # the episode's first step: its return starts here
@@ -302,7 +317,7 @@ def _make_step(parallel: bool, layout_code: int):
                     start, stop, action, scale, clipped, command, physics, state, derived,
                     extra, task, out, layout,
                 )  # fmt: skip
-        reason, ended = out[2], 0
+        reason, ended = out[REASON], 0
         for b in range(B):  # the caller's test for autoresets, without a numpy call
             if reason[b] != 0:
                 ended += 1
@@ -350,20 +365,21 @@ def step(
     action (B, N, 3) float64 C-contiguous, normalized; scale: physical units per unit of
     action; clipped, command (B, N, 3): outputs, the clipped action and the command it
     scales to;
-    physics, state, derived: the tuples of calt_env.physics.kernel;
-    extra = (integral (B, N, 3), attached (B, N) uint8 (numba 0.68 mis-writes bool arrays in
-             a tuple inside a parallel loop, so no bool array enters this kernel),
-             v_d(t) (B, 3), v_d(t + dt) (B, 3),
-             time (B,) s and steps (B,) int64, both advanced here, force noise (B, N, 3),
-             dt s, max_steps);
-    task = (squeeze setpoints (N, 2) N, layout (8,) int64: offsets of velocity, force, v_d,
-            squeeze, configuration, time, integral, attitude (-1 when absent), weights (6,):
-            payload, agent, squeeze, action, termination penalty, max_step_cost, limits (3,):
-            max_deformation m, max_roll rad, min_separation m, has_noise);
-    out = (obs (B, N, obs_dim) float32, reward (B, N), reason (B,) int64: MAX_STEPS when
-           the episode reached max_steps without terminating, the reward rounded to float32
-           (B * N,) environment-major, and the episode's return (B, N): the sum of those
-           float32 rewards since its first step, which sets it);
+    physics, state, derived: the tuples of calt_env.physics.kernel (kernel/arguments.py);
+    extra, at the positions INTEGRAL ... STEP_LIMIT = (integral (B, N, 3), attached (B, N)
+             uint8 (numba 0.68 mis-writes bool arrays in a tuple inside a parallel loop, so
+             no bool array enters this kernel), v_d(t) (B, 3), v_d(t + dt) (B, 3), time (B,)
+             s and steps (B,) int64, both advanced here, force noise (B, N, 3), dt s,
+             max_steps);
+    task, at SQUEEZE ... HAS_NOISE = (squeeze setpoints (N, 2) N, layout (8,) int64: offsets
+            of velocity, force, v_d, squeeze, configuration, time, integral, attitude (-1
+            when absent), weights (6,): payload, agent, squeeze, action, termination penalty,
+            max_step_cost, limits (3,): max_deformation m, max_roll rad, min_separation m,
+            has_noise);
+    out, at OBS ... EPISODE_RETURN = (obs (B, N, obs_dim) float32, reward (B, N), reason
+           (B,) int64: MAX_STEPS when the episode reached max_steps without terminating, the
+           reward rounded to float32 (B * N,) environment-major, and the episode's return
+           (B, N): the sum of those float32 rewards since its first step, which sets it);
     layout_code = kernel.layout_code(the physics' coordinates and level): which kernel runs
     (one compiled for another layout would move the wrong coordinates; ValueError where the
     physics do not take the angle path a literal code is for, or take it under
