@@ -16,11 +16,14 @@ MARL_TEXT = (
     "agents, as for SB3. They train on the calt task of the setting (calt_env.benchmarl) "
     "through BenchMARL's own Experiment, on the same agent-step budget and the same rollout "
     "shape (environments x steps) as PPO, with PPO's learning rate, discount, GAE lambda, "
-    "clip, epochs, minibatch, gradient clip and network width; what differs, BenchMARL's way: "
-    "a constant learning rate, rewards scaled by a fixed factor (BenchMARL normalizes none) "
-    "and no observation normalization. Their curves, model choice and scores come from this "
-    "project's harness (the same validation and test episodes); each scored actor is rebuilt "
-    "from its saved weights in the scoring process.\n"
+    "clip, epochs, minibatch, gradient clip and network width, and behind SB3's preprocessing: "
+    "VecNormalize's observation standardization and reward scaling by a running return's "
+    "standard deviation, with statistics pooled over environments and agents as SB3's are "
+    "(calt_env.normalization; per-agent statistics would erase each agent's squeeze "
+    "setpoint), MAPPO's state standardized alike; what differs, BenchMARL's way: a constant "
+    "learning rate and no advantage normalization. Their curves, model choice and scores come "
+    "from this project's harness (the same validation and test episodes); each scored actor "
+    "is rebuilt from its saved weights and observation statistics in the scoring process.\n"
 )
 # The template's "Model scored" bullet, for each --select rule (train/curve.py).
 KEPT_TEXT = {
@@ -48,11 +51,17 @@ def hyperparameter_text(key: str, learner: str) -> str:
 
         return (
             f"PPO's values ({hyperparameter_source(key, learner)}) where BenchMARL has the "
-            f"knob (train.marl.MarlSettings.from_ppo), rewards scaled by "
-            f"{MarlSettings().reward_scale:g}, no observation "
-            "normalization, a constant learning rate"
+            f"knob (train.marl.MarlSettings.from_ppo), {_preprocessing(MarlSettings())}, a "
+            "constant learning rate"
         )
     return hyperparameter_source(key, learner)
+
+
+def _preprocessing(hp) -> str:
+    """What a MARL learner's observations and rewards pass through, in a few words."""
+    if hp.normalize:
+        return "SB3's VecNormalize preprocessing pooled over agents"
+    return f"rewards scaled by {hp.reward_scale:g}, no observation normalization"
 
 
 def speed_text(results: dict[str, list[dict]]) -> str:

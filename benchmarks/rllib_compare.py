@@ -11,7 +11,7 @@ whole number of updates of both), is restored from what it saved (train.rllib's 
 train.ppo's model) and is scored by the table's harness (benchmarks.rl.score_policy) on the
 table's held-out episodes at the training horizon and at twice it, beside the scripted laws.
 Scores and paired differences against the tuned adaptive law are computed as the table
-computes them (benchmarks.rl_report.compare). The section goes into --doc between its
+computes them (benchmarks.rl_scores.compare). The section goes into --doc between its
 markers. One run at a time: an RLlib run takes a driver (the learner) and one env runner
 stepping its environments as one TransportBatch.
 """
@@ -103,7 +103,7 @@ def section(key: str, timesteps: int, seeds: list[int], rows: dict[str, list[dic
     with the tuned law, success and steady-state error."""
     loads = [r["load"] for runs in rows.values() for r in runs if "load" in r]
     load = f"{min(loads):.1f}-{max(loads):.1f}" if loads else "not read"
-    from benchmarks.rl_report import LAW, REF, baseline_rows, compare, summarize
+    from benchmarks.rl_scores import LAW, REF, baseline_rows, compare, summarize
     from train.protocol import SETTINGS, TEST_EPISODES, TEST_SEED
 
     setting = SETTINGS[key]

@@ -89,7 +89,11 @@ class TaskConfig:
     "rgb_array" (BenchMARL's evaluation videos); reward_scale (> 0): the learner sees
     ("agents", "reward") times it (a TorchRL RewardScaling; BenchMARL has no reward
     normalization of its own, and the termination cost, the rest of the episode at the
-    reward floor, would otherwise dominate a critic's loss).
+    reward floor, would otherwise dominate a critic's loss); normalize: SB3 VecNormalize's
+    preprocessing with statistics pooled over environments and agents
+    (calt_env.normalization.SharedNormalization: observations and state standardized,
+    rewards divided by the running std of a return discounted by normalize_gamma, unless
+    normalize_rewards is false).
     """
 
     scenario: str = MISSING
@@ -99,6 +103,9 @@ class TaskConfig:
     infos: bool = False
     render: bool = False
     reward_scale: float = 1.0
+    normalize: bool = False
+    normalize_gamma: float = 0.99
+    normalize_rewards: bool = True
 
 
 class CaltEnvFactory:
@@ -228,15 +235,37 @@ class CaltClass(TaskClass):
         return None
 
     def get_env_transforms(self, env: EnvBase) -> list:
-        """A RewardScaling of ("agents", "reward") when the config's reward_scale is not 1."""
+        """A RewardScaling of ("agents", "reward") when the config's reward_scale is not 1,
+        then a SharedNormalization when its normalize is on."""
         scale = self.config.get("reward_scale", 1.0)
         if isinstance(scale, bool) or not (isinstance(scale, (int, float)) and 0 < scale < 1e12):
             raise ValueError(f"reward_scale: must be a number > 0, got {scale!r}")
-        if scale == 1.0:
-            return []
-        from torchrl.envs.transforms import RewardScaling
+        normalize = self.config.get("normalize", False)
+        if not isinstance(normalize, bool):
+            raise ValueError(f"normalize: must be true or false, got {normalize!r}")
+        transforms = []
+        if scale != 1.0:
+            from torchrl.envs.transforms import RewardScaling
 
-        return [RewardScaling(loc=0.0, scale=float(scale), in_keys=[(GROUP, "reward")])]
+            transforms.append(
+                RewardScaling(loc=0.0, scale=float(scale), in_keys=[(GROUP, "reward")])
+            )
+        if normalize:
+            from calt_env.normalization import SharedNormalization
+
+            gamma = self.config.get("normalize_gamma", 0.99)
+            if isinstance(gamma, bool) or not (isinstance(gamma, (int, float)) and 0 < gamma <= 1):
+                raise ValueError(f"normalize_gamma: must lie in (0, 1], got {gamma!r}")
+            obs_dim = env.observation_spec[GROUP, "observation"].shape[-1]
+            state = env.observation_spec.get("state", None)
+            state_dim = None if state is None else state.shape[-1]
+            rewards = self.config.get("normalize_rewards", True)
+            if not isinstance(rewards, bool):
+                raise ValueError(f"normalize_rewards: must be true or false, got {rewards!r}")
+            transforms.append(
+                SharedNormalization(obs_dim, float(gamma), state_dim, rewards=rewards)
+            )
+        return transforms
 
     @staticmethod
     def env_name() -> str:

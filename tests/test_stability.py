@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 
 from calt_env import scenarios
-from calt_env.baselines import AdaptiveController, stability
+from calt_env.baselines import AdaptiveController, loop_model, stability
 from calt_env.baselines.stability import (
     SampledLoopUnstableWarning,
     check_sampled_loop,
@@ -159,11 +159,11 @@ def test_the_matrix_exponential_matches_scipy():
     rng = np.random.default_rng(0)
     for scale in (1e-3, 1.0, 30.0):
         a = scale * rng.normal(size=(7, 7))
-        assert np.allclose(stability.expm(a), expm(a), rtol=1e-11, atol=1e-13)
+        assert np.allclose(loop_model.expm(a), expm(a), rtol=1e-11, atol=1e-13)
     # the plant of the stiff loop over one control step: a 1000 rad/s oscillator, 10 rad
     k, M = 2.5e5, 0.5
     a = np.array([[0.0, 1.0], [-2 * k / M, 0.0]]) * 0.01
-    assert np.allclose(stability.expm(a), expm(a), rtol=1e-10, atol=1e-12)
+    assert np.allclose(loop_model.expm(a), expm(a), rtol=1e-10, atol=1e-12)
 
 
 def test_only_the_weight_split_and_translation_are_removed():
@@ -172,7 +172,7 @@ def test_only_the_weight_split_and_translation_are_removed():
     for n in (2, 4):
         args = ("force", 0.01, np.full(n, 80.0), np.full(n, 0.5), np.full(n, 100.0),
                 np.full(n, 6.0), 0.25 * n)  # fmt: skip
-        A, Phi = stability.loop_matrices(*args)
+        A, Phi = loop_model.loop_matrices(*args)
         assert A.shape == Phi.shape == (2 * n + 2, 2 * n + 2)
         assert np.abs(np.linalg.eigvals(A)).min() > 1e-3
         assert np.abs(np.linalg.eigvals(Phi) - 1.0).min() > 1e-6

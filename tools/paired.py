@@ -64,6 +64,9 @@ CASES = {
     "paper-5.1": Case("paper-5.1", (), 512),
     "paper-5.2": Case("paper-5.2", (), 256),
     "sim-ring4": Case("ring", (("n_agents", 4),), 1024, 0.5, bare=True),
+    # force mode takes the general path's classical RK4 (kernel/general.py)
+    "paper-5.1-force": Case("paper-5.1", (("action_mode", "force"),), 512),
+    "ring4-force": Case("ring", (("n_agents", 4), ("action_mode", "force")), 1024),
 }
 DEFAULT_CASES = "ring4-random,ring4-small,paper-5.2,ring2-16k,ring4-16k"
 

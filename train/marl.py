@@ -17,11 +17,16 @@ Hyperparameters (MarlSettings): every SB3 PPO value of the setting's tuned entry
 BenchMARL has a knob for (learning rate, gamma, GAE lambda, clip, epochs, minibatch, rollout
 shape, gradient clip, entropy, net width and depth) is taken over, so a MARL learner rolls
 out the same agent-steps per update as PPO; BenchMARL's own defaults for the rest. Its
-differences from SB3 PPO: a constant learning rate, no observation normalization (a
-per-agent running normalization would erase each agent's constant squeeze setpoint, the
-RLlib failure docs/training.md describes), and rewards multiplied by `reward_scale`
-(calt_env.benchmarl's task option), since BenchMARL has no reward normalization and the
-termination cost would dominate an unscaled critic loss.
+differences from SB3 PPO: a constant learning rate and no advantage normalization
+(BenchMARL's ClipPPOLoss). The preprocessing is SB3's (`normalize`, on by default):
+VecNormalize's observation standardization and reward scaling by a running return's std,
+with statistics pooled over environments and agents as SB3's VecNormalize pools them
+(calt_env.normalization.SharedNormalization, the calt task's `normalize`); MAPPO's critic
+also sees the state standardized. Per-agent statistics would erase each agent's constant
+squeeze setpoint, the RLlib failure docs/training.md describes. The observation
+statistics at each evaluation are frozen into the policy scored and saved with the actor
+(policy.pt), as SB3 saves its VecNormalize. With `normalize` off, rewards are multiplied by
+`reward_scale` instead (the first table's runs: 0.1).
 
 Needs the `benchmarl` extra (.venv-benchmarl: `make setup-benchmarl`).
 """
@@ -66,7 +71,9 @@ class MarlSettings:
     max_grad_norm: float = 0.5
     net_width: int = 64
     net_depth: int = 2
-    reward_scale: float = 0.1
+    reward_scale: float = 1.0
+    normalize: bool = True
+    normalize_rewards: bool = True
     updates_per_rollout: int | None = None
     memory_size: int = 1_000_000
 
@@ -79,6 +86,9 @@ class MarlSettings:
                 isinstance(value, bool) or not isinstance(value, int) or value < 1
             ):
                 raise ValueError(f"{f.name}: must be an integer >= 1, got {value!r}")
+        for name in ("normalize", "normalize_rewards"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"{name}: must be True or False, got {getattr(self, name)!r}")
         for name in ("learning_rate", "clip_range", "max_grad_norm", "reward_scale"):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
@@ -136,12 +146,15 @@ def _configs(algorithm: str, hp: MarlSettings, n_agents: int, total_frames: int,
     return algo, model, copy.deepcopy(model), config
 
 
-def _task(scenario_task: str, reward_scale: float, max_steps: int | None = None):
-    """The calt task (a CaltTask member's name, e.g. "SETTING_D") with its reward scale."""
+def _task(scenario_task: str, hp: MarlSettings, max_steps: int | None = None):
+    """The calt task (a CaltTask member's name, e.g. "SETTING_D") with hp's reward scale and
+    normalization (the running return discounted by hp.gamma)."""
     from calt_env.benchmarl import CaltTask
 
     member = CaltTask[scenario_task]
-    config = dict(member.get_from_yaml().config, reward_scale=reward_scale)
+    config = dict(member.get_from_yaml().config, reward_scale=hp.reward_scale,
+                  normalize=hp.normalize, normalize_gamma=hp.gamma,
+                  normalize_rewards=hp.normalize_rewards)  # fmt: skip
     if max_steps is not None:
         config["max_steps"] = max_steps
     return member.get_task(config)
@@ -149,10 +162,11 @@ def _task(scenario_task: str, reward_scale: float, max_steps: int | None = None)
 
 class ActorPolicy:
     """A BenchMARL actor (a TensorDictModule reading ("agents", "observation")) as a
-    calt_env Policy: deterministic actions (B, N, 3) in [-1, 1] for observations (B, N, obs)."""
+    calt_env Policy: deterministic actions (B, N, 3) in [-1, 1] for observations (B, N, obs),
+    standardized first with `normalization` (a SharedNormalization.snapshot(); None: as is)."""
 
-    def __init__(self, actor) -> None:
-        self.actor = actor
+    def __init__(self, actor, normalization: dict[str, Any] | None = None) -> None:
+        self.actor, self.normalization = actor, normalization
 
     def reset(self, spec, n_envs: int, seed: int | None = None) -> None:
         self.n_envs = n_envs
@@ -162,6 +176,10 @@ class ActorPolicy:
         from tensordict import TensorDict
         from torchrl.envs.utils import ExplorationType, set_exploration_type
 
+        if self.normalization is not None:
+            from calt_env.normalization import normalize_observation
+
+            obs = normalize_observation(obs, self.normalization)
         x = torch.as_tensor(np.asarray(obs, dtype=np.float32))
         td = TensorDict({("agents", "observation"): x}, batch_size=[x.shape[0]])
         with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
@@ -172,6 +190,19 @@ class ActorPolicy:
 def _actor(experiment):
     """The experiment's policy without its exploration layers: what acts deterministically."""
     return experiment.policy
+
+
+def _normalization(experiment) -> dict[str, Any] | None:
+    """The observation statistics of the experiment's collecting env now (a frozen copy),
+    None without a SharedNormalization."""
+    from calt_env.normalization import SharedNormalization
+
+    collector = getattr(experiment, "collector", None)
+    transform = getattr(getattr(collector, "env", None), "transform", None)
+    for t in [] if transform is None else list(transform):
+        if isinstance(t, SharedNormalization):
+            return t.snapshot()
+    return None
 
 
 def train(
@@ -221,7 +252,7 @@ def train(
     saved = {"algorithm": algorithm, "task": task_name, "hyperparameters": asdict(hp)}
     curve = ValidationCurve(setting_key, timesteps, eval_freq, eval_episodes, out, selection, log)
     experiment = Experiment(
-        task=_task(task_name, hp.reward_scale), algorithm_config=algo, model_config=model,
+        task=_task(task_name, hp), algorithm_config=algo, model_config=model,
         critic_model_config=critic, seed=seed, config=config, callbacks=[curve],
     )  # fmt: skip
     start = time.perf_counter()
@@ -231,7 +262,8 @@ def train(
     kept = selection.folder / POLICY_FILE if selection.rule == "best" else None
     if kept is not None and kept.exists():
         state = torch.load(kept, weights_only=False)
-        torch.save({**saved, "state": state["state"]}, out / POLICY_FILE)
+        torch.save({**saved, "state": state["state"], "normalization": state["normalization"]},
+                   out / POLICY_FILE)  # fmt: skip
         kept.unlink()
         selection.folder.rmdir()
     else:
@@ -309,7 +341,7 @@ class ValidationCurve:
 
         began = time.perf_counter()
         setting = SETTINGS[self.setting_key]
-        policy = ActorPolicy(_actor(self.experiment))
+        policy = ActorPolicy(_actor(self.experiment), _normalization(self.experiment))
         summary = evaluate_policy(
             policy, setting.scenario, setting.overrides, self.episodes, VALIDATION_SEED
         )
@@ -343,7 +375,8 @@ class _Saver:
         import torch
 
         path = Path(path).with_name(POLICY_FILE) if path.name == "model.zip" else Path(path)
-        torch.save({**(extra or {}), "state": _actor(self.experiment).state_dict()}, path)
+        torch.save({**(extra or {}), "state": _actor(self.experiment).state_dict(),
+                    "normalization": _normalization(self.experiment)}, path)  # fmt: skip
 
 
 def load_policy(run_dir: Path | str) -> ActorPolicy:
@@ -360,7 +393,8 @@ def load_policy(run_dir: Path | str) -> ActorPolicy:
         raise ValueError(f"run: {run_dir} is not a train.marl run folder (no run.json/policy.pt)")
     run = json.loads((run_dir / "run.json").read_text())
     saved = torch.load(run_dir / POLICY_FILE, weights_only=False)
-    hp = MarlSettings(**saved["hyperparameters"])
+    hp = MarlSettings(**{"normalize": False, "normalize_rewards": False,
+                         **saved["hyperparameters"]})  # fmt: skip (older runs: off)
     n_agents = run["overrides"].get("n_agents", 2)
     with tempfile.TemporaryDirectory() as scratch:
         algo, model, critic, config = _configs(
@@ -370,13 +404,13 @@ def load_policy(run_dir: Path | str) -> ActorPolicy:
         config.off_policy_memory_size = 1
         config.max_n_frames = config.on_policy_collected_frames_per_batch  # one, never run
         experiment = Experiment(
-            task=_task(saved["task"], hp.reward_scale, max_steps=2), algorithm_config=algo,
+            task=_task(saved["task"], hp, max_steps=2), algorithm_config=algo,
             model_config=model, critic_model_config=critic, seed=0, config=config,
         )  # fmt: skip
         actor = _actor(experiment)
         actor.load_state_dict(saved["state"])
         experiment.close()
-    policy = ActorPolicy(actor)
+    policy = ActorPolicy(actor, saved.get("normalization"))
     policy.run = run
     policy.env_overrides = as_tuples(run["overrides"])
     return policy
@@ -395,9 +429,16 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--out", type=Path, required=True, help="run folder to write")
     parser.add_argument("--eval-freq", type=int, default=50_000, help="agent-steps")
     parser.add_argument("--select", choices=("best", "last"), default="best")
+    parser.add_argument("--hp", type=json.loads, default={}, metavar="JSON",
+                        help='MarlSettings fields over the tuned ones, e.g. {"normalize": false}')
     args = parser.parse_args(argv)
     try:
-        hp = MarlSettings.from_ppo(tuned_hyperparameters(args.setting, "none"))
+        if not isinstance(args.hp, dict):
+            raise ValueError(f"--hp: expected a JSON object, got {args.hp!r}")
+        unknown = sorted(set(args.hp) - {f.name for f in fields(MarlSettings)})
+        if unknown:
+            raise ValueError(f"--hp: unknown MarlSettings fields {unknown}")
+        hp = MarlSettings.from_ppo(tuned_hyperparameters(args.setting, "none"), **args.hp)
         run = train(args.setting, args.algorithm, args.timesteps, args.seed, args.out, hp,
                     eval_freq=args.eval_freq, select=args.select,
                     log=lambda line: print(line, flush=True))  # fmt: skip

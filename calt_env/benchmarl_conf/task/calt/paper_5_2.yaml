@@ -18,3 +18,8 @@ infos: false
 render: false
 # rewards times this factor as the learner sees them (a TorchRL RewardScaling); 1: as is
 reward_scale: 1.0
+# SB3 VecNormalize's preprocessing, statistics pooled over envs and agents
+# (calt_env.normalization); normalize_gamma: the running return's discount
+normalize: false
+normalize_gamma: 0.99
+normalize_rewards: true
