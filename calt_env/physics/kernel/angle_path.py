@@ -234,14 +234,8 @@ def _angle_range(start, stop, state, command, physics, derived, write, layout):
             )  # fmt: skip
         if write:
             _contact_derived(
-                b,
-                xc,
-                offsets,
-                stiffness,
-                stiffening,
-                derived[OUT_X],
-                derived[OUT_DEFORMATION],
-                derived[OUT_FORCE],
+                b, xc, offsets, stiffness, stiffening, derived[OUT_X],
+                derived[OUT_DEFORMATION], derived[OUT_FORCE],
             )
 
 
