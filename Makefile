@@ -70,9 +70,10 @@ test-main: $(STAMP)
 test-rllib test-rllib-all: $(RSTAMP)
 	$(RPY) -m pytest -q
 
-# BenchMARL's torchrl 0.11: its tests and train.marl's only (the rest of the suite runs in the other venvs).
+# BenchMARL's torchrl 0.11: its tests, train.marl's and the normalization its learners train
+# behind (the rest of the suite runs in the other venvs).
 test-benchmarl: $(BSTAMP)
-	$(BPY) -m pytest -q tests/test_benchmarl.py tests/test_marl.py
+	$(BPY) -m pytest -q tests/test_benchmarl.py tests/test_marl.py tests/test_normalization.py
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .

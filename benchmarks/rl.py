@@ -3,7 +3,8 @@
     python -m benchmarks.rl [--workers 2] [--only a,b] [--learners none,residual]
         [--seeds 5] [--scale 1.0] [--reuse] [--quick] [--report-only]
 
-This module plans and runs the training jobs; benchmarks/rl_report.py turns their results
+This module plans and runs the training jobs (each one's training and scoring:
+benchmarks/rl_jobs.py); benchmarks/rl_report.py turns their results
 into docs/benchmarks.md's section. The protocol (train/protocol.py):
   * settings (a)-(d), each drawing every episode's payload mass, initial condition and (but
     for (b)) contact stiffness, with horizons long enough for the tuned law to settle in
@@ -29,22 +30,20 @@ its run recorded in --runs/invocation.json. The stored copy serves too: `--repor
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
-from dataclasses import asdict, dataclass
+from dataclasses import asdict
 from pathlib import Path
-from typing import Any
 
+from benchmarks.rl_jobs import Job, run_job
 from benchmarks.rl_store import (
     INVOCATION,
     adopt,
     invocation_figures,
     keep_models,
     record_invocation,
-    reusable,
     run_names,
     stored_results,
 )
@@ -52,26 +51,13 @@ from train.protocol import (
     ALL_LEARNERS,
     LEARNERS,
     MARL_LEARNERS,
-    MEMORY_OF,
     SETTINGS,
     TEST_EPISODES,
-    TEST_SEED,
     TRAIN_SEEDS,
-    Setting,
     residual_settings,
     tuned_hyperparameters,
 )
 
-# Per-episode metrics kept for every policy (calt_env.evaluation.metrics), and the mass.
-KEPT = (
-    "return",
-    "first_second_return",
-    "steady_state_cost_rate",
-    "success",
-    "steady_state_velocity_error",
-    "velocity_settling_time",
-    "final_mass_error",
-)
 QUICK = dict(
     seeds=2, episodes=4, eval_episodes=2, timesteps=1024, n_envs=2, n_steps=32, reps=200,
     tune_episodes=4, tune_grid=None,
@@ -79,139 +65,6 @@ QUICK = dict(
 FULL = dict(reps=5_000, tune_episodes=32, tune_grid=None)
 # The relative cost of each learner's agent-step, by which the longest jobs start first.
 STEP_COST = {"recurrent": 3.0, "residual": 1.2, "mappo": 2.0, "ippo": 2.0, "masac": 4.0}
-LONG_HORIZON = 2.0  # the second evaluation's horizon, in training horizons
-
-
-@dataclass(frozen=True)
-class Job:
-    """One training run and its held-out evaluation.
-
-    hyperparameters: train.ppo.PPOSettings fields; residual: train.residual.ResidualSettings
-    fields for the residual learner, else None.
-    """
-
-    setting: str
-    learner: str
-    seed: int
-    timesteps: int
-    run_dir: str
-    hyperparameters: dict
-    residual: dict | None
-    eval_freq: int
-    eval_episodes: int
-    test_episodes: int
-    reuse: bool
-    select: str = "best"
-
-
-def horizon(setting: Setting) -> float:
-    """The setting's training horizon, s."""
-    from calt_env import scenarios
-
-    config = scenarios.make(setting.scenario, **setting.overrides)
-    return config.max_steps * config.dt
-
-
-def run_job(job: Job) -> dict[str, Any]:
-    """Train one run (or, with --reuse, take a finished run that `reusable` accepts) and score
-    its kept policy (job.select) on the held-out episodes at the training horizon and at
-    LONG_HORIZON times it. Runs in a worker process with one torch and one numba thread."""
-    import numba
-    import torch
-
-    torch.set_num_threads(1)
-    numba.set_num_threads(1)
-    run_dir = Path(job.run_dir)
-    result_path = run_dir / "result.json"
-    setting = SETTINGS[job.setting]
-    stored = None
-    if job.reuse and result_path.exists():
-        stored = json.loads(result_path.read_text())
-        if not reusable(stored, job, setting):
-            stored = None
-    start = time.perf_counter()
-    if stored is None:
-        result_path.unlink(missing_ok=True)  # an interrupted retrain must not look finished
-        policy = train_job(job, setting)
-        wall = round(time.perf_counter() - start, 1)
-    else:
-        policy = load_run(job)
-        wall = stored["wall_clock_s"]  # the training run's own time
-    result = {
-        "job": asdict(job),
-        "run": policy.run,
-        "wall_clock_s": wall,
-        "episodes": score_policy(policy, setting, job.test_episodes, policy.env_overrides),
-        "long_episodes": score_policy(
-            policy, setting, job.test_episodes, policy.env_overrides, LONG_HORIZON
-        ),
-    }
-    result_path.write_text(json.dumps(result))
-    return {**result, "reused": stored is not None}
-
-
-def score_policy(
-    policy, setting: Setting, episodes: int, overrides: dict, horizons: float = 1.0,
-    seed: int = TEST_SEED,
-) -> dict[str, list]:  # fmt: skip
-    """Per-episode KEPT metrics and payload masses of `policy` on the `seed` episodes (the
-    held-out test episodes by default), at `horizons` times the setting's horizon (None for a
-    non-finite value)."""
-    from calt_env.evaluation import metrics, rollout
-
-    record = rollout(
-        policy, setting.scenario, seed=seed, n_envs=episodes,
-        duration=horizons * horizon(setting), **overrides,
-    )  # fmt: skip
-    m = metrics(record)
-    out = {k: [_finite_or_none(v) for v in m[k]] for k in KEPT}
-    out["payload_mass"] = [float(v) for v in record.payload_mass]
-    return out
-
-
-def load_run(job: Job):
-    """The kept policy of the job's run folder (train.ppo's or, for a BenchMARL learner,
-    train.marl's load_policy)."""
-    if job.learner in MARL_LEARNERS:
-        from train.marl import load_policy
-    else:
-        from train.ppo import load_policy
-    return load_policy(job.run_dir)
-
-
-def train_job(job: Job, setting: Setting):
-    """Train one run (train.ppo, or train.marl for a BenchMARL learner); the policy it keeps
-    (job.select)."""
-    if job.learner in MARL_LEARNERS:
-        from train.marl import train as train_marl
-
-        train_marl(
-            job.setting, job.learner, job.timesteps, job.seed, job.run_dir,
-            job.hyperparameters, eval_freq=job.eval_freq, eval_episodes=job.eval_episodes,
-            select=job.select,
-        )  # fmt: skip
-        return load_run(job)
-    from train.ppo import train
-
-    train(
-        setting.scenario,
-        job.timesteps,
-        job.seed,
-        job.run_dir,
-        MEMORY_OF[job.learner],
-        setting.overrides,
-        job.hyperparameters,
-        eval_freq=job.eval_freq,
-        eval_episodes=job.eval_episodes,
-        progress_bar=False,
-        residual=job.residual,
-        select=job.select,
-    )
-    return load_run(job)
-
-
-def _finite_or_none(value: float) -> float | None:
-    return float(value) if math.isfinite(value) else None
 
 
 def rollout_size(hyperparameters: dict, n_agents: int, learner: str = "none") -> int:
@@ -236,6 +89,15 @@ def budget(timesteps: int, rollouts: list[int]) -> int:
     return max(step, math.ceil(timesteps / step) * step)
 
 
+def learners_of(args, key: str) -> list[str]:
+    """The learners of this invocation on setting `key`: --learners, MASAC only on the
+    settings of --masac-only (if given)."""
+    return [
+        name for name in args.learners
+        if name != "masac" or not args.masac_only or key in args.masac_only
+    ]  # fmt: skip
+
+
 def plan(args) -> list[Job]:
     """Every (setting, learner, seed) job of this invocation, the longest first."""
     jobs = []
@@ -254,7 +116,7 @@ def plan(args) -> list[Job]:
             params[learner] = hp
         asked = args.timesteps or max(1, int(setting.timesteps * args.scale))
         timesteps = budget(asked, [rollout_size(hp, n_agents, name) for name, hp in params.items()])
-        for learner in args.learners:
+        for learner in learners_of(args, key):
             residual = residual_settings(key) if learner == "residual" else None
             count = args.marl_seeds if learner in MARL_LEARNERS else args.seeds
             for seed in TRAIN_SEEDS[:count]:
@@ -332,6 +194,9 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument(
         "--marl-seeds", type=int, default=None, help="BenchMARL learners' seeds (default --seeds)"
     )
+    parser.add_argument(
+        "--masac-only", default="", help="settings MASAC runs on (default: every --only)"
+    )
     parser.add_argument("--scale", type=float, default=1.0, help="factor on every budget")
     parser.add_argument("--timesteps", type=int, default=0, help="one budget for every run")
     parser.add_argument("--workers", type=int, default=2, help="training processes")
@@ -365,7 +230,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     args = parser.parse_args(argv)
     args.only = [k for k in args.only.split(",") if k]
     args.learners = [k for k in args.learners.split(",") if k]
-    for key in args.only:
+    args.masac_only = [k for k in args.masac_only.split(",") if k]
+    for key in args.only + args.masac_only:
         if key not in SETTINGS:
             parser.error(f"--only: unknown setting {key!r}; known: {','.join(SETTINGS)}")
     for learner in args.learners:

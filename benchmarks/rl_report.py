@@ -14,7 +14,8 @@ from typing import Any
 import numpy as np
 
 from benchmarks.report import write_section
-from benchmarks.rl import FULL, LONG_HORIZON, QUICK, horizon
+from benchmarks.rl import FULL, QUICK, learners_of
+from benchmarks.rl_jobs import LONG_HORIZON, horizon
 from benchmarks.rl_plots import plot_curves
 from benchmarks.rl_scores import (
     LAW,
@@ -262,7 +263,7 @@ def write(args, results: list[dict], loads: list[float], wall: float, invocation
                  if r["job"]["setting"] == key and r["job"]["learner"] == learner),
                 key=lambda r: r["job"]["seed"],
             )
-            for learner in args.learners
+            for learner in learners_of(args, key)
         }  # fmt: skip
         baselines = baseline_rows(setting, TEST_SEED, args.episodes, tuning)
         validation = baseline_rows(setting, VALIDATION_SEED, args.eval_episodes, tuning, False)
@@ -276,7 +277,9 @@ def write(args, results: list[dict], loads: list[float], wall: float, invocation
         print(text, flush=True)
         sections.append(text)
     if len(args.only) > 1:
-        sections.append(aggregate_section(all_scores, args.learners, tuning["reps"]))
+        everywhere = [name for name in args.learners
+                      if all(name in learners_of(args, key) for key in args.only)]  # fmt: skip
+        sections.append(aggregate_section(all_scores, everywhere, tuning["reps"]))
     total_steps = sum(r["run"]["timesteps"] for r in results)
     run_hours = sum(r["wall_clock_s"] for r in results) / 3600.0
     reused = sum(r.get("reused", False) for r in results)
@@ -287,6 +290,7 @@ def write(args, results: list[dict], loads: list[float], wall: float, invocation
             f"python -m benchmarks.rl --workers {args.workers} --only {','.join(args.only)} "
             f"--learners {','.join(args.learners)} --seeds {args.seeds}"
             + (f" --marl-seeds {args.marl_seeds}" if args.marl_seeds != args.seeds else "")
+            + (f" --masac-only {','.join(args.masac_only)}" if args.masac_only else "")
             + f" --scale {args.scale:g}"
             f"{quick}"
         ),

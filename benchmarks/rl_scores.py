@@ -15,7 +15,8 @@ from typing import Any
 
 import numpy as np
 
-from benchmarks.rl import FULL, LONG_HORIZON, score_policy
+from benchmarks.rl import FULL
+from benchmarks.rl_jobs import LONG_HORIZON, score_policy
 from train.protocol import SETTINGS, VALIDATION_SEED, Setting, adaptive_gains
 
 ZERO, PAPER_LAW, LAW = "zero", "adaptive", "adaptive_tuned"

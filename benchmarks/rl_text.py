@@ -12,7 +12,9 @@ from train.protocol import ALL_LEARNERS, MARL_LEARNERS, hyperparameter_source
 MARL_TEXT = (
     "- **BenchMARL learners** (train/marl.py, run in .venv-benchmarl: benchmarl 1.5, torchrl "
     "0.11): MAPPO (each agent's actor on its local observation, one critic on the env state), "
-    "IPPO (local critics) and, where the sections have it, MASAC; one actor shared by the "
+    "IPPO (local critics) and, on the settings whose sections have it (the command's "
+    "--masac-only), MASAC (off-policy, BenchMARL's ratio of 1,000 SAC updates per 6,000 "
+    "frames, its replay buffer and target networks); one actor shared by the "
     "agents, as for SB3. They train on the calt task of the setting (calt_env.benchmarl) "
     "through BenchMARL's own Experiment, on the same agent-step budget and the same rollout "
     "shape (environments x steps) as PPO, with PPO's learning rate, discount, GAE lambda, "

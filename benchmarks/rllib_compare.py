@@ -8,7 +8,7 @@ its learners are not rows of the RL table (benchmarks/rl.py). This is the equal-
 the table leaves out: every run, RLlib's and SB3 PPO's (memoryless, the table's
 hyperparameters for the setting), trains the same agent-steps (--timesteps rounded up to a
 whole number of updates of both), is restored from what it saved (train.rllib's checkpoint,
-train.ppo's model) and is scored by the table's harness (benchmarks.rl.score_policy) on the
+train.ppo's model) and is scored by the table's harness (benchmarks.rl_jobs.score_policy) on the
 table's held-out episodes at the training horizon and at twice it, beside the scripted laws.
 Scores and paired differences against the tuned adaptive law are computed as the table
 computes them (benchmarks.rl_scores.compare). The section goes into --doc between its
@@ -48,7 +48,7 @@ def equal_budget(key: str, asked: int) -> int:
 def run_one(algo: str, key: str, seed: int, timesteps: int, run_dir: Path, reuse: bool) -> dict:
     """Train (or, with reuse, take the finished run in run_dir of the same algo, setting,
     seed and budget) and score one RLlib run on the test episodes at both horizons."""
-    from benchmarks.rl import LONG_HORIZON, score_policy
+    from benchmarks.rl_jobs import LONG_HORIZON, score_policy
     from train.protocol import SETTINGS, TEST_EPISODES
     from train.rllib import load_rllib_policy, train_rllib
     from train.rllib_settings import RLlibSettings
@@ -82,9 +82,9 @@ def run_one(algo: str, key: str, seed: int, timesteps: int, run_dir: Path, reuse
 
 def run_sb3(key: str, seed: int, timesteps: int, runs: Path, reuse: bool) -> dict:
     """One SB3 PPO (memoryless) run of the RL table's job, at `timesteps` agent-steps, trained
-    and scored by benchmarks.rl.run_job (with reuse, a finished run that
+    and scored by benchmarks.rl_jobs.run_job (with reuse, a finished run that
     benchmarks.rl_store.reusable accepts)."""
-    from benchmarks.rl import Job, run_job
+    from benchmarks.rl_jobs import Job, run_job
     from train.protocol import TEST_EPISODES, tuned_hyperparameters
 
     job = Job(

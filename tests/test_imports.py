@@ -29,7 +29,7 @@ LAYERS = (
     ("engine", ("batch", "policy")),
     ("drivers", ("evaluation", "render", "plots")),
     ("adapters", ("envs",)),
-    ("frameworks", ("torchrl", "benchmarl")),
+    ("frameworks", ("torchrl", "normalization", "benchmarl")),
     ("controllers", ("baselines",)),
     ("entry", ("", "registration")),  # "": calt_env/__init__.py
 )

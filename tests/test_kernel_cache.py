@@ -260,3 +260,45 @@ def test_an_edited_callee_reaches_the_cached_entry_points(tmp_path):
     for name in ("angle reset", "angle observe", "general reset", "general observe"):
         assert after[name] != before[name], name
         assert after[name] == cold[name], name
+
+
+# A child that resets and steps a ring batch (velocity mode, the angle path) and a force-mode
+# batch (the general path's RK4), then prints how many functions numba compiled meanwhile and
+# the entry points' cache hits.
+SECOND_PROCESS = """
+import json
+import numpy as np
+from numba.core import event
+from calt_env import scenarios, task_kernel
+from calt_env.batch import TransportBatch
+from calt_env.physics.kernel import loops
+
+with event.install_recorder("numba:compile") as recorder:
+    for name, overrides, n in (("ring", {"n_agents": 4}, 4),
+                               ("paper-5.1", {"action_mode": "force"}, 2)):
+        batch = TransportBatch(scenarios.make(name, **overrides), 8)
+        batch.reset(seed=0)
+        batch.step(np.zeros((8, n, 3)))
+compiled = sorted({e[1].data["dispatcher"].py_func.__qualname__
+                   for e in recorder.buffer if e[1].is_start})
+entries = [loops.reset_rows, *[d for ks in task_kernel._KERNELS.values() for d in ks]]
+hits = sum(sum(d.stats.cache_hits.values()) for d in entries)
+print(json.dumps({"compiled": compiled, "hits": hits}))
+"""
+
+
+@pytest.mark.timeout(600)  # the first child compiles if the cache is cold
+def test_a_second_process_loads_the_kernels_from_the_cache():
+    """What one process compiled, the next loads: the second of two children on the same
+    (default) cache compiles nothing for a reset and a step of both kernel paths."""
+
+    def child() -> dict:
+        done = subprocess.run([sys.executable, "-c", SECOND_PROCESS], capture_output=True,
+                              text=True, cwd=ROOT, timeout=580)  # fmt: skip
+        assert done.returncode == 0, done.stderr[-3000:]
+        return json.loads(done.stdout.strip().splitlines()[-1])
+
+    child()  # compiles what the cache lacks, and writes it
+    second = child()
+    assert second["compiled"] == [], f"compiled again in a second process: {second['compiled']}"
+    assert second["hits"] > 0

@@ -214,6 +214,24 @@ def test_every_learner_of_a_setting_trains_the_same_whole_rollouts():
     assert rl.budget(1000, [256, 384]) == 1536 and rl.budget(100, [256]) == 256
 
 
+def test_masac_runs_on_the_settings_of_masac_only():
+    """--masac-only restricts MASAC (and nothing else) to its settings; an unknown setting
+    there fails naming the option."""
+    from benchmarks import rl
+
+    args = rl.parse_args(["--only", "a,b,d", "--learners", "none,ippo,masac", "--seeds", "1",
+                          "--masac-only", "b,d"])  # fmt: skip
+    planned = {(j.setting, j.learner) for j in rl.plan(args)}
+    assert planned == {(k, name) for k in "abd" for name in ("none", "ippo")} | {
+        ("b", "masac"), ("d", "masac")
+    }
+    assert rl.learners_of(args, "a") == ["none", "ippo"]
+    every = rl.parse_args(["--only", "a,b", "--learners", "masac", "--seeds", "1"])
+    assert {j.setting for j in rl.plan(every)} == {"a", "b"}
+    with pytest.raises(SystemExit):
+        rl.parse_args(["--masac-only", "z"])
+
+
 def test_reuse_takes_only_a_run_of_heads_env_and_training_code():
     """--reuse takes a stored run trained as the job asks on an env with HEAD's fingerprint
     by HEAD's training code; another budget, hyperparameter, setting definition, env

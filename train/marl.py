@@ -29,6 +29,11 @@ statistics at each evaluation are frozen into the policy scored and saved with t
 `reward_scale` instead (the first table's runs: 0.1).
 
 Needs the `benchmarl` extra (.venv-benchmarl: `make setup-benchmarl`).
+
+Size: about 450 lines, over the project's 400. The policy side (ActorPolicy, the saver,
+load_policy) is the cut to make, but this file's syntax tree is part of the MARL
+training-code hash (train/provenance.py), so moving code retrains every BenchMARL run of
+the table; it is split at the next change that retrains them anyway (as train/ppo.py).
 """
 
 from __future__ import annotations
