@@ -226,6 +226,13 @@ def test_masac_runs_on_the_settings_of_masac_only():
         ("b", "masac"), ("d", "masac")
     }
     assert rl.learners_of(args, "a") == ["none", "ippo"]
+    # MASAC's minibatch is BenchMARL's off-policy one (128 frames of N agent-steps), IPPO's PPO's
+    by_learner = {(j.setting, j.learner): j.hyperparameters for j in rl.plan(args)}
+    assert by_learner["d", "masac"]["batch_size"] == rl.SAC_MINIBATCH * 4
+    assert by_learner["b", "masac"]["batch_size"] == rl.SAC_MINIBATCH * 2
+    assert by_learner["b", "ippo"]["batch_size"] == protocol.tuned_hyperparameters("b", "none")[
+        "batch_size"
+    ]
     every = rl.parse_args(["--only", "a,b", "--learners", "masac", "--seeds", "1"])
     assert {j.setting for j in rl.plan(every)} == {"a", "b"}
     with pytest.raises(SystemExit):
