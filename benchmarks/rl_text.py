@@ -13,8 +13,10 @@ MARL_TEXT = (
     "- **BenchMARL learners** (train/marl.py, run in .venv-benchmarl: benchmarl 1.5, torchrl "
     "0.11): MAPPO (each agent's actor on its local observation, one critic on the env state), "
     "IPPO (local critics) and, on the settings whose sections have it (the command's "
-    "--masac-only), MASAC (off-policy, BenchMARL's ratio of 1,000 SAC updates per 6,000 "
-    "frames, its replay buffer and target networks); one actor shared by the "
+    "--masac-only), MASAC (off-policy: BenchMARL's ratio of 1,000 SAC updates per 6,000 "
+    "frames and its minibatch of 128 frames, PPO's learning rate and discount; at this "
+    "minibatch one MASAC run of (b) at PPO's budget takes about 35 min here, so it runs where "
+    "the table's time allows); one actor shared by the "
     "agents, as for SB3. They train on the calt task of the setting (calt_env.benchmarl) "
     "through BenchMARL's own Experiment, on the same agent-step budget and the same rollout "
     "shape (environments x steps) as PPO, with PPO's learning rate, discount, GAE lambda, "
@@ -51,10 +53,15 @@ def hyperparameter_text(key: str, learner: str) -> str:
     if learner in MARL_LEARNERS:
         from train.marl import MarlSettings
 
+        minibatch = (
+            ", but BenchMARL's off-policy minibatch (128 frames) and update ratio"
+            if learner == "masac"
+            else ""
+        )
         return (
             f"PPO's values ({hyperparameter_source(key, learner)}) where BenchMARL has the "
-            f"knob (train.marl.MarlSettings.from_ppo), {_preprocessing(MarlSettings())}, a "
-            "constant learning rate"
+            f"knob (train.marl.MarlSettings.from_ppo){minibatch}, "
+            f"{_preprocessing(MarlSettings())}, a constant learning rate"
         )
     return hyperparameter_source(key, learner)
 
