@@ -263,6 +263,12 @@ def train(
     start = time.perf_counter()
     experiment.run()
     wall = time.perf_counter() - start
+    # KNOWN BUG (found in review after the table was trained; fixed with the next MARL
+    # retrain, since any code change here changes the MARL training-code hash): Experiment.run
+    # closes its collector, which deletes collector.env, so _normalization finds no transform
+    # here and last_policy.pt (and policy.pt under --select last) are saved without their
+    # observation statistics; load_policy would then act on raw observations. The table's
+    # models are the best on the curve, saved with their statistics during the run.
     _Saver(experiment).save(out / "last_policy.pt", saved)
     kept = selection.folder / POLICY_FILE if selection.rule == "best" else None
     if kept is not None and kept.exists():
