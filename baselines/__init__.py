@@ -5,7 +5,8 @@
 - `ZeroPolicy`, `RandomPolicy`: lower references.
 """
 
-from calt_env.baselines.adaptive import AdaptiveController, default_gamma
+from calt_env.baselines.adaptive import AdaptiveController
+from calt_env.baselines.gains import default_gamma
 from calt_env.baselines.known_mass import KnownMassController
 from calt_env.baselines.trivial import RandomPolicy, ZeroPolicy
 

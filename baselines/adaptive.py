@@ -17,28 +17,13 @@ from __future__ import annotations
 
 import numpy as np
 
-from calt_env.baselines.known_mass import DEFAULT_FORCE_GAIN, DEFAULT_VELOCITY_GAIN
+from calt_env.baselines.gains import DEFAULT_FORCE_GAIN, DEFAULT_VELOCITY_GAIN, default_gamma
+from calt_env.baselines.stability import check_sampled_loop
 from calt_env.policy import force_feedback_action
 from calt_env.task import TaskSpec
 
-PAPER_GAMMA = (0.6, 0.4)  # Sec. 6 / the authors' code, two agents
 PAPER_INITIAL_ESTIMATE = 0.1  # kg, Mhat_i(0) of Sec. 6
 SIGNS = ("corrected", "printed")
-
-
-def default_gamma(n_agents: int) -> np.ndarray:
-    """Adaptation gains gamma_i (N,) for N agents, kg s / m^2 (per unit g (x' - v_d)_z).
-
-    N = 2 gives the paper's (0.6, 0.4); for N agents the pattern 0.6, 0.4, 0.6, ... repeats.
-    Each agent's estimate converges to its own share of the weight, so keeping each agent's
-    gain keeps the paper's per-agent adaptation speed whatever N is (scaling the gains down
-    with N instead lets the payload sag further while the estimates are low, which drives
-    the arms toward the roll singularity: the arm reaches only about 6 cm down from q(0)).
-    The unequal gains keep the split between agents non-trivial, as in the paper.
-    """
-    if n_agents < 1:
-        raise ValueError(f"n_agents: must be >= 1, got {n_agents}")
-    return np.resize(np.asarray(PAPER_GAMMA, dtype=float), n_agents)
 
 
 class AdaptiveController:
@@ -91,8 +76,6 @@ class AdaptiveController:
         self.mass_estimates = np.tile(self._initial, (n_envs, 1))  # (B, N) kg
         # Warns if the loop sampled at dt grows while the continuous one decays; needs the
         # plant (spec.config), which a bare TaskSpec does not hold: then nothing is checked.
-        from calt_env.baselines.stability import check_sampled_loop  # (it imports this module)
-
         check_sampled_loop(spec, self.gain, self.gamma, self.sign)
 
     def reset_envs(self, mask: np.ndarray) -> None:

@@ -4,17 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 
+from calt_env.baselines.gains import DEFAULT_FORCE_GAIN, DEFAULT_VELOCITY_GAIN
 from calt_env.checks import float_array
 from calt_env.policy import force_feedback_action
 from calt_env.task import TaskSpec
 
-DEFAULT_VELOCITY_GAIN = 0.1  # K_i, m/(s N): Sec. 6
-# Gamma_i, N s/m. At the force level the payload bounces on the springs at omega =
-# sqrt(N k / M_c) and only the agents' damping removes it: the bounce decays at
-# Gamma k / (2 (m^2 omega^2 + Gamma^2)), fastest at Gamma = m omega (120 N s/m for the paper's
-# 6 kg agents, k = 100 N/m, 0.5 kg). k is unknown to the controller, so this is a rule of
-# thumb; 80 keeps most of that decay while the estimates adapt faster than at 120.
-DEFAULT_FORCE_GAIN = 80.0
 # Gains tried by tune_gain_on_reward: a log grid around each level's default.
 GAIN_GRID = {
     "velocity": tuple(np.geomspace(0.02, 2.0, 21)),  # K_i, m/(s N)

@@ -51,8 +51,7 @@ from typing import Any
 
 import numpy as np
 
-from calt_env.baselines.adaptive import default_gamma
-from calt_env.baselines.known_mass import DEFAULT_FORCE_GAIN, DEFAULT_VELOCITY_GAIN
+from calt_env.baselines.gains import DEFAULT_FORCE_GAIN, DEFAULT_VELOCITY_GAIN, default_gamma
 from calt_env.baselines.loop_model import loop_matrices
 from calt_env.config import ACTION_MODES, GRAVITY, TransportConfig
 from calt_env.task import TaskSpec

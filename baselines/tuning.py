@@ -19,12 +19,9 @@ from typing import Any
 
 import numpy as np
 
-from calt_env.baselines.adaptive import PAPER_INITIAL_ESTIMATE, AdaptiveController, default_gamma
-from calt_env.baselines.known_mass import (
-    DEFAULT_FORCE_GAIN,
-    DEFAULT_VELOCITY_GAIN,
-    GAIN_GRID,
-)
+from calt_env.baselines.adaptive import PAPER_INITIAL_ESTIMATE, AdaptiveController
+from calt_env.baselines.gains import DEFAULT_FORCE_GAIN, DEFAULT_VELOCITY_GAIN, default_gamma
+from calt_env.baselines.known_mass import GAIN_GRID
 
 # Mhat_i(0) candidates, as fractions of the heaviest payload's per-agent share M_max / N
 # (the paper's 0.1 kg is always tried too); gamma as factors on default_gamma(N).

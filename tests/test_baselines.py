@@ -18,7 +18,7 @@ from calt_env.baselines import (
     ZeroPolicy,
     default_gamma,
 )
-from calt_env.baselines.known_mass import DEFAULT_FORCE_GAIN
+from calt_env.baselines.gains import DEFAULT_FORCE_GAIN
 from calt_env.evaluation import rollout
 from calt_env.policy import DictPolicy, SB3Predictor
 from calt_env.task import TaskSpec

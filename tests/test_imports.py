@@ -11,8 +11,6 @@ from __future__ import annotations
 import ast
 from pathlib import Path
 
-import pytest
-
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGE = "calt_env"
 # calt_env.baselines has its source in baselines/ (pyproject's package-dir)
@@ -130,19 +128,10 @@ BASELINES = f"{PACKAGE}.baselines"
 
 
 def test_the_package_has_no_import_circle():
-    package = {a: {b for b in t if not b.startswith(BASELINES)} for a, t in EDGES.items()
-               if not a.startswith(BASELINES)}  # fmt: skip
-    assert cycle(package) is None, " -> ".join(cycle(package))
-
-
-@pytest.mark.xfail(
-    strict=True,
-    reason="baselines/adaptive.py imports baselines/stability.py inside a function, which "
-    "imports adaptive's default_gamma: a circle in the scripted controllers (baselines/ "
-    "is outside this change)",
-)
-def test_the_scripted_controllers_have_no_import_circle():
+    """Counting the scripted controllers: their gains live in baselines/gains.py, below the
+    laws and the sampled-loop check that both read them."""
     assert cycle(EDGES) is None, " -> ".join(cycle(EDGES))
+    assert f"{BASELINES}.gains" in EDGES[f"{BASELINES}.stability"]
 
 
 def test_every_module_has_a_layer_and_imports_only_its_own_and_lower_layers():

@@ -82,6 +82,19 @@ def test_smoke_train_and_evaluate(seed_runs):
         assert math.isfinite(float(r["return"]))
 
 
+def test_the_run_records_where_its_time_went(seed_runs):
+    """train/phase_timer.py: collection, updates and evaluations each took time, and together
+    no more than the run's wall time (which also holds saving the kept model)."""
+    _, run, _ = seed_runs["a"]
+    timers = run["timers"]
+    assert set(timers) == {"collection_s", "training_s", "evaluation_s"}
+    assert all(seconds > 0.0 for seconds in timers.values()), timers
+    assert sum(timers.values()) <= run["wall_clock_s"] + 0.05
+    # 4 rollouts of 4 envs x 2 agents x 256 steps, each updated over 10 epochs: the updates
+    # are not free, and an evaluation of 4 episodes each 1,024 agent-steps is not either
+    assert timers["training_s"] > 0.05 and timers["evaluation_s"] > 0.05
+
+
 def test_train_integral_memory(tmp_path):
     torch.set_num_threads(1)
     run = train(

@@ -29,13 +29,17 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 # The code a trained policy depends on beside the env: the trainer, the policy adapters, the
-# residual's composition and the adaptive law under it.
+# residual's composition and the adaptive law under it (with its gains).
 TRAINING_CODE = (
     "train/ppo.py",
+    "train/ppo_settings.py",
+    "train/ppo_runs.py",
+    "train/phase_timer.py",
     "train/curve.py",
     "train/policies.py",
     "train/residual.py",
     "baselines/adaptive.py",
+    "baselines/gains.py",
     "baselines/known_mass.py",
     "baselines/tuning.py",
     "calt_env/policy.py",

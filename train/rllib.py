@@ -53,7 +53,7 @@ import numpy as np
 # tests use them, and RLlib pickled references such as train.rllib.observation_filter into
 # the checkpoints of runs written before.
 from train.curve import append_csv
-from train.ppo import add_overrides_argument
+from train.arguments import add_overrides_argument
 from train.rllib_cluster import (
     RAY_GCS_CONNECT_TIMEOUT,
     ClusterUnreachableError,
@@ -329,7 +329,7 @@ def _int_tuple(text: str) -> tuple[int, ...]:
 def main(argv: list[str] | None = None) -> None:
     from dataclasses import fields
 
-    from train.ppo import parse_overrides
+    from train.arguments import parse_overrides
 
     parser = argparse.ArgumentParser(
         prog="python -m train.rllib",
