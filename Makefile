@@ -7,8 +7,9 @@
 #   .venv-rllib  ".[plot,train,dev,rllib]", Gymnasium 1.2.2 + Ray: the whole suite again, with
 #                the RLlib tests (about 6 min here on an empty numba cache, beside the main
 #                venv's 4 on the other core).
-#   .venv-benchmarl  ".[plot,train,benchmarl]" + pytest, torchrl 0.11: tests/test_benchmarl.py
-#                only (the dev extra pins torchrl 0.14, which BenchMARL 1.5 does not import on).
+#   .venv-benchmarl  ".[plot,train,benchmarl]" + pytest, torchrl 0.11: the BenchMARL and
+#                TorchRL-env tests only (the dev extra pins torchrl 0.14, which BenchMARL 1.5
+#                does not import on).
 PYTHON ?= python3.11
 VENV   := .venv
 PY     := $(VENV)/bin/python
@@ -70,10 +71,11 @@ test-main: $(STAMP)
 test-rllib test-rllib-all: $(RSTAMP)
 	$(RPY) -m pytest -q
 
-# BenchMARL's torchrl 0.11: its tests, train.marl's and the normalization its learners train
-# behind (the rest of the suite runs in the other venvs).
+# BenchMARL's torchrl 0.11: its tests, train.marl's, the normalization its learners train
+# behind and the batched TorchRL env (also run on torchrl 0.14 in the other venvs).
 test-benchmarl: $(BSTAMP)
-	$(BPY) -m pytest -q tests/test_benchmarl.py tests/test_marl.py tests/test_normalization.py
+	$(BPY) -m pytest -q tests/test_benchmarl.py tests/test_marl.py tests/test_normalization.py \
+		tests/test_torchrl_env.py
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .

@@ -230,7 +230,44 @@ class TransportTorchEnv(EnvBase):
         seed = kwargs.pop("seed", None)
         if seed is not None:
             self._seed_generators(integer("seed", seed, minimum=0))
-        rows = self._rows_to_reset(tensordict)
+        return self._restart(self._rows_to_reset(tensordict))
+
+    def maybe_reset(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """EnvBase.maybe_reset's contract: the environments whose "done" is set in
+        `tensordict` (step_mdp's output of this env's step, as step_and_maybe_reset passes
+        it) start new episodes, the others keep their entries; returns `tensordict`.
+
+        TorchRL's generic path writes a "_reset" mask, calls reset() and merges its output
+        into `tensordict` with a masked `where` over every entry. This env's reset output
+        already holds every environment's entries (the running ones' unchanged, bit for
+        bit), so here it replaces them: the same entries as the merge gives (entries the reset
+        does not give, such as the action, are 0 in the restarted rows, as the merge pads
+        them), without the merge's pass over every entry. Under a TransformedEnv, TorchRL's
+        own path runs (the transforms see the reset).
+        """
+        done = tensordict.get("done", None)
+        if done is None or tuple(done.shape) != (self.num_envs, 1):
+            return super().maybe_reset(tensordict)
+        ended = done.numpy().reshape(-1) if self._on_cpu else done.cpu().numpy().reshape(-1)
+        rows = np.flatnonzero(ended)
+        if rows.size == 0:
+            return tensordict
+        if rows.size == self.num_envs:
+            return tensordict.update(self._restart(None))
+        fresh = self._restart(rows)
+        # What the merge pads: entries the reset does not give (the action) are 0 in the
+        # restarted rows, here in new tensors rather than written into the given ones.
+        index, given = torch.from_numpy(rows).to(self.device), set(fresh.keys(True, True))
+        for key in tensordict.keys(True, True):
+            if key not in given:
+                value = tensordict.get(key)
+                if isinstance(value, torch.Tensor):
+                    tensordict.set(key, value.index_fill(0, index, 0))
+        return tensordict.update(fresh)
+
+    def _restart(self, rows: np.ndarray | None) -> TensorDictBase:
+        """New episodes in the environments rows (n,) (None: all); the reset tensordict of
+        every environment, the others' entries as they were."""
         if rows is None or self._obs is None:
             rows = np.arange(self.num_envs)
             obs = np.empty((self.num_envs, self.n_agents, self.task_spec.obs_dim), np.float32)
@@ -245,11 +282,14 @@ class TransportTorchEnv(EnvBase):
         else:  # nothing drawn
             task.observe(sim, self.batch.rng, rows, out=obs)
         self._obs = obs
+        code = np.zeros(self.num_envs, np.int64) if self.infos else None
+        return self._output(obs, None, *self._no_flags(), code)
+
+    def _no_flags(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """All-False done / terminated / truncated, (3, B, 1) and (3, B, N, 1) bool: new
+        tensors each time (a consumer may write into the ones it was given)."""
         B, N = self.num_envs, self.n_agents
-        env_flags = torch.zeros((3, B, 1), dtype=torch.bool)
-        agent_flags = torch.zeros((3, B, N, 1), dtype=torch.bool)
-        code = np.zeros(B, np.int64) if self.infos else None
-        return self._output(obs, None, env_flags, agent_flags, code)
+        return torch.zeros((3, B, 1), dtype=torch.bool), torch.zeros((3, B, N, 1), dtype=torch.bool)
 
     def _rows_to_reset(self, tensordict: TensorDictBase | None) -> np.ndarray | None:
         """The environments a `"_reset"` (or ("agents", "_reset")) entry asks to reset,
@@ -261,11 +301,10 @@ class TransportTorchEnv(EnvBase):
             reset = tensordict.get((GROUP, "_reset"), None)
             if reset is None:
                 return None
-        B = self.num_envs
-        reset = reset.reshape(B, -1).any(-1)
+        reset = reset.detach().cpu().numpy().reshape(self.num_envs, -1).any(-1)
         if reset.all():
             return None
-        return np.flatnonzero(reset.cpu().numpy())
+        return np.flatnonzero(reset)
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         action = tensordict.get(ACTION_KEY, None)
@@ -295,8 +334,7 @@ class TransportTorchEnv(EnvBase):
             env_flags = flags.unsqueeze(-1)  # (3, B, 1)
             agent_flags = env_flags.unsqueeze(-1).expand(3, B, N, 1).contiguous()
         else:
-            env_flags = torch.zeros((3, B, 1), dtype=torch.bool)
-            agent_flags = torch.zeros((3, B, N, 1), dtype=torch.bool)
+            env_flags, agent_flags = self._no_flags()
         code = self._reason if self.infos else None
         return self._output(obs, reward32, env_flags, agent_flags, code)
 

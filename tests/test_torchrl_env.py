@@ -193,6 +193,47 @@ def test_partial_reset_draws_what_a_single_env_draws():
     assert np.array_equal(td["agents", "observation"][1].numpy(), np.stack(list(obs.values())))
 
 
+def _run_with(maybe_reset, steps: int = 90, transform: bool = False) -> list:
+    """paper-5.2 (terminations at different steps in each of 3 environments) stepped as
+    step_and_maybe_reset does, its reset step done by maybe_reset(env, td); with transform,
+    under a TransformedEnv with a StepCounter. The tensordicts after each reset step, and
+    how many of those steps restarted some environments but not all."""
+    from torchrl.envs import StepCounter, TransformedEnv
+
+    env = TransportTorchEnv("paper-5.2", num_envs=3, return_state=True, infos=True, seed=2)
+    if transform:
+        env = TransformedEnv(env, StepCounter())
+    td, out, partial = env.reset(), [], 0
+    for a in _actions(steps, 3, 2, seed=5):
+        td["agents", "action"] = a
+        td = env._step_mdp(env.step(td))
+        partial += 0 < int(td["done"].sum()) < 3
+        td = maybe_reset(env, td)
+        out.append(td.clone())
+    return out, partial
+
+
+def test_maybe_reset_gives_what_torchrls_generic_reset_gives():
+    """TransportTorchEnv.maybe_reset (no masked merge) against EnvBase.maybe_reset (the
+    "_reset" mask, reset() and its merge), every entry, across partial resets; and the
+    generic path under a TransformedEnv runs the same numbers."""
+    from torchrl.envs import EnvBase
+
+    ours, partial = _run_with(lambda env, td: env.maybe_reset(td))
+    generic, _ = _run_with(EnvBase.maybe_reset)
+    assert partial >= 3  # the runs covered partial resets
+    for mine, theirs in zip(ours, generic, strict=True):
+        assert set(mine.keys(True, True)) == set(theirs.keys(True, True))
+        assert mine.get("_reset", None) is None
+        for key in theirs.keys(True, True):
+            assert torch.equal(mine[key], theirs[key]), key
+        assert not mine["done"].any()
+    transformed, _ = _run_with(lambda env, td: env.maybe_reset(td), transform=True)
+    for mine, theirs in zip(ours, transformed, strict=True):
+        for key in mine.keys(True, True):
+            assert torch.equal(mine[key], theirs[key]), key
+
+
 def test_rollout_with_a_random_policy_and_auto_resets():
     env = TransportTorchEnv("ring", num_envs=4, n_agents=4, max_steps=10, seed=0)
     data = env.rollout(25, break_when_any_done=False)

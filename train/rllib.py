@@ -48,12 +48,13 @@ from typing import Any
 
 import numpy as np
 
+from train.arguments import add_overrides_argument
+
 # The `X as X` imports below re-export: train.rllib keeps offering every name it had before its
 # parts moved out (train.rllib_env, train.rllib_cluster, train.rllib_policy); callers and
 # tests use them, and RLlib pickled references such as train.rllib.observation_filter into
 # the checkpoints of runs written before.
 from train.curve import append_csv
-from train.arguments import add_overrides_argument
 from train.rllib_cluster import (
     RAY_GCS_CONNECT_TIMEOUT,
     ClusterUnreachableError,
