@@ -12,6 +12,7 @@ import os
 import subprocess
 import sys
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -81,6 +82,69 @@ def test_a_restored_policy_acts_the_same_in_a_new_process(mappo_run):
          str(out / "obs.npy")], check=True, cwd=ROOT, env=env, timeout=300,
     )  # fmt: skip
     np.testing.assert_array_equal(np.load(out / "act.npy"), mine)
+
+
+def test_the_last_policy_keeps_its_observation_statistics(mappo_run):
+    """Experiment.run closes its collector (deleting its env): the statistics are read from
+    the transform train() held, so last_policy.pt has them, the final ones."""
+    out, run = mappo_run
+    last = torch.load(out / "last_policy.pt", weights_only=False)["normalization"]
+    kept = torch.load(out / "policy.pt", weights_only=False)["normalization"]
+    env = calt_env.parallel_env("ring", **SETTINGS["d"].overrides)
+    assert last is not None and kept is not None
+    assert last["mean"].shape == env.observation_space("am_0").shape
+    assert np.all(last["var"] > 0.0)
+    if run["selected"]["timesteps"] < run["timesteps"]:  # an earlier model kept
+        assert not np.array_equal(last["mean"], kept["mean"])  # its statistics are older
+
+
+class _FakeExperiment:
+    """What SB3Knobs reads of a BenchMARL Experiment: total_frames, optimizers, losses."""
+
+    def __init__(self) -> None:
+        self.total_frames = 0
+        weights = torch.nn.Parameter(torch.zeros(3))
+        self.optimizers = {"agents": {"loss_objective": torch.optim.Adam([weights], lr=1.0)}}
+        self.losses = {"agents": SimpleNamespace(normalize_advantage=False)}
+
+
+def test_the_sb3_knobs_decay_the_learning_rate_and_normalize_advantages():
+    from train.marl_settings import SB3Knobs
+
+    hp = marl.MarlSettings(learning_rate=2e-3, lr_schedule="linear", normalize_advantage=True)
+    knobs, experiment = SB3Knobs(hp, total_frames=400), _FakeExperiment()
+    knobs.experiment = experiment
+    knobs.on_setup()
+    assert experiment.losses["agents"].normalize_advantage is True
+    rates = []
+    for frames in (100, 200, 300, 400, 500):  # SB3: progress after each rollout, never < 0
+        experiment.total_frames = frames
+        knobs.on_batch_collected(None)
+        rates.append(experiment.optimizers["agents"]["loss_objective"].param_groups[0]["lr"])
+    assert rates == pytest.approx([1.5e-3, 1e-3, 5e-4, 0.0, 0.0])
+    constant = SB3Knobs(marl.MarlSettings(learning_rate=2e-3), total_frames=400)
+    constant.experiment = experiment = _FakeExperiment()
+    constant.on_setup()
+    experiment.total_frames = 200
+    constant.on_batch_collected(None)
+    assert experiment.optimizers["agents"]["loss_objective"].param_groups[0]["lr"] == 1.0
+    assert experiment.losses["agents"].normalize_advantage is False
+    with pytest.raises(ValueError, match="lr_schedule"):
+        marl.MarlSettings(lr_schedule="cosine")
+    with pytest.raises(ValueError, match="normalize_advantage"):
+        marl.MarlSettings(normalize_advantage=1)
+
+
+def test_an_ippo_run_with_the_sb3_knobs(tmp_path):
+    hp = marl.MarlSettings(**{**TINY.__dict__, "lr_schedule": "linear",
+                              "normalize_advantage": True})  # fmt: skip
+    run = marl.train("b", "ippo", 2 * 2 * 32 * 2, 0, tmp_path, hp, eval_freq=10**6,
+                     eval_episodes=2)  # fmt: skip
+    assert run["hyperparameters"]["lr_schedule"] == "linear"
+    assert run["hyperparameters"]["normalize_advantage"] is True
+    env = calt_env.parallel_env(SETTINGS["b"].scenario, **SETTINGS["b"].overrides)
+    obs = np.zeros((1, 2, *env.observation_space("am_0").shape), np.float32)
+    assert marl.load_policy(tmp_path).act(obs).shape == (1, 2, 3)
 
 
 def test_the_settings_and_the_budget_are_checked(tmp_path):

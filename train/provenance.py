@@ -44,13 +44,17 @@ TRAINING_CODE = (
     "baselines/tuning.py",
     "calt_env/policy.py",
 )
-# BenchMARL's learners (train/marl.py): their trainer, the selection rule, the task and the
-# Policy protocol they are scored through. The batched TorchRL env under them is not here:
-# its tests hold it equal, step for step, to the ParallelEnv the env fingerprint covers.
+# BenchMARL's learners (train/marl*.py): their trainer, the selection rule, the task, the
+# preprocessing they train behind and the Policy protocol they are scored through. The
+# batched TorchRL env under them is not here: its tests hold it equal, step for step, to the
+# ParallelEnv the env fingerprint covers.
 MARL_TRAINING_CODE = (
     "train/marl.py",
+    "train/marl_settings.py",
+    "train/marl_policy.py",
     "train/curve.py",
     "calt_env/benchmarl.py",
+    "calt_env/normalization.py",
     "calt_env/policy.py",
 )
 PACKAGES = (
