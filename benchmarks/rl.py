@@ -63,9 +63,6 @@ QUICK = dict(
     tune_episodes=4, tune_grid=None,
 )  # fmt: skip
 FULL = dict(reps=5_000, tune_episodes=32, tune_grid=None)
-# MASAC's minibatch in frames: BenchMARL's off-policy default, not PPO's (1,024 frames on
-# (a)-(c)), which made one SAC update 47 ms here and one run of (b) at PPO's budget 80 min.
-SAC_MINIBATCH = 128
 # The relative cost of each learner's agent-step, by which the longest jobs start first.
 STEP_COST = {"recurrent": 3.0, "residual": 1.2, "mappo": 2.0, "ippo": 2.0, "masac": 4.0}
 
@@ -113,10 +110,9 @@ def plan(args) -> list[Job]:
             if args.quick:
                 hp.update(n_envs=QUICK["n_envs"], n_steps=QUICK["n_steps"])
             if learner in MARL_LEARNERS:  # the PPO values BenchMARL has knobs for
-                from train.marl import MarlSettings
+                from train.marl import table_settings
 
-                extra = {"batch_size": SAC_MINIBATCH * n_agents} if learner == "masac" else {}
-                hp = asdict(MarlSettings.from_ppo(hp, **extra))
+                hp = asdict(table_settings(hp, learner, n_agents))
             params[learner] = hp
         asked = args.timesteps or max(1, int(setting.timesteps * args.scale))
         timesteps = budget(asked, [rollout_size(hp, n_agents, name) for name, hp in params.items()])

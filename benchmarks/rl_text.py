@@ -24,10 +24,13 @@ MARL_TEXT = (
     "VecNormalize's observation standardization and reward scaling by a running return's "
     "standard deviation, with statistics pooled over environments and agents as SB3's are "
     "(calt_env.normalization; per-agent statistics would erase each agent's squeeze "
-    "setpoint), MAPPO's state standardized alike; what differs, BenchMARL's way: a constant "
-    "learning rate and no advantage normalization. Their curves, model choice and scores come "
-    "from this project's harness (the same validation and test episodes); each scored actor "
-    "is rebuilt from its saved weights and observation statistics in the scoring process.\n"
+    "setpoint), MAPPO's state standardized alike; MAPPO and IPPO also with SB3's PPO "
+    "learning-rate decay to 0 and per-minibatch advantage normalization (train.marl_settings."
+    "ON_POLICY_AS_SB3, chosen on validation pilots of (d): docs/training.md), which BenchMARL "
+    "lacks (MASAC keeps BenchMARL's constant learning rate). Their curves, model choice and "
+    "scores come from this project's harness (the same validation and test episodes); each "
+    "scored actor is rebuilt from its saved weights and observation statistics in the "
+    "scoring process.\n"
 )
 # The template's "Model scored" bullet, for each --select rule (train/curve.py).
 KEPT_TEXT = {
@@ -51,17 +54,22 @@ KEPT_TEXT = {
 def hyperparameter_text(key: str, learner: str) -> str:
     """Where a learner's hyperparameters come from, in words."""
     if learner in MARL_LEARNERS:
-        from train.marl import MarlSettings
+        from train.marl_settings import SAC_MINIBATCH, MarlSettings
 
-        minibatch = (
-            ", but BenchMARL's off-policy minibatch (128 frames) and update ratio"
-            if learner == "masac"
-            else ""
-        )
+        preprocessing = _preprocessing(MarlSettings())
+        if learner == "masac":
+            own = (
+                f", but BenchMARL's off-policy minibatch ({SAC_MINIBATCH} frames) and update "
+                f"ratio, {preprocessing}, a constant learning rate"
+            )
+        else:
+            own = (
+                f", {preprocessing}, and SB3's learning-rate decay to 0 and per-minibatch "
+                "advantage normalization"
+            )
         return (
             f"PPO's values ({hyperparameter_source(key, learner)}) where BenchMARL has the "
-            f"knob (train.marl.MarlSettings.from_ppo){minibatch}, "
-            f"{_preprocessing(MarlSettings())}, a constant learning rate"
+            f"knob (train.marl.table_settings){own}"
         )
     return hyperparameter_source(key, learner)
 

@@ -226,13 +226,20 @@ def test_masac_runs_on_the_settings_of_masac_only():
         ("b", "masac"), ("d", "masac")
     }
     assert rl.learners_of(args, "a") == ["none", "ippo"]
-    # MASAC's minibatch is BenchMARL's off-policy one (128 frames of N agent-steps), IPPO's PPO's
+    # MASAC's minibatch is BenchMARL's off-policy one (128 frames of N agent-steps) and its
+    # learning rate constant; IPPO's minibatch PPO's, with SB3's decay and advantage scaling
+    from train.marl_settings import SAC_MINIBATCH
+
     by_learner = {(j.setting, j.learner): j.hyperparameters for j in rl.plan(args)}
-    assert by_learner["d", "masac"]["batch_size"] == rl.SAC_MINIBATCH * 4
-    assert by_learner["b", "masac"]["batch_size"] == rl.SAC_MINIBATCH * 2
+    assert by_learner["d", "masac"]["batch_size"] == SAC_MINIBATCH * 4
+    assert by_learner["b", "masac"]["batch_size"] == SAC_MINIBATCH * 2
+    assert by_learner["b", "masac"]["lr_schedule"] == "constant"
+    assert not by_learner["b", "masac"]["normalize_advantage"]
     assert by_learner["b", "ippo"]["batch_size"] == protocol.tuned_hyperparameters("b", "none")[
         "batch_size"
     ]
+    assert by_learner["b", "ippo"]["lr_schedule"] == "linear"
+    assert by_learner["b", "ippo"]["normalize_advantage"]
     every = rl.parse_args(["--only", "a,b", "--learners", "masac", "--seeds", "1"])
     assert {j.setting for j in rl.plan(every)} == {"a", "b"}
     with pytest.raises(SystemExit):

@@ -63,12 +63,13 @@ from train.marl_settings import (
     benchmarl_configs,
     calt_task,
     frames,
+    table_settings,
 )
 from train.protocol import TEST_SEED, VALIDATION_SEED
 
 __all__ = [
     "ALGORITHMS", "ON_POLICY", "POLICY_FILE", "ActorPolicy", "MarlSettings", "ValidationCurve",
-    "frames", "load_policy", "main", "train",
+    "frames", "load_policy", "main", "table_settings", "train",
 ]  # fmt: skip
 
 
@@ -249,7 +250,8 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--eval-freq", type=int, default=50_000, help="agent-steps")
     parser.add_argument("--select", choices=("best", "last"), default="best")
     parser.add_argument("--hp", type=json.loads, default={}, metavar="JSON",
-                        help='MarlSettings fields over the tuned ones, e.g. {"normalize": false}')
+                        help="MarlSettings fields over the table's (train.marl.table_settings), "
+                        'e.g. {"normalize": false}')
     args = parser.parse_args(argv)
     try:
         if not isinstance(args.hp, dict):
@@ -257,7 +259,9 @@ def main(argv: list[str] | None = None) -> None:
         unknown = sorted(set(args.hp) - {f.name for f in fields(MarlSettings)})
         if unknown:
             raise ValueError(f"--hp: unknown MarlSettings fields {unknown}")
-        hp = MarlSettings.from_ppo(tuned_hyperparameters(args.setting, "none"), **args.hp)
+        n_agents = SETTINGS[args.setting].overrides.get("n_agents", 2)
+        ppo = tuned_hyperparameters(args.setting, "none")
+        hp = table_settings(ppo, args.algorithm, n_agents, **args.hp)
         run = train(args.setting, args.algorithm, args.timesteps, args.seed, args.out, hp,
                     eval_freq=args.eval_freq, select=args.select,
                     log=lambda line: print(line, flush=True))  # fmt: skip

@@ -15,6 +15,13 @@ ALGORITHMS = ("mappo", "ippo", "masac")
 ON_POLICY = ("mappo", "ippo")
 LR_SCHEDULES = ("constant", "linear")
 FROM_PPO_EXCLUDED = ("lr_schedule",)
+# What the RL table's on-policy learners take from SB3's PPO beside its values: the
+# learning rate's decay to 0 and per-minibatch advantage normalization (SB3's defaults;
+# chosen on validation pilots of (d), docs/training.md "BenchMARL's settings").
+ON_POLICY_AS_SB3 = {"lr_schedule": "linear", "normalize_advantage": True}
+# MASAC's minibatch, frames: BenchMARL's off-policy default. With PPO's 1,024 agent-steps one
+# SAC update took 47 ms here and one run of (b) at PPO's budget 80 min.
+SAC_MINIBATCH = 128
 
 
 @dataclass(frozen=True)
@@ -75,6 +82,23 @@ class MarlSettings:
         the MARL learners apart: FROM_PPO_EXCLUDED) and `extra` MarlSettings fields."""
         known = {f.name for f in fields(cls)} - set(FROM_PPO_EXCLUDED)
         return cls(**{**{k: v for k, v in ppo.items() if k in known}, **extra})
+
+
+def table_settings(
+    ppo: dict[str, Any], algorithm: str, n_agents: int, **extra: Any
+) -> MarlSettings:
+    """The settings the RL table trains `algorithm` with on a setting of n_agents agents
+    whose tuned PPO entry is `ppo`: PPO's values where BenchMARL has the knob (from_ppo);
+    MAPPO and IPPO also SB3's decay and advantage normalization (ON_POLICY_AS_SB3); MASAC
+    BenchMARL's off-policy minibatch (SAC_MINIBATCH frames), its constant learning rate and
+    update ratio; then `extra` fields over them."""
+    if algorithm not in ALGORITHMS:
+        raise ValueError(f"algorithm: must be one of {ALGORITHMS}, got {algorithm!r}")
+    if algorithm in ON_POLICY:
+        own: dict[str, Any] = dict(ON_POLICY_AS_SB3)
+    else:
+        own = {"batch_size": SAC_MINIBATCH * n_agents}
+    return MarlSettings.from_ppo(ppo, **{**own, **extra})
 
 
 def frames(agent_steps: int, n_agents: int) -> int:
