@@ -75,8 +75,8 @@ def _preprocessing(hp) -> str:
 
 def speed_text(results: dict[str, list[dict]]) -> str:
     """Each learner's training speed, agent-steps/s, median over its runs: of the whole run
-    (its evaluations included) and, for BenchMARL's learners, of collection and of updates
-    alone."""
+    (its evaluations included) and, where every run recorded its timers (train/phase_timer.py
+    for SB3, train.marl's curve for BenchMARL), of collection and of updates alone."""
     parts = []
     for learner, runs in results.items():
         whole = np.median([r["run"]["fps"] for r in runs])
