@@ -248,8 +248,7 @@ class TransportTorchEnv(EnvBase):
         done = tensordict.get("done", None)
         if done is None or tuple(done.shape) != (self.num_envs, 1):
             return super().maybe_reset(tensordict)
-        ended = done.numpy().reshape(-1) if self._on_cpu else done.cpu().numpy().reshape(-1)
-        rows = np.flatnonzero(ended)
+        rows = self._masked_rows(done)
         if rows.size == 0:
             return tensordict
         if rows.size == self.num_envs:
@@ -301,10 +300,12 @@ class TransportTorchEnv(EnvBase):
             reset = tensordict.get((GROUP, "_reset"), None)
             if reset is None:
                 return None
-        reset = reset.detach().cpu().numpy().reshape(self.num_envs, -1).any(-1)
-        if reset.all():
-            return None
-        return np.flatnonzero(reset)
+        rows = self._masked_rows(reset)
+        return None if rows.size == self.num_envs else rows
+
+    def _masked_rows(self, mask: torch.Tensor) -> np.ndarray:
+        """The environments (n,) whose entries of a bool mask (B, ...) hold any True."""
+        return np.flatnonzero(mask.detach().cpu().numpy().reshape(self.num_envs, -1).any(-1))
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         action = tensordict.get(ACTION_KEY, None)
