@@ -94,8 +94,12 @@ def test_the_last_policy_keeps_its_observation_statistics(mappo_run):
     assert last is not None and kept is not None
     assert last["mean"].shape == env.observation_space("am_0").shape
     assert np.all(last["var"] > 0.0)
+    assert np.any(last["mean"] != 0.0)  # moved from the transform's initial statistics
     if run["selected"]["timesteps"] < run["timesteps"]:  # an earlier model kept
         assert not np.array_equal(last["mean"], kept["mean"])  # its statistics are older
+    else:  # the last model kept: the same statistics
+        np.testing.assert_array_equal(last["mean"], kept["mean"])
+        np.testing.assert_array_equal(last["var"], kept["var"])
 
 
 class _FakeExperiment:
@@ -135,13 +139,37 @@ def test_the_sb3_knobs_decay_the_learning_rate_and_normalize_advantages():
         marl.MarlSettings(normalize_advantage=1)
 
 
-def test_an_ippo_run_with_the_sb3_knobs(tmp_path):
+def test_an_ippo_run_with_the_sb3_knobs(tmp_path, monkeypatch):
+    """In a real BenchMARL run, every optimizer step of the first rollout's updates runs at
+    half the rate (progress 1/2 of 2 rollouts) and the last rollout's at 0, and the PPO
+    loss standardizes advantages while it trains."""
+    from torchrl.objectives import ClipPPOLoss
+
     hp = marl.MarlSettings(**{**TINY.__dict__, "lr_schedule": "linear",
                               "normalize_advantage": True})  # fmt: skip
+    steps, flags = [], []
+    adam_step, loss_forward = torch.optim.Adam.step, ClipPPOLoss.forward
+
+    def step(self, *args, **kwargs):
+        steps.append(self.param_groups[0]["lr"])
+        return adam_step(self, *args, **kwargs)
+
+    def forward(self, *args, **kwargs):
+        flags.append(self.normalize_advantage)
+        return loss_forward(self, *args, **kwargs)
+
+    monkeypatch.setattr(torch.optim.Adam, "step", step)
+    monkeypatch.setattr(ClipPPOLoss, "forward", forward)
     run = marl.train("b", "ippo", 2 * 2 * 32 * 2, 0, tmp_path, hp, eval_freq=10**6,
                      eval_episodes=2)  # fmt: skip
+    monkeypatch.undo()
     assert run["hyperparameters"]["lr_schedule"] == "linear"
     assert run["hyperparameters"]["normalize_advantage"] is True
+    half = len(steps) // 2
+    assert len(steps) > 0 and len(steps) % 2 == 0
+    assert steps[:half] == pytest.approx([hp.learning_rate / 2] * half)
+    assert steps[half:] == [0.0] * half
+    assert flags and all(flags)
     env = calt_env.parallel_env(SETTINGS["b"].scenario, **SETTINGS["b"].overrides)
     obs = np.zeros((1, 2, *env.observation_space("am_0").shape), np.float32)
     assert marl.load_policy(tmp_path).act(obs).shape == (1, 2, 3)

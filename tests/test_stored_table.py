@@ -10,11 +10,12 @@ from __future__ import annotations
 
 import functools
 import json
+from dataclasses import asdict
 from pathlib import Path
 
 import pytest
 
-from train.ppo import as_tuples, env_overrides
+from train.ppo import PPOSettings, as_tuples, env_overrides
 from train.protocol import MARL_LEARNERS
 from train.provenance import (
     MARL_TRAINING_CODE,
@@ -22,6 +23,7 @@ from train.provenance import (
     env_fingerprint,
     training_code_hash,
 )
+from train.residual import ResidualSettings
 
 MODELS = Path(__file__).resolve().parents[1] / "benchmarks" / "models"
 RUNS = sorted(MODELS.glob("*/run.json"))
@@ -51,3 +53,28 @@ def test_every_stored_run_was_trained_by_heads_code_on_heads_env(path):
 def _fingerprint(scenario: str, overrides: str) -> str:
     """HEAD's env fingerprint of a setting (its overrides as JSON), once per setting."""
     return env_fingerprint(scenario, as_tuples(json.loads(overrides)))
+
+
+@functools.cache
+def _planned() -> dict:
+    """HEAD's plan of the whole table (benchmarks.rl.plan), by run folder name."""
+    from benchmarks.rl import parse_args, plan
+    from train.protocol import ALL_LEARNERS
+
+    args = parse_args(["--learners", ",".join(ALL_LEARNERS), "--marl-seeds", "3"])
+    return {Path(job.run_dir).name: job for job in plan(args)}
+
+
+@pytest.mark.parametrize("path", RUNS, ids=[p.parent.name for p in RUNS])
+def test_every_stored_run_has_the_settings_heads_table_plans(path):
+    # The report's prose on each learner's settings (benchmarks/rl_text.py) is HEAD's: a run
+    # trained with other hyperparameters or budget would be described wrongly.
+    run = json.loads(path.read_text())
+    job = _planned()[path.parent.name]
+    planned = job.hyperparameters
+    if job.learner not in MARL_LEARNERS:  # the plan names what differs from the defaults
+        planned = asdict(PPOSettings.from_dict(planned))
+    assert run["hyperparameters"] == planned
+    assert run["timesteps"] == job.timesteps
+    residual = job.residual and asdict(ResidualSettings.from_dict(job.residual))
+    assert run["residual"] == residual

@@ -16,10 +16,11 @@ module adds what the table needs of every learner (train.ppo's run folder):
 Hyperparameters (MarlSettings): every SB3 PPO value of the setting's tuned entry that
 BenchMARL has a knob for (learning rate, gamma, GAE lambda, clip, epochs, minibatch, rollout
 shape, gradient clip, entropy, net width and depth) is taken over, so a MARL learner rolls
-out the same agent-steps per update as PPO; BenchMARL's own defaults for the rest. Its
-differences from SB3 PPO, by default: a constant learning rate and no advantage
+out the same agent-steps per update as PPO; BenchMARL's own defaults for the rest.
+MarlSettings' own defaults keep BenchMARL's constant learning rate and no advantage
 normalization (BenchMARL's ClipPPOLoss); `lr_schedule="linear"` and `normalize_advantage`
-(MarlSettings, applied by marl_settings.SB3Knobs) make them SB3's. The preprocessing is
+(applied by marl_settings.SB3Knobs) make them SB3's, and the table and this command line
+turn both on for MAPPO and IPPO (`table_settings`; `--hp` overrides). The preprocessing is
 SB3's (`normalize`, on by default):
 VecNormalize's observation standardization and reward scaling by a running return's std,
 with statistics pooled over environments and agents as SB3's VecNormalize pools them
@@ -34,7 +35,7 @@ Needs the `benchmarl` extra (.venv-benchmarl: `make setup-benchmarl`).
 
 The pieces: marl_settings.py (the settings, BenchMARL's configs, the calt task, SB3Knobs),
 marl_policy.py (the actor as a Policy, saved and loaded); this module trains and holds the
-curve and the command line. Their names stay importable from here.
+curve and the command line. The names in `__all__` stay importable from here.
 """
 
 from __future__ import annotations

@@ -17,7 +17,8 @@ LR_SCHEDULES = ("constant", "linear")
 FROM_PPO_EXCLUDED = ("lr_schedule",)
 # What the RL table's on-policy learners take from SB3's PPO beside its values: the
 # learning rate's decay to 0 and per-minibatch advantage normalization (SB3's defaults;
-# chosen on validation pilots of (d), docs/training.md "BenchMARL's settings").
+# chosen on validation pilots of (d), docs/training.md "Why SB3's preprocessing and SB3's
+# optimization").
 ON_POLICY_AS_SB3 = {"lr_schedule": "linear", "normalize_advantage": True}
 # MASAC's minibatch, frames: BenchMARL's off-policy default. With PPO's 1,024 agent-steps one
 # SAC update took 47 ms here and one run of (b) at PPO's budget 80 min.
@@ -180,6 +181,7 @@ class SB3Knobs:
         raise AttributeError(name)
 
     def on_setup(self) -> None:
+        """Turn advantage normalization on in every group's loss (normalize_advantage)."""
         if self.hp.normalize_advantage:
             for loss in self.experiment.losses.values():
                 if not hasattr(loss, "normalize_advantage"):
@@ -187,6 +189,8 @@ class SB3Knobs:
                 loss.normalize_advantage = True
 
     def on_batch_collected(self, batch) -> None:
+        """Set every optimizer's rate for the updates on this batch (lr_schedule "linear").
+        BenchMARL has counted the batch's frames into experiment.total_frames already."""
         if self.hp.lr_schedule != "linear":
             return
         progress = 1.0 - self.experiment.total_frames / self.total_frames
