@@ -61,7 +61,7 @@ def _planned() -> dict:
     from benchmarks.rl import parse_args, plan
     from train.protocol import ALL_LEARNERS
 
-    args = parse_args(["--learners", ",".join(ALL_LEARNERS), "--marl-seeds", "3"])
+    args = parse_args(["--learners", ",".join(ALL_LEARNERS)])  # every seed, every setting
     return {Path(job.run_dir).name: job for job in plan(args)}
 
 
