@@ -36,6 +36,14 @@ def read_pilot(folder: Path) -> dict:
             "run": run, "curve": curve}  # fmt: skip
 
 
+def read_pilots(runs: Path) -> list[dict]:
+    """Every pilot folder (with an eval.csv) under `runs`, in the table's order: by setting,
+    learner, seed and label."""
+    folders = sorted(p.parent for p in runs.glob("*/eval.csv"))
+    return sorted((read_pilot(f) for f in folders),
+                  key=lambda p: (p["setting"], p["learner"], p["seed"], p["label"]))  # fmt: skip
+
+
 def changed_fields(pilot: dict, table: bool = False) -> dict:
     """The pilot's MarlSettings fields that differ from BenchMARL's defaults on the setting's
     PPO values (MarlSettings.from_ppo), or with `table` from the RL table's settings
@@ -106,11 +114,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--runs", type=Path, default=Path("benchmarks/pilots"))
     parser.add_argument("--write", type=Path, default=None, help="markdown file to update")
     args = parser.parse_args(argv)
-    folders = sorted(p.parent for p in args.runs.glob("*/eval.csv"))
-    if not folders:
+    pilots = read_pilots(args.runs)
+    if not pilots:
         parser.error(f"--runs: no pilot folders (with eval.csv) in {args.runs}")
-    pilots = sorted((read_pilot(f) for f in folders),
-                    key=lambda p: (p["setting"], p["learner"], p["seed"], p["label"]))  # fmt: skip
     publish(section(pilots, args.runs), args.write, START, END)
     return 0
 

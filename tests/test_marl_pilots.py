@@ -5,17 +5,23 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from benchmarks.marl_pilots import END, START, changed_fields, command, read_pilot, section
+from benchmarks.marl_pilots import (
+    END,
+    START,
+    changed_fields,
+    command,
+    read_pilot,
+    read_pilots,
+    section,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 PILOTS = ROOT / "benchmarks" / "pilots"
 
 
 def test_the_docs_table_is_the_stored_pilots():
-    folders = sorted(p.parent for p in PILOTS.glob("*/eval.csv"))
-    assert len(folders) >= 6
-    pilots = sorted((read_pilot(f) for f in folders),
-                    key=lambda p: (p["setting"], p["learner"], p["seed"], p["label"]))  # fmt: skip
+    pilots = read_pilots(PILOTS)
+    assert len(pilots) >= 6
     doc = (ROOT / "docs" / "training.md").read_text()
     stored = START + doc.split(START, 1)[1].split(END, 1)[0] + END
     assert stored == section(pilots, Path("benchmarks/pilots"))
